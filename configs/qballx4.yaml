@@ -1,0 +1,40 @@
+# Quanser QBall-X4 parameters (SI units, names carry the unit).
+# Sources: Zhong et al. (the paper, eq. 1-6) and the Concordia NAV-Lab QBall-X4 figures quoted in
+# DESIGN.md section 6 (m, K, omega, L, I). Values marked "chosen" are ours; the reason is given.
+vehicle:
+  mass_kg: 1.4                  # Quanser / Concordia
+  gravity_mps2: 9.81
+  arm_length_m: 0.2             # L, Concordia
+  ixx_kgm2: 0.03                # Concordia
+  iyy_kgm2: 0.03                # Concordia
+  izz_kgm2: 0.04                # Concordia
+  thrust_gain_n: 120.0          # K, N per unit PWM input (Quanser)
+  motor_bandwidth_radps: 15.0   # omega (Quanser)
+  # chosen: drag-to-thrust moment ratio of a 10-inch fixed-pitch propeller (~0.01-0.03 m)
+  yaw_moment_coeff_m: 0.02
+  # chosen: full-scale PWM input; hover needs m g /(4 K) = 0.0286, i.e. 48 % of full scale
+  # (thrust-to-weight 2.1, typical of a quadrotor), so a motor with LOE 0.40 (the paper's worst
+  # single fault) holds hover at 79 % and keeps a margin to manoeuvre.
+  pwm_input_max: 0.06
+  thrust_max_n: 7.2             # F-bar = K * u_max (chosen consistent with u_max)
+  # chosen: thrust-rate limits of eq. 6. An unsaturated motor step of the full range gives
+  # K*omega*u_max = 90 N/s initially; the ESC/propeller spin-up limits it to 40 N/s, spin-down
+  # (no active braking) to 30 N/s.
+  thrust_rate_min_nps: -30.0
+  thrust_rate_max_nps: 40.0
+  # chosen, small as Assumption 1 says (Xu and Ozguner 2006 use 0.01 order of magnitude)
+  drag_translational_nspm: [0.012, 0.012, 0.012]
+  drag_rotational: [0.012, 0.012, 0.012]
+  control_rate_hz: 50.0         # the paper's sampling rate (eq. 12)
+  physics_substeps: 4           # RK4 at 5 ms, a divisor of the 20 ms control period
+  crash_speed_mps: 2.0          # chosen: touch-down faster than this breaks the airframe
+  crash_tilt_rad: 1.3           # chosen: beyond ~75 deg tilt the vehicle is lost
+noise:                          # chosen: a motion-capture system (OptiTrack class) at 50 Hz
+  position_m: 0.002
+  velocity_mps: 0.01
+  attitude_rad: 0.003
+  rate_radps: 0.01
+home:                           # Concordia University, Montreal
+  lat_deg: 45.4972
+  lon_deg: -73.5789
+  alt_m: 30.0

@@ -1,0 +1,148 @@
+"""Adaptive two-stage Kalman filter (ATSKF) for LOE fault diagnosis: eq. 12-29.
+
+Model (eq. 12-13), with E_k = -B_k U_k time-varying through the applied input u_k (eq. 10):
+
+    x_{k+1} = A x_k + B u_k + E_k gamma_k + w^x,   gamma_{k+1} = gamma_k + w^gamma,
+    y_k     = C x_k + v_k.
+
+Two parallel sub-filters: the fault-free state filter (eq. 19-23) and the fault filter (eq. 14-18),
+coupled by eq. 24-27; eq. 28-29 give the compensated estimate. With the adaptive part off, this
+is the optimal two-stage Kalman filter and equals the augmented-state Kalman filter on [x; gamma]
+(tests check it against filterpy to 1e-8).
+
+The adaptive rule of eq. 15 (its rho is garbled in print) is read as DESIGN section 6 says: with
+P^gamma_{k|k} = sum_i alpha_i e_i e_i^T, every eigenvalue alpha_i <= alpha_max is replaced by
+alpha_min + alpha_i (alpha_max - alpha_min) / alpha_max (an eigenvalue floor that keeps the fault
+filter alert to new faults); eigenvalues above alpha_max are kept (rho = 1). Then Q^gamma is added.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ATSKFConfig:
+    """Noise and adaptation settings of the ATSKF (diagonals; see configs/afttcs.yaml)."""
+
+    q_state: tuple[float, ...]          # diag Q^x, 16 entries (x_a ordering)
+    r_meas: tuple[float, ...]           # diag R, 12 entries (x_p ordering)
+    q_gamma: float                      # Q^gamma = q_gamma I
+    p0_state: float                     # P^x_0 = p0_state I
+    p0_gamma: float                     # P^gamma_0 = p0_gamma I
+    adaptive: bool                      # eq. 15 eigenvalue floor on/off
+    alpha_min: float
+    alpha_max: float
+
+    def validate(self) -> None:
+        if len(self.q_state) != 16:
+            raise ValueError("q_state", f"must have 16 entries, got {len(self.q_state)}")
+        if len(self.r_meas) != 12:
+            raise ValueError("r_meas", f"must have 12 entries, got {len(self.r_meas)}")
+        if any(v < 0 for v in self.q_state):
+            raise ValueError("q_state", "entries must be >= 0")
+        if any(v <= 0 for v in self.r_meas):
+            raise ValueError("r_meas", "entries must be > 0")
+        for n in ("q_gamma", "p0_state", "p0_gamma"):
+            if getattr(self, n) <= 0:
+                raise ValueError(n, "must be > 0")
+        if not 0 < self.alpha_min < self.alpha_max:
+            raise ValueError("alpha_min", "need 0 < alpha_min < alpha_max")
+
+
+def adapt_covariance(P_gamma: np.ndarray, alpha_min: float, alpha_max: float) -> np.ndarray:
+    """Eq. 15 without Q^gamma: floor the small eigenvalues of P^gamma_{k|k} (see module doc)."""
+    alpha, vecs = np.linalg.eigh(P_gamma)
+    low = alpha <= alpha_max
+    alpha = np.where(low, alpha_min + alpha * (alpha_max - alpha_min) / alpha_max, alpha)
+    return (vecs * alpha) @ vecs.T
+
+
+class ATSKF:
+    """The filter state and its step. After each step it keeps (filterpy habit) the residual
+    ``r``, its covariance ``S`` (the fault filter's innovation covariance H P H^T + S-bar) and the
+    gains ``K_x``, ``K_gamma``."""
+
+    def __init__(self, A, B, C, cfg: ATSKFConfig, x0=None, gamma0=None):
+        self.A, self.B, self.C = (np.asarray(m, dtype=float) for m in (A, B, C))
+        n, p = self.B.shape
+        self.n, self.p = n, p
+        self.cfg = cfg
+        self.Q = np.diag(cfg.q_state) if len(cfg.q_state) == n else np.eye(n) * cfg.q_state[0]
+        self.R = np.diag(cfg.r_meas)
+        self.Qg = cfg.q_gamma * np.eye(p)
+        self.x_bar = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
+        self.gamma = np.zeros(p) if gamma0 is None else np.array(gamma0, dtype=float)
+        self.Px = cfg.p0_state * np.eye(n)
+        self.Pg = cfg.p0_gamma * np.eye(p)
+        self.V = np.zeros((n, p))
+        self.r = np.zeros(self.C.shape[0])
+        self.S = np.zeros((self.C.shape[0],) * 2)
+        self.K_x = np.zeros((n, self.C.shape[0]))
+        self.K_gamma = np.zeros((p, self.C.shape[0]))
+        self._I_n = np.eye(n)
+        self._I_p = np.eye(p)
+
+    @classmethod
+    def with_covariances(cls, A, B, C, Q, R, Qg, P0x, P0g, x0, gamma0, adaptive=False,
+                         alpha_min=1e-4, alpha_max=1e-2):
+        """Full-matrix constructor (tests, and users with correlated noise)."""
+        n, p = np.asarray(B).shape
+        cfg = ATSKFConfig(tuple(np.diag(Q)) if n == 16 else (1.0,) * 16, tuple(np.diag(R)),
+                          1.0, 1.0, 1.0, adaptive, alpha_min, alpha_max)
+        f = cls.__new__(cls)
+        f.A, f.B, f.C = (np.asarray(m, dtype=float) for m in (A, B, C))
+        f.n, f.p, f.cfg = n, p, cfg
+        f.Q, f.R, f.Qg = (np.array(m, dtype=float) for m in (Q, R, Qg))
+        f.x_bar, f.gamma = np.array(x0, dtype=float), np.array(gamma0, dtype=float)
+        f.Px, f.Pg = np.array(P0x, dtype=float), np.array(P0g, dtype=float)
+        f.V = np.zeros((n, p))
+        m = f.C.shape[0]
+        f.r, f.S = np.zeros(m), np.zeros((m, m))
+        f.K_x, f.K_gamma = np.zeros((n, m)), np.zeros((p, m))
+        f._I_n, f._I_p = np.eye(n), np.eye(p)
+        return f
+
+    @property
+    def x(self) -> np.ndarray:
+        """Eq. 28: compensated state estimate."""
+        return self.x_bar + self.V @ self.gamma
+
+    @property
+    def P(self) -> np.ndarray:
+        """Eq. 29: covariance of the compensated state estimate."""
+        return self.V @ self.Pg @ self.V.T + self.Px
+
+    def step(self, u: np.ndarray, y_next: np.ndarray, E: np.ndarray) -> None:
+        """One cycle: predict with the input ``u`` applied over [k, k+1] and its fault matrix
+        ``E`` = E_k (eq. 10, -B U_k), then correct with the measurement ``y_next`` = y_{k+1}."""
+        A, C = self.A, self.C
+        Pg_kk = self.Pg
+        # fault filter prediction, eq. 14-15
+        if self.cfg.adaptive:
+            Pg_pred = adapt_covariance(Pg_kk, self.cfg.alpha_min, self.cfg.alpha_max) + self.Qg
+        else:
+            Pg_pred = Pg_kk + self.Qg
+        # coupling, eq. 24-26
+        W = A @ self.V + E
+        V_pred = W @ Pg_kk @ np.linalg.inv(Pg_pred)
+        H = C @ V_pred
+        # fault-free state filter, eq. 19-23
+        x_pred = A @ self.x_bar + self.B @ u + (W - V_pred) @ self.gamma
+        Px_pred = A @ self.Px @ A.T + self.Q + W @ Pg_kk @ W.T - V_pred @ Pg_pred @ V_pred.T
+        S_bar = C @ Px_pred @ C.T + self.R
+        K_x = np.linalg.solve(S_bar, C @ Px_pred).T             # eq. 21 (S_bar symmetric)
+        r = y_next - C @ x_pred
+        self.x_bar = x_pred + K_x @ r                             # eq. 22
+        Px = (self._I_n - K_x @ C) @ Px_pred                      # eq. 23
+        self.Px = 0.5 * (Px + Px.T)     # keep it symmetric: rounding would break eq. 15's eigh
+        # fault filter correction, eq. 16-18
+        S = H @ Pg_pred @ H.T + S_bar
+        K_g = np.linalg.solve(S, H @ Pg_pred).T                   # eq. 16 (P and S symmetric)
+        self.gamma = self.gamma + K_g @ (r - H @ self.gamma)      # eq. 17
+        Pg = (self._I_p - K_g @ H) @ Pg_pred                      # eq. 18
+        self.Pg = 0.5 * (Pg + Pg.T)
+        self.V = V_pred - K_x @ H                                 # eq. 27
+        self.r, self.S, self.K_x, self.K_gamma = r, S, K_x, K_g

@@ -1,0 +1,33 @@
+"""Fault compensation: eq. 50-51.
+
+Eq. 51 adds f-hat = Gamma-hat u to the nominal law. The exact form of the same idea (DESIGN
+section 6): the faulty motor delivers (1 - gamma) u, so commanding u_nom / (1 - gamma-hat) makes
+it deliver u_nom when gamma-hat = gamma. The estimate is clipped to [0, gamma_max] (a motor with
+gamma near 1 cannot be compensated by dividing) and estimates below ``deadband`` count as 0, so
+estimator noise on healthy motors does not move them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CompensationConfig:
+    gamma_max: float
+    deadband: float
+
+    def validate(self) -> None:
+        if not 0 < self.gamma_max < 1:
+            raise ValueError("gamma_max", "must be within (0, 1)")
+        if not 0 <= self.deadband < self.gamma_max:
+            raise ValueError("deadband", "must be within [0, gamma_max)")
+
+
+def compensate(u_nominal: np.ndarray, gamma_hat: np.ndarray, cfg: CompensationConfig) -> np.ndarray:
+    """Eq. 51 in exact form: u = u_nom / (1 - gamma-hat)."""
+    g = np.clip(gamma_hat, 0.0, cfg.gamma_max)
+    g = np.where(g < cfg.deadband, 0.0, g)
+    return u_nominal / (1.0 - g)

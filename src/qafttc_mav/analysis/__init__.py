@@ -1,0 +1,1 @@
+"""Metrics (DESIGN section 4), time series and plots of recorded runs."""

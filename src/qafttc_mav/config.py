@@ -1,0 +1,114 @@
+"""Strict YAML loading into frozen dataclasses.
+
+Every unknown or missing key is a :class:`~qafttc_mav.errors.ConfigError` naming the key (with its
+dotted path) and the file, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import ConfigError
+
+REPO_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def load_yaml(path: str | Path) -> dict:
+    """Read a YAML mapping; a missing file or a non-mapping top level is a ConfigError."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(path, "<file>", f"cannot read: {exc.strerror}") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(path, "<file>", f"not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(path, "<top>", "must be a mapping")
+    return data
+
+
+def _convert(value: Any, hint: Any, path: Path, key: str) -> Any:
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, dict):
+            raise ConfigError(path, key, f"must be a mapping, got {type(value).__name__}")
+        return from_mapping(hint, value, path, prefix=key + ".")
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(path, key, "must be a list")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], path, f"{key}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ConfigError(path, key, f"must have {len(args)} entries, got {len(value)}")
+        return tuple(_convert(v, a, path, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if origin is typing.Union or str(origin) == "<class 'types.UnionType'>":
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None:
+            return None
+        return _convert(value, args[0], path, key)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(path, key, f"must be a number, got {value!r}")
+        if not math.isfinite(float(value)):
+            raise ConfigError(path, key, f"must be finite, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(path, key, f"must be an integer, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(path, key, f"must be true or false, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(path, key, f"must be a string, got {value!r}")
+        return value
+    return value
+
+
+def from_mapping(cls, data: dict, path: str | Path, prefix: str = ""):
+    """Build dataclass ``cls`` from ``data``; unknown, missing or mistyped keys raise ConfigError.
+
+    Fields with a default may be omitted. After construction, ``cls.validate()`` (if present) may
+    raise ``ValueError(key, problem)`` which is turned into a ConfigError naming the key.
+    """
+    path = Path(path)
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    for key in data:
+        if key not in fields:
+            raise ConfigError(path, prefix + str(key), f"unknown key (expected one of: {', '.join(fields)})")
+    kwargs = {}
+    for name, f in fields.items():
+        if name not in data:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(path, prefix + name, "missing")
+            continue
+        kwargs[name] = _convert(data[name], hints[name], path, prefix + name)
+    obj = cls(**kwargs)
+    validate = getattr(obj, "validate", None)
+    if validate is not None:
+        try:
+            validate()
+        except ValueError as exc:
+            key, problem = exc.args if len(exc.args) == 2 else ("<value>", str(exc))
+            raise ConfigError(path, prefix + key, problem) from exc
+    return obj
+
+
+def require_positive(obj, *names: str) -> None:
+    """Raise ValueError(name, ...) for the first listed field that is not > 0."""
+    for n in names:
+        v = getattr(obj, n)
+        if not v > 0:
+            raise ValueError(n, f"must be > 0, got {v}")

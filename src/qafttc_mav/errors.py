@@ -1,0 +1,26 @@
+"""Typed exceptions of qafttc-mav."""
+
+
+class QafttcError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+
+class ConfigError(QafttcError):
+    """A configuration file is missing, malformed, or has an unknown/missing/invalid key.
+
+    The message always names the file and the key.
+    """
+
+    def __init__(self, path, key, problem):
+        self.path = str(path)
+        self.key = key
+        self.problem = problem
+        super().__init__(f"{self.path}: key '{key}': {problem}")
+
+
+class LockstepTimeout(QafttcError):
+    """A lockstep peer did not answer within the timeout."""
+
+
+class ProcessFailed(QafttcError):
+    """A child process (SITL or companion) exited early or could not start."""

@@ -1,0 +1,117 @@
+"""Physical parameters of the QBall-X4 (frozen dataclasses loaded and validated from YAML).
+
+These are *data*: the vehicle (truth model) loads them as the truth, the companion loads the same
+file as its nominal model. Neither direction imports the other's code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .config import REPO_CONFIGS, from_mapping, load_yaml, require_positive
+
+DEFAULT_VEHICLE_CONFIG = REPO_CONFIGS / "qballx4.yaml"
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Parameters of eq. 1, 2, 5, 6 (units in names)."""
+
+    mass_kg: float
+    gravity_mps2: float
+    arm_length_m: float                    # L, eq. 2
+    ixx_kgm2: float
+    iyy_kgm2: float
+    izz_kgm2: float
+    thrust_gain_n: float                   # K, eq. 5 (N per unit PWM input)
+    motor_bandwidth_radps: float           # omega, eq. 5
+    yaw_moment_coeff_m: float              # K_y, eq. 2 (N m per N)
+    pwm_input_max: float                   # u_max: controls[i] = 1 maps to u = u_max
+    thrust_max_n: float                    # F-bar, eq. 5
+    thrust_rate_min_nps: float             # lower bound of F_d, eq. 6
+    thrust_rate_max_nps: float             # upper bound of F_d, eq. 6
+    drag_translational_nspm: tuple[float, float, float]   # k1, k2, k3, eq. 1
+    drag_rotational: tuple[float, float, float]           # k4, k5 (N s), k6 (N m s), eq. 1
+    control_rate_hz: float
+    physics_substeps: int                  # RK4 steps per control period
+    crash_speed_mps: float                 # touchdown faster than this is a crash
+    crash_tilt_rad: float                  # tilt beyond this is a crash (vehicle lost)
+
+    def validate(self) -> None:
+        require_positive(self, "mass_kg", "gravity_mps2", "arm_length_m", "ixx_kgm2", "iyy_kgm2",
+                         "izz_kgm2", "thrust_gain_n", "motor_bandwidth_radps", "pwm_input_max",
+                         "thrust_max_n", "thrust_rate_max_nps", "control_rate_hz",
+                         "physics_substeps", "crash_speed_mps", "crash_tilt_rad")
+        if self.thrust_rate_min_nps >= 0:
+            raise ValueError("thrust_rate_min_nps", "must be < 0")
+        if 4 * self.thrust_max_n <= self.mass_kg * self.gravity_mps2:
+            raise ValueError("thrust_max_n", "four motors cannot lift the vehicle")
+        if any(k < 0 for k in self.drag_translational_nspm + self.drag_rotational):
+            raise ValueError("drag_translational_nspm", "drag coefficients must be >= 0")
+
+    @property
+    def dt_s(self) -> float:
+        """Control (sampling) period, eq. 12."""
+        return 1.0 / self.control_rate_hz
+
+    @property
+    def hover_thrust_n(self) -> float:
+        """Per-motor thrust at hover: m g / 4."""
+        return self.mass_kg * self.gravity_mps2 / 4.0
+
+    @property
+    def hover_input(self) -> float:
+        """Per-motor PWM input at hover: m g / (4 K)."""
+        return self.hover_thrust_n / self.thrust_gain_n
+
+
+@dataclass(frozen=True)
+class NoiseParams:
+    """Standard deviations of the white measurement noise added to the measured state."""
+
+    position_m: float
+    velocity_mps: float
+    attitude_rad: float
+    rate_radps: float
+
+    def validate(self) -> None:
+        for n in ("position_m", "velocity_mps", "attitude_rad", "rate_radps"):
+            if getattr(self, n) < 0:
+                raise ValueError(n, "must be >= 0")
+
+    def state_sigma(self):
+        """Sigma per entry of the 12-state measurement x_p (eq. 4 ordering)."""
+        p, v, a, r = self.position_m, self.velocity_mps, self.attitude_rad, self.rate_radps
+        return (p, v, p, v, p, v, a, r, a, r, a, r)
+
+
+@dataclass(frozen=True)
+class HomeParams:
+    """Geodetic home point for GLOBAL_POSITION_INT."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+    def validate(self) -> None:
+        if not -90 <= self.lat_deg <= 90:
+            raise ValueError("lat_deg", "must be within [-90, 90]")
+        if not -180 <= self.lon_deg <= 180:
+            raise ValueError("lon_deg", "must be within [-180, 180]")
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    vehicle: VehicleParams
+    noise: NoiseParams
+    home: HomeParams = field(default_factory=lambda: HomeParams(45.4972, -73.5789, 30.0))
+
+
+def load_vehicle_config(path: str | Path = DEFAULT_VEHICLE_CONFIG) -> VehicleConfig:
+    """Load and validate ``configs/qballx4.yaml`` (or another file of the same schema)."""
+    return from_mapping(VehicleConfig, load_yaml(path), path)
+
+
+__all__ = ["VehicleParams", "NoiseParams", "HomeParams", "VehicleConfig", "load_vehicle_config",
+           "DEFAULT_VEHICLE_CONFIG"]

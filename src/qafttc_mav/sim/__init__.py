@@ -1,0 +1,1 @@
+"""In-process closed loop: the reference that MAVLink runs are checked against."""

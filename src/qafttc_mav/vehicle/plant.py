@@ -1,0 +1,160 @@
+"""The simulated vehicle: integrates eq. 1-2 and 5-6 with RK4, applies LOE faults (eq. 8), model
+uncertainty, ground contact, crash detection and measurement noise.
+
+Model uncertainty ("delta A = s A", s = -0.4 in scenario 1) is defined on the linear model. Two
+realisations are offered:
+
+- ``plant="linear"``: the linear model of eq. 9 with A_a replaced by (1 + s) A_a exactly, plus the
+  motor limits of eq. 5-6, gravity trim and ground contact.
+- ``plant="nonlinear"`` (default): eq. 1 with the *physical* parameters behind the non-kinematic
+  entries of A_a scaled by (1 + s): the tilt-to-horizontal-acceleration coupling (the g entries of
+  A_p), the rotational accelerations per unit thrust (L/I_x, L/I_y, K_y/I_z: the inertias become
+  I/(1 + s)), and the motor bandwidth omega -> (1 + s) omega (a slower motor; its DC gain K is
+  kept, so K omega in B_a scales too). Not realised: the kinematic unit entries (velocity is the
+  derivative of position) and the 1/m entries, because scaling the mass changes the hover trim
+  (the G g term of Remark 1 that the paper discards) and would leave too little thrust margin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import numpy as np
+
+from ..faults import apply_loe
+from ..model.linear import actuator_model, uncertain
+from ..params import VehicleConfig, VehicleParams
+from ..statevec import IF, IPHI, IPHID, IPSID, ITH, ITHD, IXD, IYD, IZ, IZD, NA, NP, VehicleState
+from .dynamics import motor_thrust_rate, rk4_step, state_derivative
+
+log = logging.getLogger(__name__)
+
+PLANT_KINDS = ("nonlinear", "linear")
+
+
+def realise_uncertainty(p: VehicleParams, delta_a: float) -> VehicleParams:
+    """The nonlinear plant's physical parameters for delta A = delta_a * A (see module doc)."""
+    s = 1.0 + delta_a
+    return dataclasses.replace(
+        p, ixx_kgm2=p.ixx_kgm2 / s, iyy_kgm2=p.iyy_kgm2 / s, izz_kgm2=p.izz_kgm2 / s,
+        motor_bandwidth_radps=p.motor_bandwidth_radps * s)
+
+
+class Plant:
+    """One vehicle. ``step(u)`` advances one control period with PWM inputs ``u`` held (ZOH)."""
+
+    def __init__(self, cfg: VehicleConfig, *, delta_a: float = 0.0, kind: str = "nonlinear",
+                 seed: int = 0, initial: VehicleState | None = None):
+        if kind not in PLANT_KINDS:
+            raise ValueError(f"plant kind must be one of {PLANT_KINDS}, got {kind!r}")
+        if not -0.9 < delta_a < 1.0:
+            raise ValueError(f"delta_a must be within (-0.9, 1), got {delta_a}")
+        self.cfg = cfg
+        self.nominal = cfg.vehicle
+        self.kind = kind
+        self.delta_a = delta_a
+        self.params = realise_uncertainty(cfg.vehicle, delta_a) if kind == "nonlinear" else cfg.vehicle
+        self.horizontal_coupling = 1.0 + delta_a if kind == "nonlinear" else 1.0
+        p = self.params
+        self._h = p.dt_s / p.physics_substeps
+        self._sigma = np.array(cfg.noise.state_sigma())
+        self._rng = np.random.default_rng(seed)
+        if kind == "linear":
+            lin = uncertain(actuator_model(cfg.vehicle), delta_a)
+            self._A, self._B = lin.A, lin.B
+        if initial is None:
+            initial = VehicleState.hover((0.0, 0.0, 1.0), p.hover_thrust_n)
+        self.x = initial.to_array()
+        self.t = 0.0
+        self.step_count = 0
+        self.gamma = np.zeros(4)
+        self.u_applied = np.zeros(4)
+        self.crashed = False
+        self.crash_reason = ""
+        self.on_ground = self.x[IZ] <= 0.0
+
+    # -- faults -----------------------------------------------------------------------------
+    def set_loe(self, motor: int, loe: float) -> None:
+        """Set gamma of motor ``motor`` (1-based) at once (eq. 8)."""
+        if motor not in (1, 2, 3, 4) or not 0.0 <= loe <= 1.0 or math.isnan(loe):
+            raise ValueError(f"invalid fault motor={motor} loe={loe}")
+        self.gamma[motor - 1] = loe
+
+    # -- dynamics ---------------------------------------------------------------------------
+    def _linear_derivative(self, t, x, u_eff):
+        p = self.nominal
+        dev = x.copy()
+        dev[IF] -= p.hover_thrust_n
+        xd = self._A @ dev + self._B @ (u_eff - p.hover_input)
+        for i in range(4):  # eq. 5-6 limits on the thrust states
+            xd[12 + i] = _limit_rate(xd[12 + i], x[12 + i], p)
+        return xd
+
+    def step(self, u: np.ndarray) -> None:
+        """Advance one control period (``physics_substeps`` RK4 steps) with inputs ``u`` held."""
+        p = self.params
+        u = np.nan_to_num(np.asarray(u, dtype=float), nan=0.0)
+        u = np.clip(u, 0.0, p.pwm_input_max)
+        if self.crashed:
+            u = np.zeros(4)
+        self.u_applied = u
+        u_eff = apply_loe(u, self.gamma)
+        for _ in range(p.physics_substeps):
+            if self.kind == "nonlinear":
+                self.x = rk4_step(state_derivative, self.t, self.x, self._h, u_eff, p,
+                                  self.horizontal_coupling)
+            else:
+                self.x = rk4_step(self._linear_derivative, self.t, self.x, self._h, u_eff)
+            np.clip(self.x[IF], 0.0, p.thrust_max_n, out=self.x[IF])
+            self._contact()
+            self.t += self._h
+        self.step_count += 1
+        self.t = self.step_count * p.dt_s  # no drift of the clock
+
+    def _contact(self) -> None:
+        x = self.x
+        tilt = max(abs(x[IPHI]), abs(x[ITH]))
+        if not self.crashed and tilt > self.params.crash_tilt_rad:
+            self._crash(f"tilt {math.degrees(tilt):.0f} deg")
+        if x[IZ] < 0.0:
+            speed = -x[IZD]
+            if not self.crashed and speed > self.params.crash_speed_mps:
+                self._crash(f"touch-down at {speed:.2f} m/s")
+            x[IZ] = 0.0
+            x[IZD] = max(x[IZD], 0.0)
+            x[IXD] = x[IYD] = 0.0
+            x[IPHI] = x[ITH] = x[IPHID] = x[ITHD] = x[IPSID] = 0.0
+            self.on_ground = True
+        else:
+            self.on_ground = x[IZ] <= 0.0
+        if self.crashed:
+            x[IF] = 0.0
+
+    def _crash(self, reason: str) -> None:
+        self.crashed = True
+        self.crash_reason = reason
+        log.warning("vehicle crashed at t=%.2f s: %s", self.t, reason)
+
+    # -- outputs ----------------------------------------------------------------------------
+    def measure(self) -> np.ndarray:
+        """The measured 12-state x_p (eq. 4 ordering) with white noise as configured."""
+        return self.x[:NP] + self._sigma * self._rng.standard_normal(NP)
+
+    def truth(self) -> VehicleState:
+        return VehicleState.from_array(self.x)
+
+    @property
+    def thrust_n(self) -> np.ndarray:
+        return self.x[IF].copy()
+
+
+def _limit_rate(fd: float, thrust: float, p: VehicleParams) -> float:
+    fd = min(max(fd, p.thrust_rate_min_nps), p.thrust_rate_max_nps)
+    if (thrust >= p.thrust_max_n and fd > 0) or (thrust <= 0 and fd < 0):
+        return 0.0
+    return fd
+
+
+__all__ = ["Plant", "PLANT_KINDS", "realise_uncertainty", "motor_thrust_rate", "NA"]
