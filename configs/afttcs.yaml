@@ -1,106 +1,49 @@
-adaptation:
-  bound_abs: 0.002
-  bound_rel: 0.5
-  dead_zone: 0.05
-  lyapunov_q: 1.0
-  rate_k1: 0.0001
-  rate_k2: 0.0001
-atskf:
-  adaptive: true
-  alpha_max: 0.01
-  alpha_min: 0.0001
-  p0_gamma: 0.001
-  p0_state: 0.001
-  q_gamma: 1.0e-06
-  q_state:
-  - 1.0e-08
-  - 1.0e-06
-  - 1.0e-08
-  - 1.0e-06
-  - 1.0e-08
-  - 1.0e-06
-  - 1.0e-08
-  - 1.0e-05
-  - 1.0e-08
-  - 1.0e-05
-  - 1.0e-08
-  - 1.0e-05
-  - 0.0001
-  - 0.0001
-  - 0.0001
-  - 0.0001
-  r_meas:
-  - 4.0e-06
-  - 0.0001
-  - 4.0e-06
-  - 0.0001
-  - 4.0e-06
-  - 0.0001
-  - 9.0e-06
-  - 0.0001
-  - 9.0e-06
-  - 0.0001
-  - 9.0e-06
-  - 0.0001
-clear_threshold: 0.05
-compensation:
-  deadband: 0.03
-  gamma_max: 0.8
-detect_threshold: 0.1
-integral_limit: 3.0
+# AFTTCS and baseline MRAC settings (shared by both controllers: the baseline differs only in the
+# three features the paper's conclusion names, see qafttc_mav/afttcs/controller.py).
+# Tuning history and the figures behind each choice: the issue notes and README.
 lqr:
-  q_integral:
-  - 2
-  - 2
-  - 3
-  - 1
-  q_state:
-  - 4
-  - 1
-  - 4
-  - 1
-  - 6
-  - 1
-  - 1
-  - 0.05
-  - 1
-  - 0.05
-  - 2
-  - 0.1
-  - 0
-  - 0
-  - 0
-  - 0
-  r_input: 6000.0
-rbfnn:
+  # x_a ordering: x, x', y, y', z, z', phi, phi', theta, theta', psi, psi', F1..F4
+  q_state: [4, 1, 4, 1, 6, 1, 1, 0.05, 1, 0.05, 2, 0.1, 0, 0, 0, 0]
+  # e1 of x, y, z, psi (afttcs only). Gentle on x and y: a strong horizontal integral winds up
+  # while a slower (uncertain) plant lags the reference and overshoots (scenario 1: x RMS 0.358
+  # with weight 0.5 against 0.346 with 0.01); strong on z, where it removes the thrust offset.
+  q_integral: [0.01, 0.01, 3, 1]
+  r_input: 6000.0                 # per PWM input (u is O(0.03)); 2000 saturated on every step
+adaptation:                       # eq. 41-42
+  rate_k1: 1.0e-4
+  rate_k2: 1.0e-4
+  dead_zone: 0.05                 # on sqrt(e^T P e)
+  bound_rel: 0.5                  # projection: |K-hat - K| <= 0.5 |K| + 0.002
+  bound_abs: 0.002
+  lyapunov_q: 1.0                 # eq. 44: Q = I
+atskf:                            # eq. 12-29
+  # diag Q^x (x_a ordering). The thrust and angular-rate states carry the model mismatch: with
+  # 1e-4 on the thrusts, delta A = -40 % (scenario 1) looked like gamma1 = 0.33 during a pitch
+  # manoeuvre and the compensation loop diverged; 1e-2 lets transients go to the state and
+  # leaves persistent offsets (faults) to gamma.
+  q_state: [1.0e-8, 1.0e-6, 1.0e-8, 1.0e-6, 1.0e-8, 1.0e-6, 1.0e-8, 1.0e-4, 1.0e-8, 1.0e-4, 1.0e-8, 1.0e-4, 1.0e-2, 1.0e-2, 1.0e-2, 1.0e-2]
+  # diag R: the measurement noise of configs/qballx4.yaml squared (x_p ordering)
+  r_meas: [4.0e-6, 1.0e-4, 4.0e-6, 1.0e-4, 4.0e-6, 1.0e-4, 9.0e-6, 1.0e-4, 9.0e-6, 1.0e-4, 9.0e-6, 1.0e-4]
+  q_gamma: 1.0e-6
+  p0_state: 1.0e-3
+  p0_gamma: 1.0e-3                # 1e-2 gave a 0.066 start-up false alarm
+  adaptive: true
+  alpha_min: 1.0e-4               # eq. 15 eigenvalue floor (2e-3 gave sigma(gamma-hat) = 0.03)
+  alpha_max: 1.0e-2
+rbfnn:                            # eq. 37-40, 43
+  input_index: [5, 7, 9, 11]      # z', phi', theta', psi'
+  input_scale: [1.0, 1.0, 1.0, 1.0]
+  output_index: [1, 3, 5, 7, 9, 11, 12, 13, 14, 15]   # acceleration and thrust rows
   centers_per_input: 3
-  input_index:
-  - 5
-  - 7
-  - 9
-  - 11
-  input_scale:
-  - 1.0
-  - 1.0
-  - 1.0
-  - 1.0
-  output_index:
-  - 1
-  - 3
-  - 5
-  - 7
-  - 9
-  - 11
-  - 12
-  - 13
-  - 14
-  - 15
-  tau: 0.5
-  threshold: 0.02
-  w_max: 5.0
   width: 1.0
-reference_rate_limit:
-- 1.0
-- 1.0
-- 0.5
-- 0.5
+  tau: 0.5
+  w_max: 5.0
+  threshold: 0.02
+compensation:                     # eq. 51
+  gamma_max: 0.8
+  deadband: 0.03
+# reference shaping (both controllers): a step set-point is followed at most this fast
+reference_rate_limit: [1.0, 1.0, 0.5, 0.5]   # x, y, z (m/s), psi (rad/s)
+integral_limit: 3.0               # |e1| clamp, m s
+detect_threshold: 0.1             # STATUSTEXT "FDD: motor i LOE g" above this
+clear_threshold: 0.05             # and "cleared" below this
