@@ -1,0 +1,8 @@
+"""The MAVLink adapter layer: the only package that imports pymavlink.
+
+- :mod:`.frames`    -- the one place that converts the paper's z-up frame to MAVLink's NED/FRD
+- :mod:`.link`      -- UDP endpoints: pymavlink framing, robust parsing, drop counters, tlog
+- :mod:`.sitl`      -- ``qafttc-mav sitl``: the vehicle (truth model + an autopilot's MAVLink face)
+- :mod:`.companion` -- ``qafttc-mav companion``: the AFTTCS as an offboard computer
+- :mod:`.driver`    -- ``qafttc-mav run`` / ``inject``: scenario driver and process supervision
+"""

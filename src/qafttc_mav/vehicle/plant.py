@@ -75,6 +75,27 @@ class Plant:
         self.crash_reason = ""
         self.on_ground = self.x[IZ] <= 0.0
 
+    def reconfigure(self, vehicle: VehicleParams | None = None, delta_a: float | None = None,
+                    noise=None) -> None:
+        """Change physical parameters, uncertainty or noise in flight (the state is kept)."""
+        if vehicle is not None:
+            self.cfg = dataclasses.replace(self.cfg, vehicle=vehicle)
+            self.nominal = vehicle
+        if noise is not None:
+            self.cfg = dataclasses.replace(self.cfg, noise=noise)
+            self._sigma = np.array(noise.state_sigma())
+        if delta_a is not None:
+            if not -0.9 < delta_a < 1.0:
+                raise ValueError(f"delta_a must be within (-0.9, 1), got {delta_a}")
+            self.delta_a = delta_a
+        v = self.cfg.vehicle
+        self.params = realise_uncertainty(v, self.delta_a) if self.kind == "nonlinear" else v
+        self.horizontal_coupling = 1.0 + self.delta_a if self.kind == "nonlinear" else 1.0
+        self._h = self.params.dt_s / self.params.physics_substeps
+        if self.kind == "linear":
+            lin = uncertain(actuator_model(v), self.delta_a)
+            self._A, self._B = lin.A, lin.B
+
     # -- faults -----------------------------------------------------------------------------
     def set_loe(self, motor: int, loe: float) -> None:
         """Set gamma of motor ``motor`` (1-based) at once (eq. 8)."""

@@ -1,0 +1,157 @@
+"""Subcommands of ``qafttc-mav`` that speak MAVLink: run, sitl, companion, inject."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+KINDS = {"afttcs": ("afttcs",), "mrac": ("mrac",), "both": ("afttcs", "mrac")}
+
+
+def _addr(text: str):
+    from .link import parse_address
+    try:
+        return parse_address(text)
+    except ValueError as exc:
+        import argparse
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+def _raise_interrupt(*_):
+    raise KeyboardInterrupt
+
+
+def cmd_run(args) -> int:
+    from ..analysis.metrics import format_table
+    from ..analysis.report import write_artefacts
+    from ..scenario import load_scenario, resolve_scenario_path
+    from .driver import fly
+    from .link import TlogWriter
+
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    path = resolve_scenario_path(args.scenario)
+    sc = load_scenario(path)
+    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    tlog = TlogWriter(out / "telemetry.tlog")
+    runs, twins = {}, {}
+    t0 = time.perf_counter()
+    mode = "real time" if args.realtime else "lockstep"
+    try:
+        for kind in KINDS[args.controller]:
+            flights = [(True, runs)] + ([(False, twins)] if sc.faults else [])
+            for with_faults, store in flights:
+                what = "" if with_faults else " (fault-free twin)"
+                print(f"  .. {sc.name}: {kind}{what} over MAVLink, {mode}", file=sys.stderr, flush=True)
+                tf = time.perf_counter()
+                store[kind] = fly(sc, path, kind, seed=args.seed, with_faults=with_faults,
+                                  realtime=args.realtime, speed=args.speed, tlog=tlog,
+                                  log_dir=out / "logs", vehicle_config=args.vehicle_config,
+                                  controller_config=args.controller_config)
+                print(f"     {sc.duration_s:.0f} s flown in {time.perf_counter() - tf:.1f} s wall",
+                      file=sys.stderr, flush=True)
+    finally:
+        tlog.close()
+    metrics = write_artefacts(out, sc.name, args.seed, runs, twins,
+                              extra={"transport": "mavlink", "mode": mode})
+    print(format_table(metrics))
+    print(f"{len(runs) + len(twins)} flights over MAVLink in {time.perf_counter() - t0:.1f} s wall; "
+          f"artefacts in {out}")
+    return 0
+
+
+def _scenario_vehicle_options(args) -> dict:
+    if not args.scenario:
+        return {}
+    from ..scenario import load_scenario
+    sc = load_scenario(args.scenario)
+    return {"plant": sc.plant, "delta_a": sc.delta_a, "initial_position_m": sc.initial_position_m}
+
+
+def cmd_sitl(args) -> int:
+    from ..params import load_vehicle_config
+    from .sitl import Sitl, SitlOptions
+    vcfg = load_vehicle_config(args.config) if args.config else load_vehicle_config()
+    if args.speed <= 0:
+        raise SystemExit("qafttc-mav sitl: --speed must be > 0")
+    opts = SitlOptions(instance=args.instance, lockstep=args.lockstep, speed=args.speed,
+                       hold_start=args.hold_start, seed=args.seed, gcs_bind=args.gcs_bind,
+                       gcs_remote=args.gcs_remote, offboard_bind=args.offboard_bind,
+                       offboard_remote=args.offboard_remote, failsafe_timeout_s=args.failsafe_timeout,
+                       max_time_s=args.max_time, **_scenario_vehicle_options(args))
+    return Sitl(vcfg, opts).run()
+
+
+def cmd_companion(args) -> int:
+    from ..afttcs.controller import load_controller_config
+    from ..params import load_vehicle_config
+    from .companion import Companion, CompanionOptions
+    vcfg = load_vehicle_config(args.config) if args.config else load_vehicle_config()
+    ccfg = load_controller_config(args.controller_config) if args.controller_config else load_controller_config()
+    opts = CompanionOptions(instance=args.instance, controller=args.controller, bind=args.bind,
+                            remote=args.remote, max_idle_s=args.max_idle)
+    return Companion(vcfg, ccfg, opts).run()
+
+
+def cmd_inject(args) -> int:
+    from .driver import inject
+    connect = args.connect or f"udpout:127.0.0.1:{18570 + args.instance}"
+    try:
+        print(inject(connect, args.motor, args.loe, args.off, args.clear, sysid=1 + args.instance))
+    except ValueError as exc:
+        print(f"qafttc-mav: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def add_commands(sub) -> None:
+    r = sub.add_parser("run", help="SITL + companion as processes, fly a scenario over MAVLink")
+    r.add_argument("scenario", nargs="?", default="scenario2",
+                   help="scenario YAML or name in configs/scenarios (default: scenario2)")
+    r.add_argument("--controller", choices=tuple(KINDS), default="both")
+    r.add_argument("--out", help="output directory (default runs/<scenario>-<timestamp>)")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
+    r.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
+    r.add_argument("--vehicle-config")
+    r.add_argument("--controller-config")
+    r.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("sitl", help="the vehicle alone (for ground tools)")
+    s.add_argument("--config", help="vehicle YAML (default configs/qballx4.yaml)")
+    s.add_argument("--instance", type=int, default=0)
+    s.add_argument("--lockstep", action="store_true")
+    s.add_argument("--hold-start", action="store_true", help="lockstep: wait for a driver's hold")
+    s.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--scenario", help="take plant kind, delta A and start position from a scenario")
+    s.add_argument("--gcs-bind", type=_addr)
+    s.add_argument("--gcs-remote", type=_addr)
+    s.add_argument("--offboard-bind", type=_addr)
+    s.add_argument("--offboard-remote", type=_addr)
+    s.add_argument("--failsafe-timeout", type=float, default=0.5, help="s without commands")
+    s.add_argument("--max-time", type=float, help="stop after this much simulated time")
+    s.set_defaults(func=cmd_sitl)
+
+    c = sub.add_parser("companion", help="the AFTTCS alone (offboard computer)")
+    c.add_argument("--config", help="vehicle (nominal model) YAML")
+    c.add_argument("--controller-config")
+    c.add_argument("--instance", type=int, default=0)
+    c.add_argument("--controller", choices=("afttcs", "mrac"), default="afttcs")
+    c.add_argument("--bind", type=_addr, help="listen address (default 127.0.0.1:14540+i)")
+    c.add_argument("--remote", type=_addr, help="SITL address (default: learnt)")
+    c.add_argument("--max-idle", type=float, help="exit after this many s without a state")
+    c.set_defaults(func=cmd_companion)
+
+    j = sub.add_parser("inject", help="inject a motor fault over UDP")
+    j.add_argument("--motor", type=int)
+    j.add_argument("--loe", type=float)
+    j.add_argument("--off", action="store_true", help="MAV_CMD_INJECT_FAILURE OFF (gamma = 1)")
+    j.add_argument("--clear", action="store_true", help="MAV_CMD_INJECT_FAILURE OK (gamma = 0)")
+    j.add_argument("--instance", type=int, default=0)
+    j.add_argument("--connect", help="vehicle address (default udpout:127.0.0.1:18570+i)")
+    j.set_defaults(func=cmd_inject)

@@ -1,0 +1,179 @@
+"""``qafttc-mav companion``: the AFTTCS as an offboard computer.
+
+It knows only what arrives over MAVLink and its own nominal model (configs). For every ODOMETRY
+(the state of control step k) it runs the ATSKF and the adaptive law and answers with exactly one
+HIL_ACTUATOR_CONTROLS echoing ``time_usec``; a repeated state gets the same answer again (the
+controller is not stepped twice). References come as SET_POSITION_TARGET_LOCAL_NED (position and
+yaw, NED). It publishes gamma-hat as NAMED_VALUE_FLOAT LOE1..LOE4 and a STATUSTEXT on each
+detection and clearing, and a 1 Hz HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER (compid 191).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import signal
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from ..afttcs.controller import ControllerConfig, TrackingController, design
+from ..params import VehicleConfig
+from .frames import ned_to_model, reference_from_ned
+from .link import UdpLink
+
+log = logging.getLogger(__name__)
+M = mavlink2
+COMPID = 191
+# SET_POSITION_TARGET type_mask bits that must be clear for a position (and yaw) set-point
+POS_IGNORE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE |
+              M.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+YAW_IGNORE = M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+
+
+@dataclass(frozen=True)
+class CompanionOptions:
+    instance: int = 0
+    controller: str = "afttcs"
+    bind: tuple[str, int] | None = None
+    remote: tuple[str, int] | None = None     # default: learnt from the first packet
+    loe_interval_s: float = 0.02              # NAMED_VALUE_FLOAT every control step (50 Hz)
+    lockstep_flag: bool = True
+    max_idle_s: float | None = None           # exit after this long without any state
+
+    @property
+    def sysid(self) -> int:
+        return 1 + self.instance
+
+
+class Companion:
+    def __init__(self, vcfg: VehicleConfig, ccfg: ControllerConfig, opts: CompanionOptions):
+        self.p = vcfg.vehicle
+        self.ccfg = ccfg
+        self.opts = opts
+        self.link = UdpLink("companion", opts.bind or ("127.0.0.1", 14540 + opts.instance),
+                            opts.remote, opts.sysid, COMPID)
+        self.design = design(self.p, ccfg, opts.controller)
+        self.ctrl: TrackingController | None = None
+        self.reference: np.ndarray | None = None
+        self.last_state_us: int | None = None
+        self.last_answer = None
+        self.next_loe_s = 0.0
+        self.stop = False
+        self.steps = 0
+        self.step_times: list[float] = []
+        self._hb = 0.0
+        self._last_state_wall = time.monotonic()
+
+    def run(self) -> int:
+        signal.signal(signal.SIGTERM, self._on_signal)
+        signal.signal(signal.SIGINT, self._on_signal)
+        log.info("companion (%s) listening on %s", self.opts.controller, self.link.address)
+        try:
+            while not self.stop:
+                now = time.monotonic()
+                if now - self._hb >= 1.0:
+                    self._hb = now
+                    self.link.send(self.link.tx.heartbeat_encode(
+                        M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                        M.MAV_STATE_ACTIVE))
+                if self.opts.max_idle_s is not None and now - self._last_state_wall > self.opts.max_idle_s:
+                    log.info("companion: no state for %.0f s, exiting", self.opts.max_idle_s)
+                    break
+                r, _, _ = select.select([self.link], [], [], 0.2)
+                if r:
+                    for msg, _raw, peer in self.link.receive():
+                        if self.link.remote is None:
+                            self.link.remote = peer
+                        try:
+                            self._handle(msg)
+                        except Exception:
+                            self.link.counters.count("rejected", "handler error")
+                            log.exception("companion: error handling %s", msg.get_type())
+        finally:
+            self.link.close()
+        return 0
+
+    def _on_signal(self, *_):
+        self.stop = True
+
+    def _handle(self, msg) -> None:
+        mtype = msg.get_type()
+        ts = getattr(msg, "target_system", None)
+        if ts not in (None, 0, self.opts.sysid):
+            self.link.counters.count("wrong_target", f"target system {ts}")
+            return
+        if mtype == "ODOMETRY":
+            self._on_state(msg)
+        elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
+            if msg.target_component in (0, COMPID):
+                self._on_target(msg)
+        elif mtype == "COMMAND_LONG" and msg.target_component == COMPID:
+            self.link.send(self.link.tx.command_ack_encode(msg.command, M.MAV_RESULT_UNSUPPORTED,
+                                                           0, 0, msg.get_srcSystem(),
+                                                           msg.get_srcComponent()))
+
+    def _on_target(self, msg) -> None:
+        if msg.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
+            self.link.counters.count("rejected", "set-point frame not LOCAL_NED")
+            log.warning("rejected SET_POSITION_TARGET_LOCAL_NED in frame %d", msg.coordinate_frame)
+            return
+        r = self.reference.copy() if self.reference is not None else np.zeros(4)
+        new = r.copy()
+        ned = reference_from_ned(msg.x, msg.y, msg.z, msg.yaw)
+        if not msg.type_mask & POS_IGNORE:
+            new[:3] = ned[:3]
+        if not msg.type_mask & YAW_IGNORE:
+            new[3] = ned[3]
+        if not np.all(np.isfinite(new)) or np.any(np.abs(new[:3]) > 1000.0):
+            self.link.counters.count("rejected", "set-point non-finite or out of range")
+            log.warning("rejected set-point %s", new)
+            return
+        self.reference = new
+
+    def _on_state(self, msg) -> None:
+        t_us = int(msg.time_usec)
+        if self.last_state_us is not None and t_us == self.last_state_us and self.last_answer is not None:
+            self.link.send(self.last_answer)           # the SITL resent the state
+            return
+        if self.last_state_us is not None and t_us < self.last_state_us:
+            if t_us == 0:                              # a new flight: start over
+                log.info("companion: state time went back to 0, restarting the controller")
+                self.ctrl = None
+            else:
+                self.link.counters.count("rejected", "stale state")
+                return
+        vals = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed,
+                msg.yawspeed, *msg.q]
+        if not all(math.isfinite(v) for v in vals):
+            self.link.counters.count("rejected", "non-finite state")
+            log.warning("rejected ODOMETRY with non-finite fields")
+            return
+        y = ned_to_model((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.q,
+                         (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+        self._last_state_wall = time.monotonic()
+        t0 = time.perf_counter()
+        if self.ctrl is None:
+            self.ctrl = TrackingController(self.p, self.ccfg, self.opts.controller, y, d=self.design)
+            if self.reference is None:
+                self.reference = np.array([y[0], y[2], y[4], 0.0])
+        info = self.ctrl.step(y, self.reference)
+        self.step_times.append(time.perf_counter() - t0)
+        controls = [float(v) for v in info.u / self.p.pwm_input_max] + [0.0] * 12
+        self.last_answer = self.link.tx.hil_actuator_controls_encode(
+            t_us, controls, M.MAV_MODE_FLAG_SAFETY_ARMED, 1 if self.opts.lockstep_flag else 0)
+        self.last_state_us = t_us
+        self.link.send(self.last_answer)
+        self.steps += 1
+        t_s = t_us * 1e-6
+        tb = int(round(t_s * 1000))
+        if info.gamma_hat is not None and t_s + 1e-9 >= self.next_loe_s:
+            self.next_loe_s = t_s + self.opts.loe_interval_s - 1e-6
+            for i, g in enumerate(info.gamma_hat):
+                self.link.send(self.link.tx.named_value_float_encode(tb, f"LOE{i + 1}".encode(), float(g)))
+        for text in info.events:
+            log.info("%s", text)
+            self.link.send(self.link.tx.statustext_encode(M.MAV_SEVERITY_WARNING, text[:50].encode()))

@@ -1,0 +1,375 @@
+"""``qafttc-mav run``: start the SITL and the companion as OS processes, fly a scenario over UDP,
+record every frame to a tlog and rebuild the run from the telemetry.
+
+In lockstep the driver holds the SITL's clock at each scenario event (MAV_CMD_USER_1, see
+sitl.py), sends the event (SET_POSITION_TARGET_LOCAL_NED to the companion, PARAM_SET
+SIM_MOTn_LOE or MAV_CMD_INJECT_FAILURE to the vehicle) and releases the clock to the next event,
+so every change takes effect on the same control step as in ``simulate``.
+
+Processes it starts are always stopped: on success, on error and on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from ..errors import LockstepTimeout, ProcessFailed
+from ..scenario import Scenario
+from ..sim.runlog import RunLog
+from ..statevec import NA
+from .frames import attitude_to_model, reference_to_ned
+from .link import TlogWriter, UdpLink
+
+log = logging.getLogger(__name__)
+M = mavlink2
+DRIVER_SYSID, DRIVER_COMPID = 255, 190
+FAULT_RE = re.compile(r"FAULT m(\d) LOE ([0-9.]+) t=([0-9.]+)")
+CRASH_RE = re.compile(r"CRASH (.*) t=([0-9.]+)")
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class ProcessGroup:
+    """Child processes that are always stopped (SIGTERM, then SIGKILL)."""
+
+    def __init__(self):
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+
+    def start(self, name: str, argv: list[str], log_path: Path | None = None) -> subprocess.Popen:
+        out = open(log_path, "wb") if log_path else subprocess.DEVNULL
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        self.procs.append((name, proc))
+        return proc
+
+    def check(self) -> None:
+        for name, proc in self.procs:
+            if proc.poll() is not None:
+                raise ProcessFailed(f"{name} exited early with code {proc.returncode}")
+
+    def stop(self, timeout: float = 3.0) -> None:
+        for _, proc in self.procs:
+            if proc.poll() is None:
+                try:
+                    proc.send_signal(signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + timeout
+        for _, proc in self.procs:
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                proc.wait()
+        self.procs.clear()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+@dataclass
+class FlightPorts:
+    driver: int
+    sitl_gcs: int
+    sitl_offboard: int
+    companion: int
+
+    @classmethod
+    def free(cls) -> "FlightPorts":
+        ports = set()
+        while len(ports) < 4:
+            ports.add(free_udp_port())
+        return cls(*sorted(ports))
+
+
+class Recorder:
+    """Rebuilds per-step arrays from the telemetry stream (and writes every frame to the tlog)."""
+
+    def __init__(self, n_steps: int, dt: float, u_max: float, tlog: TlogWriter | None):
+        self.n, self.dt, self.u_max, self.tlog = n_steps, dt, u_max, tlog
+        self.x = np.full((n_steps, NA), np.nan)
+        self.u = np.full((n_steps, 4), np.nan)
+        self.gh = np.full((n_steps, 4), np.nan)
+        self.onsets: list[tuple[float, int, float]] = []
+        self.crash: tuple[float, str] | None = None
+        self.statustexts: list[str] = []
+        self.actuator_msgs = 0
+        self.last_boot_ms = -1
+
+    def _k(self, ms: float) -> int | None:
+        k = int(round(ms / (self.dt * 1000)))
+        return k if 0 <= k < self.n else None
+
+    def add(self, msg, raw: bytes) -> None:
+        if self.tlog is not None:
+            self.tlog.write(raw)
+        t = msg.get_type()
+        if t == "LOCAL_POSITION_NED":
+            self.last_boot_ms = max(self.last_boot_ms, msg.time_boot_ms)
+            k = self._k(msg.time_boot_ms)
+            if k is not None:
+                self.x[k, [0, 2, 4]] = (msg.x, -msg.y, -msg.z)
+                self.x[k, [1, 3, 5]] = (msg.vx, -msg.vy, -msg.vz)
+        elif t == "ATTITUDE":
+            k = self._k(msg.time_boot_ms)
+            if k is not None:
+                self.x[k, 6:12] = attitude_to_model(msg.roll, msg.pitch, msg.yaw, msg.rollspeed,
+                                                    msg.pitchspeed, msg.yawspeed)
+        elif t == "HIL_ACTUATOR_CONTROLS":
+            self.actuator_msgs += 1
+            k = self._k(msg.time_usec / 1000.0)
+            if k is not None:
+                self.u[k] = np.array(msg.controls[:4]) * self.u_max
+        elif t == "NAMED_VALUE_FLOAT":
+            name = msg.name.decode() if isinstance(msg.name, bytes) else msg.name
+            name = name.split("\x00")[0]
+            if name in ("LOE1", "LOE2", "LOE3", "LOE4"):
+                k = self._k(msg.time_boot_ms)
+                if k is not None:
+                    self.gh[k, int(name[3]) - 1] = msg.value
+        elif t == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            text = text.split("\x00")[0]
+            self.statustexts.append(text)
+            m = FAULT_RE.match(text)
+            if m:
+                self.onsets.append((float(m.group(3)), int(m.group(1)), float(m.group(2))))
+            m = CRASH_RE.match(text)
+            if m and self.crash is None:
+                self.crash = (float(m.group(2)), m.group(1))
+
+    def runlog(self, scenario: Scenario, controller: str) -> RunLog:
+        t = np.arange(self.n) * self.dt
+        r = np.array([scenario.reference_at(tk) for tk in t])
+        gamma = np.zeros((self.n, 4))
+        for t0, motor, loe in sorted(self.onsets):
+            gamma[t >= t0 - 1e-9, motor - 1] = loe
+        x = _ffill(self.x)
+        u = _ffill(self.u)
+        gh = self.gh if controller == "afttcs" else np.full_like(self.gh, np.nan)
+        gh = _ffill(gh) if controller == "afttcs" else gh
+        crashed = self.crash is not None
+        return RunLog(controller, t, r, x, u, gamma, gh, crashed,
+                      self.crash[0] if crashed else None, self.crash[1] if crashed else "",
+                      sorted(self.onsets), self.u_max)
+
+
+def _ffill(a: np.ndarray) -> np.ndarray:
+    a = a.copy()
+    for k in range(1, len(a)):
+        bad = np.isnan(a[k])
+        a[k, bad] = a[k - 1, bad]
+    return a
+
+
+def _py() -> list[str]:
+    return [sys.executable, "-m", "qafttc_mav"]
+
+
+def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int = 0,
+        with_faults: bool = True, realtime: bool = False, speed: float = 1.0,
+        tlog: TlogWriter | None = None, log_dir: Path | None = None,
+        vehicle_config: str | None = None, controller_config: str | None = None,
+        ports: FlightPorts | None = None, step_timeout_s: float = 20.0) -> RunLog:
+    """Fly one scenario with one controller over MAVLink; returns the run rebuilt from telemetry."""
+    from ..params import load_vehicle_config
+    vcfg = load_vehicle_config(vehicle_config) if vehicle_config else load_vehicle_config()
+    p = vcfg.vehicle
+    ports = ports or FlightPorts.free()
+    n_steps = int(round(scenario.duration_s / p.dt_s))
+    rec = Recorder(n_steps, p.dt_s, p.pwm_input_max, tlog)
+    cfg_args = ["--config", vehicle_config] if vehicle_config else []
+    sitl_argv = _py() + ["sitl", *cfg_args, "--scenario", str(scenario_path), "--seed", str(seed),
+                         "--gcs-bind", f"127.0.0.1:{ports.sitl_gcs}",
+                         "--gcs-remote", f"127.0.0.1:{ports.driver}",
+                         "--offboard-bind", f"127.0.0.1:{ports.sitl_offboard}",
+                         "--offboard-remote", f"127.0.0.1:{ports.companion}",
+                         "--max-time", f"{scenario.duration_s + 1.0}"]
+    sitl_argv += ["--speed", str(speed)] if realtime else ["--lockstep", "--hold-start"]
+    comp_argv = _py() + ["companion", *cfg_args, "--controller", controller,
+                         "--bind", f"127.0.0.1:{ports.companion}",
+                         "--remote", f"127.0.0.1:{ports.sitl_offboard}", "--max-idle", "60"]
+    if controller_config:
+        comp_argv += ["--controller-config", controller_config]
+    link = UdpLink("driver", ("127.0.0.1", ports.driver), ("127.0.0.1", ports.sitl_gcs),
+                   DRIVER_SYSID, DRIVER_COMPID, learn_peers=False)
+    tag = f"{controller}{'' if with_faults else '-twin'}"
+    with ProcessGroup() as procs:
+        procs.start("sitl", sitl_argv, log_dir / f"sitl-{tag}.log" if log_dir else None)
+        procs.start("companion", comp_argv, log_dir / f"companion-{tag}.log" if log_dir else None)
+        try:
+            drv = _Driver(link, rec, procs, scenario, with_faults, p.dt_s, step_timeout_s)
+            drv.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1,
+                         30.0, "the SITL's HEARTBEAT")
+            for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
+                        M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW):
+                drv.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, p.dt_s * 1e6)
+            if realtime:
+                drv.fly_realtime()
+            else:
+                drv.fly_lockstep()
+        finally:
+            link.close()
+    return rec.runlog(scenario, controller)
+
+
+class _Driver:
+    def __init__(self, link, rec, procs, scenario, with_faults, dt, step_timeout_s):
+        self.link, self.rec, self.procs, self.sc = link, rec, procs, scenario
+        self.with_faults, self.dt, self.step_timeout_s = with_faults, dt, step_timeout_s
+        self.sysid = 1
+
+    def pump(self, timeout: float) -> list:
+        import select
+        r, _, _ = select.select([self.link], [], [], timeout)
+        msgs = self.link.receive() if r else []
+        for msg, raw, _ in msgs:
+            self.rec.add(msg, raw)
+        return msgs
+
+    def wait_for(self, pred, timeout: float, what: str):
+        deadline = time.monotonic() + timeout
+        last_progress = time.monotonic()
+        while True:
+            msgs = self.pump(0.2)
+            if msgs:
+                last_progress = time.monotonic()
+            for msg, _, _ in msgs:
+                if pred(msg):
+                    return msg
+            self.procs.check()
+            now = time.monotonic()
+            if now > deadline and now - last_progress > self.step_timeout_s:
+                raise LockstepTimeout(f"driver: timed out waiting for {what}")
+            if now > deadline + 600:
+                raise LockstepTimeout(f"driver: timed out waiting for {what}")
+
+    def command(self, cmd, p1=0.0, p2=0.0, p3=0.0, target_comp=1, timeout=10.0,
+                final=(M.MAV_RESULT_ACCEPTED,)):
+        self.link.send(self.link.tx.command_long_encode(self.sysid, target_comp, cmd, 0, p1, p2,
+                                                        p3, 0, 0, 0, 0))
+        ack = self.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd and
+                            m.result != M.MAV_RESULT_IN_PROGRESS, timeout, f"COMMAND_ACK {cmd}")
+        if ack.result not in final:
+            raise ProcessFailed(f"vehicle refused command {cmd}: result {ack.result}")
+        return ack
+
+    def events(self):
+        times = {0.0} | {s.t_s for s in self.sc.reference.steps}
+        if self.with_faults:
+            times |= {f.t_s for f in self.sc.faults}
+        # an event lands on the control step at its time (as in simulate)
+        return sorted({round(t / self.dt) * self.dt for t in times if t < self.sc.duration_s})
+
+    def send_events(self, t: float) -> None:
+        r = self.sc.reference_at(t)
+        x, y, z, yaw = reference_to_ned(r)
+        mask = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
+                M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE |
+                M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE |
+                M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+        self.link.send(self.link.tx.set_position_target_local_ned_encode(
+            int(t * 1000), self.sysid, 191, M.MAV_FRAME_LOCAL_NED, mask, x, y, z, 0, 0, 0,
+            0, 0, 0, yaw, 0))
+        if not self.with_faults:
+            return
+        for f in self.sc.faults:
+            if abs(round(f.t_s / self.dt) * self.dt - t) > 1e-9:
+                continue
+            if self.sc.fault_injection == "command":
+                ftype = M.FAILURE_TYPE_OFF if f.loe >= 1.0 else M.FAILURE_TYPE_OK
+                self.command(M.MAV_CMD_INJECT_FAILURE, M.FAILURE_UNIT_SYSTEM_MOTOR, ftype, f.motor)
+            else:
+                name = f"SIM_MOT{f.motor}_LOE"
+                self.link.send(self.link.tx.param_set_encode(self.sysid, 1, name.encode(), f.loe,
+                                                             M.MAV_PARAM_TYPE_REAL32))
+                self.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and
+                              _pid(m.param_id) == name, 10.0, f"PARAM_VALUE {name}")
+
+    def fly_lockstep(self) -> None:
+        ev = self.events()
+        self.command(M.MAV_CMD_USER_1, ev[0])
+        for i, t in enumerate(ev):
+            self.send_events(t)
+            nxt = ev[i + 1] if i + 1 < len(ev) else self.sc.duration_s
+            self.command(M.MAV_CMD_USER_1, nxt, timeout=self.step_timeout_s)
+
+    def fly_realtime(self) -> None:
+        ev = self.events()
+        i = 0
+        while True:
+            self.pump(0.01)
+            self.procs.check()
+            t = max(self.rec.last_boot_ms, 0) / 1000.0
+            while i < len(ev) and t + self.dt / 2 >= ev[i]:
+                self.send_events(ev[i])
+                i += 1
+            if t >= self.sc.duration_s - self.dt - 1e-9:
+                return
+
+
+def _pid(raw) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return raw.split("\x00", 1)[0]
+
+
+def inject(connect: str, motor: int | None, loe: float | None, off: bool, clear: bool,
+           sysid: int = 1, timeout: float = 3.0) -> str:
+    """``qafttc-mav inject``: PARAM_SET SIM_MOTn_LOE (``--loe``) or MAV_CMD_INJECT_FAILURE
+    (``--off`` / ``--clear``); returns the vehicle's answer as text."""
+    from pymavlink import mavutil
+    url = connect if ":" in connect and not connect[0].isdigit() else f"udpout:{connect}"
+    conn = mavutil.mavlink_connection(url, source_system=DRIVER_SYSID,
+                                      source_component=DRIVER_COMPID, dialect="common")
+    try:
+        deadline = time.monotonic() + timeout
+        if off or clear:
+            ftype = M.FAILURE_TYPE_OFF if off else M.FAILURE_TYPE_OK
+            conn.mav.command_long_send(sysid, 1, M.MAV_CMD_INJECT_FAILURE, 0,
+                                       M.FAILURE_UNIT_SYSTEM_MOTOR, ftype, motor or 0, 0, 0, 0, 0)
+            while time.monotonic() < deadline:
+                m = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+                if m is not None and m.command == M.MAV_CMD_INJECT_FAILURE:
+                    res = M.enums["MAV_RESULT"][m.result].name
+                    return f"COMMAND_ACK MAV_CMD_INJECT_FAILURE: {res}"
+            raise ProcessFailed(f"no COMMAND_ACK from the vehicle at {connect} within {timeout:g} s")
+        if motor is None or loe is None:
+            raise ValueError("inject: give --motor and --loe, or --off/--clear")
+        if not (1 <= motor <= 4) or not (0.0 <= loe <= 1.0) or math.isnan(loe):
+            raise ValueError("inject: --motor must be 1..4 and --loe within [0, 1]")
+        name = f"SIM_MOT{motor}_LOE"
+        conn.mav.param_set_send(sysid, 1, name.encode(), loe, M.MAV_PARAM_TYPE_REAL32)
+        while time.monotonic() < deadline:
+            m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+            if m is not None and _pid(m.param_id) == name:
+                return f"PARAM_VALUE {name} = {m.param_value:.3f}"
+        raise ProcessFailed(f"no PARAM_VALUE from the vehicle at {connect} within {timeout:g} s")
+    finally:
+        conn.close()

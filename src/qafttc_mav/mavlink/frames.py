@@ -1,0 +1,120 @@
+"""Frame conversions between the paper's model frame and MAVLink's (the one place that does it).
+
+The paper's model (eq. 1) is z-up: world frame x north, y west, z up (NWU) with a FLU body, Euler
+angles ZYX (R = Rz(psi) Ry(theta) Rx(phi)); positive theta accelerates towards +x. MAVLink uses a
+NED world frame and an FRD body. The two differ by T = diag(1, -1, -1) on both sides, so
+
+    x_ned = x,  y_ned = -y,  z_ned = -z,   phi_ned = phi,  theta_ned = -theta,  psi_ned = -psi
+
+and body rates p, q, r (FRD) = T (p, q, r) (FLU). The state keeps Euler *rates*; ODOMETRY and
+ATTITUDE carry body rates, converted with the Euler kinematics in the NED convention.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..statevec import NP
+
+
+def euler_rates_to_body(phi, theta, phid, thetad, psid):
+    """ZYX Euler rates -> body rates (p, q, r) in the same convention."""
+    sphi, cphi = math.sin(phi), math.cos(phi)
+    sth, cth = math.sin(theta), math.cos(theta)
+    p = phid - psid * sth
+    q = thetad * cphi + psid * sphi * cth
+    r = -thetad * sphi + psid * cphi * cth
+    return p, q, r
+
+
+def body_to_euler_rates(phi, theta, p, q, r):
+    """Body rates -> ZYX Euler rates (singular at theta = +/-90 deg, far outside the envelope)."""
+    sphi, cphi = math.sin(phi), math.cos(phi)
+    cth, tth = math.cos(theta), math.tan(theta)
+    phid = p + (q * sphi + r * cphi) * tth
+    thetad = q * cphi - r * sphi
+    psid = (q * sphi + r * cphi) / cth
+    return phid, thetad, psid
+
+
+def euler_to_quaternion(phi, theta, psi):
+    """ZYX Euler -> quaternion (w, x, y, z)."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def quaternion_to_euler(q):
+    """Quaternion (w, x, y, z) -> ZYX Euler (phi, theta, psi)."""
+    w, x, y, z = q
+    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return phi, theta, psi
+
+
+def rotation_ned_from_frd(phi, theta, psi) -> np.ndarray:
+    """R such that v_ned = R v_frd (ZYX, NED Euler angles)."""
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(theta), math.sin(theta)
+    cpsi, spsi = math.cos(psi), math.sin(psi)
+    return np.array([
+        [cth * cpsi, sphi * sth * cpsi - cphi * spsi, cphi * sth * cpsi + sphi * spsi],
+        [cth * spsi, sphi * sth * spsi + cphi * cpsi, cphi * sth * spsi - sphi * cpsi],
+        [-sth, sphi * cth, cphi * cth]])
+
+
+class NedState:
+    """A vehicle state in MAVLink terms: NED position and velocity, NED Euler angles, quaternion,
+    FRD body rates and body-frame (FRD) velocity."""
+
+    __slots__ = ("pos", "vel", "euler", "q", "rates", "vel_body")
+
+    def __init__(self, pos, vel, euler, rates):
+        self.pos = pos
+        self.vel = vel
+        self.euler = euler
+        self.q = euler_to_quaternion(*euler)
+        self.rates = rates
+        R = rotation_ned_from_frd(*euler)
+        self.vel_body = R.T @ np.asarray(vel)
+
+
+def model_to_ned(xp) -> NedState:
+    """12-state x_p (z-up, eq. 4 ordering) -> NED state."""
+    x, xd, y, yd, z, zd, phi, phid, th, thd, psi, psid = (float(v) for v in xp[:NP])
+    euler = (phi, -th, -psi)
+    rates = euler_rates_to_body(phi, -th, phid, -thd, -psid)
+    return NedState((x, -y, -z), (xd, -yd, -zd), euler, rates)
+
+
+def ned_to_model(pos, vel_body, q, rates) -> np.ndarray:
+    """ODOMETRY-style NED position, FRD body velocity, quaternion and FRD body rates -> x_p."""
+    phi_n, th_n, psi_n = quaternion_to_euler(q)
+    vel = rotation_ned_from_frd(phi_n, th_n, psi_n) @ np.asarray(vel_body, dtype=float)
+    phid_n, thd_n, psid_n = body_to_euler_rates(phi_n, th_n, *rates)
+    return np.array([pos[0], vel[0], -pos[1], -vel[1], -pos[2], -vel[2],
+                     phi_n, phid_n, -th_n, -thd_n, -psi_n, -psid_n])
+
+
+def attitude_to_model(roll, pitch, yaw, p, q, r):
+    """ATTITUDE (NED Euler, FRD rates) -> (phi, phid, theta, thetad, psi, psid) in the model frame."""
+    phid, thd, psid = body_to_euler_rates(roll, pitch, p, q, r)
+    return roll, phid, -pitch, -thd, -yaw, -psid
+
+
+def reference_to_ned(r):
+    """Reference [x, y, z, psi] (model frame) -> (x, y, z, yaw) NED."""
+    return float(r[0]), -float(r[1]), -float(r[2]), -float(r[3])
+
+
+def reference_from_ned(x, y, z, yaw):
+    return np.array([x, -y, -z, -yaw], dtype=float)
+
+
+def wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi

@@ -1,0 +1,164 @@
+"""UDP MAVLink 2 endpoints built on pymavlink's framing.
+
+Every datagram is parsed on its own (a UDP datagram holds whole frames; leftovers are a truncated
+frame). What cannot be decoded -- random bytes, bad CRC, unknown message ids, truncated frames --
+is dropped and counted, never raised. Replies go to the configured remote and to every peer heard
+recently (so a GCS, ``qafttc-mav inject`` and a scenario driver can share one link).
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import struct
+import time
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+log = logging.getLogger(__name__)
+
+PEER_TTL_S = 10.0
+MAX_DATAGRAM = 65535
+
+
+def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
+    """'HOST:PORT', ':PORT', 'PORT' or pymavlink-style 'udpout:HOST:PORT' -> (host, port)."""
+    for prefix in ("udpout:", "udpin:", "udp:", "udp://", "udpout://", "udpin://"):
+        if text.startswith(prefix):
+            text = text[len(prefix):]
+    host, _, port = text.rpartition(":")
+    try:
+        port_i = int(port)
+    except ValueError as exc:
+        raise ValueError(f"bad UDP address {text!r}: expected HOST:PORT") from exc
+    if not 0 < port_i < 65536:
+        raise ValueError(f"bad UDP port in {text!r}")
+    return (host or default_host, port_i)
+
+
+@dataclass
+class LinkCounters:
+    datagrams: int = 0
+    messages: int = 0
+    bad_data: int = 0        # random bytes, bad CRC, unknown id, bad header
+    truncated: int = 0
+    wrong_target: int = 0    # addressed to another system
+    rejected: int = 0        # decoded but refused (NaN, out of range, unknown parameter ...)
+    sent: int = 0
+    by_reason: dict = field(default_factory=dict)
+
+    @property
+    def dropped(self) -> int:
+        return self.bad_data + self.truncated + self.wrong_target + self.rejected
+
+    def count(self, kind: str, reason: str) -> None:
+        setattr(self, kind, getattr(self, kind) + 1)
+        self.by_reason[reason] = self.by_reason.get(reason, 0) + 1
+
+
+class TlogWriter:
+    """MAVProxy/pymavlink tlog: each frame preceded by a big-endian uint64 of microseconds."""
+
+    def __init__(self, path):
+        self.fh = open(path, "wb")
+
+    def write(self, raw: bytes, t: float | None = None) -> None:
+        self.fh.write(struct.pack(">Q", int((time.time() if t is None else t) * 1e6)) + raw)
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+class UdpLink:
+    """One UDP MAVLink endpoint (bound socket, remote(s), own parser and sender)."""
+
+    def __init__(self, name: str, bind: tuple[str, int], remote: tuple[str, int] | None,
+                 src_system: int, src_component: int, learn_peers: bool = True):
+        self.name = name
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        self.sock.bind(bind)
+        self.sock.setblocking(False)
+        self.remote = remote
+        self.learn_peers = learn_peers
+        self.peers: dict[tuple[str, int], float] = {}
+        self.tx = mavlink2.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+        self.rx = mavlink2.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.counters = LinkCounters()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def destinations(self):
+        now = time.monotonic()
+        dests = [] if self.remote is None else [self.remote]
+        for peer, seen in list(self.peers.items()):
+            if now - seen > PEER_TTL_S:
+                del self.peers[peer]
+            elif peer != self.remote:
+                dests.append(peer)
+        return dests
+
+    def send(self, msg) -> None:
+        buf = msg.pack(self.tx)
+        self.tx.seq = (self.tx.seq + 1) % 256
+        self.send_raw(buf)
+
+    def send_raw(self, buf: bytes) -> None:
+        for dest in self.destinations():
+            try:
+                self.sock.sendto(buf, dest)
+                self.counters.sent += 1
+            except OSError as exc:   # e.g. ECONNREFUSED from a peer that went away
+                log.debug("%s: send to %s failed: %s", self.name, dest, exc)
+
+    def _reset_parser(self) -> None:
+        self.rx.buf = bytearray()
+        self.rx.buf_index = 0
+        self.rx.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        self.rx.have_prefix_error = False
+
+    def receive(self) -> list:
+        """All messages waiting on the socket: list of (msg, raw_bytes, peer)."""
+        out = []
+        while True:
+            try:
+                data, peer = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError as exc:  # ICMP port unreachable surfaces here on Linux
+                log.debug("%s: recv error %s", self.name, exc)
+                continue
+            self.counters.datagrams += 1
+            self._reset_parser()
+            try:
+                msgs = self.rx.parse_buffer(data) or []
+            except Exception as exc:  # pymavlink raises on some malformed input even when robust
+                self.counters.count("bad_data", f"parser: {type(exc).__name__}")
+                log.info("%s: dropped malformed datagram from %s: %s", self.name, peer, exc)
+                continue
+            if self.rx.buf_len() > 0:
+                self.counters.count("truncated", "truncated frame")
+                log.info("%s: dropped truncated frame (%d bytes) from %s", self.name,
+                         self.rx.buf_len(), peer)
+            good = False
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.counters.count("bad_data", str(getattr(m, "reason", "bad data"))[:40])
+                    log.info("%s: dropped bad data from %s: %s", self.name, peer,
+                             getattr(m, "reason", ""))
+                    continue
+                good = True
+                self.counters.messages += 1
+                out.append((m, bytes(m.get_msgbuf()), peer))
+            if good and self.learn_peers:
+                self.peers[peer] = time.monotonic()
+
+    def close(self) -> None:
+        self.sock.close()
