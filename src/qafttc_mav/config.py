@@ -29,7 +29,10 @@ def load_yaml(path: str | Path) -> dict:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(path, "<file>", f"not valid YAML: {exc}") from exc
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = " ".join(str(getattr(exc, "problem", None) or exc).split())
+        raise ConfigError(path, "<file>", f"not valid YAML{where}: {problem}") from exc
     if not isinstance(data, dict):
         raise ConfigError(path, "<top>", "must be a mapping")
     return data

@@ -47,8 +47,9 @@ class VehicleParams:
             raise ValueError("thrust_rate_min_nps", "must be < 0")
         if 4 * self.thrust_max_n <= self.mass_kg * self.gravity_mps2:
             raise ValueError("thrust_max_n", "four motors cannot lift the vehicle")
-        if any(k < 0 for k in self.drag_translational_nspm + self.drag_rotational):
-            raise ValueError("drag_translational_nspm", "drag coefficients must be >= 0")
+        for name in ("drag_translational_nspm", "drag_rotational"):
+            if any(k < 0 for k in getattr(self, name)):
+                raise ValueError(name, "drag coefficients must be >= 0")
 
     @property
     def dt_s(self) -> float:

@@ -49,8 +49,9 @@ class LQRConfig:
             raise ValueError("q_state", f"must have {NA} entries")
         if len(self.q_integral) != NY:
             raise ValueError("q_integral", f"must have {NY} entries")
-        if any(v < 0 for v in self.q_state + self.q_integral):
-            raise ValueError("q_state", "weights must be >= 0")
+        for name in ("q_state", "q_integral"):
+            if any(v < 0 for v in getattr(self, name)):
+                raise ValueError(name, "weights must be >= 0")
         if self.r_input <= 0:
             raise ValueError("r_input", "must be > 0")
 

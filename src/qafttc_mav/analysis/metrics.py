@@ -90,7 +90,6 @@ def controller_metrics(run: RunLog, twin: RunLog | None) -> dict:
     return {
         "rms_error_m": rms_errors(run),
         "crashed": bool(run.crashed),
-        "crash_time_s": run.crash_time_s,
         "faults": [fault_metrics(run, twin, o, run.fault_onsets) for o in run.fault_onsets],
         "false_alarm_max": false_alarm_max(run),
     }

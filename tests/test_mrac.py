@@ -1,0 +1,167 @@
+"""MRAC (eq. 30-34, 41-44), RBFNN (eq. 37-40, 43) and fault compensation (eq. 50-51)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qafttc_mav.afttcs.compensation import CompensationConfig, compensate
+from qafttc_mav.afttcs.controller import design
+from qafttc_mav.afttcs.mrac import (AdaptationConfig, AdaptiveGains, feedforward_gain, lqr_gain,
+                                   lyapunov_P)
+from qafttc_mav.afttcs.rbfnn import RBFNN, RBFNNConfig
+from qafttc_mav.statevec import NA, NX, NY, OUTPUT_INDEX
+
+
+@pytest.fixture(scope="module", params=["afttcs", "mrac"])
+def designed(request, p, ccfg):
+    return request.param, design(p, ccfg, request.param)
+
+
+# -- eq. 44 ------------------------------------------------------------------------------------
+
+def test_lyapunov_residual_of_designed_reference_model(designed, ccfg):
+    kind, d = designed
+    n = NX if kind == "afttcs" else NA
+    assert d.Am.shape == (n, n) and d.P.shape == (n, n)
+    assert np.max(np.linalg.eigvals(d.Am).real) < 0          # A_m Hurwitz
+    Q = ccfg.adaptation.lyapunov_q * np.eye(n)
+    res = d.Am.T @ d.P + d.P @ d.Am + Q
+    # scipy's Bartels-Stewart solve leaves rounding only (seen ~5e-12 with |P| ~ 50, |A_m| ~ 280)
+    assert np.linalg.norm(res) < 1e-8 * np.linalg.norm(Q)
+    np.testing.assert_array_equal(d.P, d.P.T)
+    assert np.linalg.eigvalsh(d.P).min() > 0
+
+
+def test_lyapunov_P_random_hurwitz():
+    rng = np.random.default_rng(4)
+    M = rng.standard_normal((6, 6))
+    A = M - (np.max(np.linalg.eigvals(M).real) + 0.5) * np.eye(6)
+    Q = np.diag(rng.uniform(0.5, 2.0, 6))
+    P = lyapunov_P(A, Q)
+    np.testing.assert_allclose(A.T @ P + P @ A, -Q, atol=1e-10)
+    assert np.linalg.eigvalsh(P).min() > 0
+
+
+def test_lqr_gain_scalar_closed_form():
+    a, b, q, r = 0.7, 2.0, 3.0, 0.5
+    K = lqr_gain(np.array([[a]]), np.array([[b]]), np.array([[q]]), np.array([[r]]))
+    # Riccati 2 a X - b^2 X^2 / r + q = 0  ->  K = b X / r = (a + sqrt(a^2 + b^2 q / r)) / b
+    assert K[0, 0] == pytest.approx((a + np.sqrt(a * a + b * b * q / r)) / b, rel=1e-10)
+
+
+def test_reference_model_has_unit_dc_gain(designed):
+    """With K_2 of eq. 32-33, hovering at the reference is the model's equilibrium: y_m -> r."""
+    kind, d = designed
+    n = d.Am.shape[0]
+    C = np.zeros((NY, n))
+    for row, idx in enumerate(OUTPUT_INDEX):
+        C[row, idx] = 1.0
+    dc = -C @ np.linalg.solve(d.Am, d.Bm)
+    np.testing.assert_allclose(dc, np.eye(NY), atol=1e-9)
+    if kind == "mrac":
+        np.testing.assert_allclose(feedforward_gain(d.Am, d.B, C), d.K2, rtol=1e-8, atol=1e-10)
+
+
+# -- eq. 41-42 ---------------------------------------------------------------------------------
+
+def _scalar_mrac(rate: float, T=40.0, dt=0.02, delta=1.5):
+    """Plant x' = (a0 + delta) x + b u, nominal a0 = -1; reference model A_m = a0 + b K1 = -2,
+    K2 such that the DC gain is 1. Returns the integral of e^2 over the second half."""
+    a0, b = -1.0, 1.0
+    K1, K2 = np.array([[-1.0]]), np.array([[2.0]])
+    Am, Bm = a0 + b * K1[0, 0], b * K2[0, 0]
+    P = lyapunov_P(np.array([[Am]]), np.eye(1))
+    cfg = AdaptationConfig(rate_k1=rate, rate_k2=rate, dead_zone=0.0, bound_rel=5.0,
+                           bound_abs=5.0, lyapunov_q=1.0)
+    gains = AdaptiveGains(K1, K2, np.array([[b]]), P, cfg)
+    x = xm = 0.0
+    cost = 0.0
+    n = int(T / dt)
+    for k in range(n):
+        r = 1.0 if (k * dt) % 4.0 < 2.0 else -1.0         # square wave: persistent excitation
+        e = np.array([xm - x])
+        gains.update(e, np.array([x]), np.array([r]), dt)
+        u = gains.K1[0, 0] * x + gains.K2[0, 0] * r
+        x += dt * ((a0 + delta) * x + b * u)
+        xm += dt * (Am * xm + Bm * r)
+        if k >= n // 2:
+            cost += dt * (xm - x) ** 2
+    return cost, gains
+
+
+def test_mrac_adaptation_reduces_model_mismatch():
+    cost0, g0 = _scalar_mrac(rate=0.0)
+    cost_on, g_on = _scalar_mrac(rate=2.0)
+    cost_flipped, _ = _scalar_mrac(rate=-2.0)    # the law with the wrong sign
+    np.testing.assert_array_equal(g0.K1, g0.K1_nom)
+    # adaptation moves K1 towards the matching gain K1* = K1 - delta / b = -2.5 ...
+    assert g_on.K1[0, 0] < g_on.K1_nom[0, 0] - 0.5
+    # ... and the model tracking error shrinks several-fold (a flipped sign would make it grow)
+    assert cost_on < 0.2 * cost0
+    assert cost_flipped > cost0
+
+
+def test_projection_keeps_gains_within_bounds(designed, ccfg):
+    _, d = designed
+    cfg = ccfg.adaptation
+    gains = AdaptiveGains(d.K1, d.K2, d.B, d.P, AdaptationConfig(
+        rate_k1=1e6, rate_k2=1e6, dead_zone=0.0, bound_rel=cfg.bound_rel,
+        bound_abs=cfg.bound_abs, lyapunov_q=cfg.lyapunov_q))
+    rng = np.random.default_rng(8)
+    n = d.Am.shape[0]
+    for _ in range(50):
+        gains.update(rng.standard_normal(n), rng.standard_normal(n), rng.standard_normal(NY), 0.02)
+        w1 = cfg.bound_rel * np.abs(d.K1) + cfg.bound_abs
+        w2 = cfg.bound_rel * np.abs(d.K2) + cfg.bound_abs
+        assert np.all(np.abs(gains.K1 - d.K1) <= w1 * (1 + 1e-12))
+        assert np.all(np.abs(gains.K2 - d.K2) <= w2 * (1 + 1e-12))
+    # with such rates the bounds are reached, so the checks above are not vacuous
+    assert np.isclose(np.abs(gains.K1 - d.K1), w1).any()
+
+
+def test_dead_zone_stops_adaptation(designed, ccfg):
+    _, d = designed
+    gains = AdaptiveGains(d.K1, d.K2, d.B, d.P, ccfg.adaptation)
+    n = d.Am.shape[0]
+    e = np.ones(n)
+    e *= 0.5 * ccfg.adaptation.dead_zone / np.sqrt(e @ d.P @ e)   # |e|_P = dead_zone / 2
+    gains.update(e, np.ones(n), np.ones(NY), 0.02)
+    assert not gains.active
+    np.testing.assert_array_equal(gains.K1, d.K1)
+    gains.update(4 * e, np.ones(n), np.ones(NY), 0.02)          # |e|_P = 2 dead_zone
+    assert gains.active
+    assert not np.array_equal(gains.K1, d.K1)
+
+
+# -- eq. 51 ------------------------------------------------------------------------------------
+
+def test_compensation_exact_form():
+    cfg = CompensationConfig(gamma_max=0.8, deadband=0.03)
+    u = np.array([0.03, 0.03, 0.03, 0.03])
+    g = np.array([0.25, 0.02, 0.95, -0.1])
+    out = compensate(u, g, cfg)
+    np.testing.assert_allclose(out, [0.03 / 0.75, 0.03, 0.03 / 0.2, 0.03])
+    # the faulty motor then delivers the nominal input (eq. 8)
+    assert (1 - 0.25) * out[0] == pytest.approx(0.03, rel=1e-12)
+
+
+# -- eq. 37-40, 43 -----------------------------------------------------------------------------
+
+def test_rbfnn_projection_and_threshold(ccfg):
+    cfg = ccfg.rbfnn
+    net = RBFNN(cfg, NX)
+    x = np.zeros(NX)
+    assert net.hidden(x).max() == pytest.approx(1.0)        # a centre sits at the origin
+    np.testing.assert_array_equal(net.modification(x), 0.0)  # W = 0: below the threshold
+    assert not net.applied
+    rng = np.random.default_rng(6)
+    P = np.eye(NX)
+    for _ in range(200):
+        net.output(rng.standard_normal(NX) * 0.5)
+        net.update(rng.standard_normal(NX) * 100.0, P, 0.02)
+        assert np.linalg.norm(net.W) <= cfg.w_max * (1 + 1e-12)
+    out = net.modification(x)
+    assert net.applied
+    nz = np.nonzero(out)[0]
+    assert set(nz) <= set(cfg.output_index)
