@@ -52,11 +52,17 @@ class ATSKFConfig:
             raise ValueError("alpha_min", "need 0 < alpha_min < alpha_max")
 
 
-def adapt_covariance(P_gamma: np.ndarray, alpha_min: float, alpha_max: float) -> np.ndarray:
-    """Eq. 15 without Q^gamma: floor the small eigenvalues of P^gamma_{k|k} (see module doc)."""
+def adapted_eigen(P_gamma: np.ndarray, alpha_min: float, alpha_max: float):
+    """Eigenvectors and floored eigenvalues of P^gamma_{k|k} (eq. 15, see module doc)."""
     alpha, vecs = np.linalg.eigh(P_gamma)
     low = alpha <= alpha_max
     alpha = np.where(low, alpha_min + alpha * (alpha_max - alpha_min) / alpha_max, alpha)
+    return alpha, vecs
+
+
+def adapt_covariance(P_gamma: np.ndarray, alpha_min: float, alpha_max: float) -> np.ndarray:
+    """Eq. 15 without Q^gamma: floor the small eigenvalues of P^gamma_{k|k} (see module doc)."""
+    alpha, vecs = adapted_eigen(P_gamma, alpha_min, alpha_max)
     return (vecs * alpha) @ vecs.T
 
 
@@ -115,34 +121,75 @@ class ATSKF:
         """Eq. 29: covariance of the compensated state estimate."""
         return self.V @ self.Pg @ self.V.T + self.Px
 
+    def _selection(self):
+        """A slice or index array if C selects state entries (rows of the identity), else None;
+        and whether Q^gamma is a multiple of I (then eq. 15's eigenvectors also invert
+        P^gamma_{k+1|k})."""
+        sel = getattr(self, "_sel", False)
+        if sel is False:
+            rows = []
+            for row in self.C:
+                nz = np.flatnonzero(row)
+                if len(nz) != 1 or row[nz[0]] != 1.0:
+                    rows = None
+                    break
+                rows.append(int(nz[0]))
+            if rows is not None and rows == list(range(rows[0], rows[0] + len(rows))):
+                sel = slice(rows[0], rows[0] + len(rows))
+            else:
+                sel = np.array(rows) if rows is not None else None
+            self._sel = sel
+            self._AT = self.A.T.copy()
+            q = self.Qg[0, 0]
+            self._qg_scalar = float(q) if np.array_equal(self.Qg, q * np.eye(self.p)) else None
+        return sel
+
     def step(self, u: np.ndarray, y_next: np.ndarray, E: np.ndarray) -> None:
         """One cycle: predict with the input ``u`` applied over [k, k+1] and its fault matrix
-        ``E`` = E_k (eq. 10, -B U_k), then correct with the measurement ``y_next`` = y_{k+1}."""
+        ``E`` = E_k (eq. 10, -B U_k), then correct with the measurement ``y_next`` = y_{k+1}.
+
+        When C selects state entries (the measurement is part of the state, as here), products
+        with C are row/column selections: the same equations with fewer operations."""
+        sel = self._selection()
         A, C = self.A, self.C
         Pg_kk = self.Pg
         # fault filter prediction, eq. 14-15
-        if self.cfg.adaptive:
-            Pg_pred = adapt_covariance(Pg_kk, self.cfg.alpha_min, self.cfg.alpha_max) + self.Qg
+        if self.cfg.adaptive and self._qg_scalar is not None:
+            # P_pred = E diag(alpha' + q) E^T: its inverse comes with it
+            alpha, vecs = adapted_eigen(Pg_kk, self.cfg.alpha_min, self.cfg.alpha_max)
+            alpha = alpha + self._qg_scalar
+            Pg_pred = (vecs * alpha) @ vecs.T
+            Pg_pred_inv = (vecs / alpha) @ vecs.T
         else:
-            Pg_pred = Pg_kk + self.Qg
+            if self.cfg.adaptive:
+                Pg_pred = adapt_covariance(Pg_kk, self.cfg.alpha_min, self.cfg.alpha_max) + self.Qg
+            else:
+                Pg_pred = Pg_kk + self.Qg
+            Pg_pred_inv = np.linalg.inv(Pg_pred)
         # coupling, eq. 24-26
         W = A @ self.V + E
-        V_pred = W @ Pg_kk @ np.linalg.inv(Pg_pred)
-        H = C @ V_pred
+        WPg = W @ Pg_kk
+        V_pred = WPg @ Pg_pred_inv
+        H = V_pred[sel] if sel is not None else C @ V_pred
         # fault-free state filter, eq. 19-23
-        x_pred = A @ self.x_bar + self.B @ u + (W - V_pred) @ self.gamma
-        Px_pred = A @ self.Px @ A.T + self.Q + W @ Pg_kk @ W.T - V_pred @ Pg_pred @ V_pred.T
-        S_bar = C @ Px_pred @ C.T + self.R
-        K_x = np.linalg.solve(S_bar, C @ Px_pred).T             # eq. 21 (S_bar symmetric)
-        r = y_next - C @ x_pred
-        self.x_bar = x_pred + K_x @ r                             # eq. 22
-        Px = (self._I_n - K_x @ C) @ Px_pred                      # eq. 23
+        WmV = W - V_pred
+        x_pred = A @ self.x_bar + self.B @ u + WmV @ self.gamma
+        # eq. 20: W P W^T - V P_pred V^T = (W - V) (W P)^T, since V P_pred = W P (eq. 25)
+        Px_pred = A @ self.Px @ self._AT + self.Q + WmV @ WPg.T
+        CP = Px_pred[sel] if sel is not None else C @ Px_pred              # C P (m x n)
+        S_bar = (CP[:, sel] if sel is not None else CP @ C.T) + self.R
+        S_bar_inv = np.linalg.inv(S_bar)
+        K_x = CP.T @ S_bar_inv                                              # eq. 21
+        r = y_next - (x_pred[sel] if sel is not None else C @ x_pred)
+        self.x_bar = x_pred + K_x @ r                                       # eq. 22
+        Px = Px_pred - K_x @ CP                                             # eq. 23
         self.Px = 0.5 * (Px + Px.T)     # keep it symmetric: rounding would break eq. 15's eigh
         # fault filter correction, eq. 16-18
-        S = H @ Pg_pred @ H.T + S_bar
-        K_g = np.linalg.solve(S, H @ Pg_pred).T                   # eq. 16 (P and S symmetric)
-        self.gamma = self.gamma + K_g @ (r - H @ self.gamma)      # eq. 17
-        Pg = (self._I_p - K_g @ H) @ Pg_pred                      # eq. 18
+        HPg = H @ Pg_pred
+        S = HPg @ H.T + S_bar
+        K_g = np.linalg.solve(S, HPg).T                                     # eq. 16
+        self.gamma = self.gamma + K_g @ (r - H @ self.gamma)                # eq. 17
+        Pg = Pg_pred - K_g @ HPg                                            # eq. 18
         self.Pg = 0.5 * (Pg + Pg.T)
-        self.V = V_pred - K_x @ H                                 # eq. 27
+        self.V = V_pred - K_x @ H                                           # eq. 27
         self.r, self.S, self.K_x, self.K_gamma = r, S, K_x, K_g

@@ -86,3 +86,69 @@ def rk4_step(f, t: float, x: np.ndarray, h: float, *args) -> np.ndarray:
     k3 = f(t + h / 2, x + h / 2 * k2, *args)
     k4 = f(t + h, x + h * k3, *args)
     return x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def rk4_step_fast(x: np.ndarray, h: float, u_eff, p: VehicleParams,
+                  horizontal_coupling: float = 1.0) -> np.ndarray:
+    """The same RK4 step as ``rk4_step(state_derivative, t, x, h, u_eff, p, hc)``, bit for bit
+    (same operations in the same order), on Python floats instead of 16-element arrays: the
+    plant's hot loop. A test checks the equality."""
+    return np.array(rk4_list(x.tolist(), h, u_eff, p, horizontal_coupling))
+
+
+def rk4_list(x0: list, h: float, u_eff, p: VehicleParams, horizontal_coupling: float = 1.0) -> list:
+    """:func:`rk4_step_fast` on a list of 16 floats (returns a new list)."""
+    m = p.mass_kg
+    g = p.gravity_mps2
+    L = p.arm_length_m
+    ky = p.yaw_moment_coeff_m
+    ixx, iyy, izz = p.ixx_kgm2, p.iyy_kgm2, p.izz_kgm2
+    k1d, k2d, k3d = p.drag_translational_nspm
+    k4d, k5d, k6d = p.drag_rotational
+    c1, c2, c3 = k1d / m, k2d / m, k3d / m
+    c4, c5, c6 = L * k4d / ixx, L * k5d / iyy, k6d / izz
+    w = p.motor_bandwidth_radps
+    kw = p.thrust_gain_n * w
+    fd_lo, fd_hi, fmax = p.thrust_rate_min_nps, p.thrust_rate_max_nps, p.thrust_max_n
+    hc = horizontal_coupling
+    ue = [float(v) for v in u_eff]
+    kwu = [kw * v for v in ue]
+
+    def f(s):
+        phi, theta, psi = s[6], s[8], s[10]
+        f1, f2, f3, f4 = s[12], s[13], s[14], s[15]
+        u1 = f1 + f2 + f3 + f4
+        u2 = L * (f3 - f4)
+        u3 = L * (f1 - f2)
+        u4 = ky * (f1 + f2 - f3 - f4)
+        cphi, sphi = math.cos(phi), math.sin(phi)
+        cth, sth = math.cos(theta), math.sin(theta)
+        cpsi, spsi = math.cos(psi), math.sin(psi)
+        d = [s[1], hc * (cphi * sth * cpsi + sphi * spsi) * u1 / m - c1 * s[1],
+             s[3], hc * (cphi * sth * spsi - sphi * cpsi) * u1 / m - c2 * s[3],
+             s[5], cphi * cth * u1 / m - g - c3 * s[5],
+             s[7], u2 / ixx - c4 * s[7],
+             s[9], u3 / iyy - c5 * s[9],
+             s[11], u4 / izz - c6 * s[11]]
+        for i in range(4):
+            F = s[12 + i]
+            fd = kwu[i] - w * F
+            if fd > fd_hi:
+                fd = fd_hi
+            elif fd < fd_lo:
+                fd = fd_lo
+            if F >= fmax and fd > 0.0:
+                fd = 0.0
+            elif F <= 0.0 and fd < 0.0:
+                fd = 0.0
+            d.append(fd)
+        return d
+
+    h2 = h / 2
+    k1 = f(x0)
+    k2 = f([a + h2 * b for a, b in zip(x0, k1)])
+    k3 = f([a + h2 * b for a, b in zip(x0, k2)])
+    k4 = f([a + h * b for a, b in zip(x0, k3)])
+    h6 = h / 6.0
+    return [a + h6 * (((b1 + 2 * b2) + 2 * b3) + b4)
+            for a, b1, b2, b3, b4 in zip(x0, k1, k2, k3, k4)]

@@ -23,11 +23,10 @@ import math
 
 import numpy as np
 
-from ..faults import apply_loe
 from ..model.linear import actuator_model, uncertain
 from ..params import VehicleConfig, VehicleParams
 from ..statevec import IF, IPHI, IPHID, IPSID, ITH, ITHD, IXD, IYD, IZ, IZD, NA, NP, VehicleState
-from .dynamics import motor_thrust_rate, rk4_step, state_derivative
+from .dynamics import motor_thrust_rate, rk4_list, rk4_step
 
 log = logging.getLogger(__name__)
 
@@ -108,7 +107,7 @@ class Plant:
         p = self.nominal
         dev = x.copy()
         dev[IF] -= p.hover_thrust_n
-        xd = self._A @ dev + self._B @ (u_eff - p.hover_input)
+        xd = self._A @ dev + self._B @ (np.asarray(u_eff) - p.hover_input)
         for i in range(4):  # eq. 5-6 limits on the thrust states
             xd[12 + i] = _limit_rate(xd[12 + i], x[12 + i], p)
         return xd
@@ -116,26 +115,33 @@ class Plant:
     def step(self, u: np.ndarray) -> None:
         """Advance one control period (``physics_substeps`` RK4 steps) with inputs ``u`` held."""
         p = self.params
-        u = np.nan_to_num(np.asarray(u, dtype=float), nan=0.0)
-        u = np.clip(u, 0.0, p.pwm_input_max)
-        if self.crashed:
-            u = np.zeros(4)
-        self.u_applied = u
-        u_eff = apply_loe(u, self.gamma)
-        for _ in range(p.physics_substeps):
-            if self.kind == "nonlinear":
-                self.x = rk4_step(state_derivative, self.t, self.x, self._h, u_eff, p,
-                                  self.horizontal_coupling)
-            else:
+        umax = p.pwm_input_max
+        # NaN -> 0 (motor off), then clamp to [0, u_max]; a crashed vehicle has its motors off
+        u = [0.0 if (v != v or self.crashed) else min(max(float(v), 0.0), umax) for v in u]
+        self.u_applied = np.array(u)
+        u_eff = [(1.0 - g) * v for g, v in zip(self.gamma.tolist(), u)]   # eq. 8
+        if self.kind == "nonlinear":
+            # the hot loop on Python floats: rk4_list is rk4_step(state_derivative) bit for bit
+            xl = self.x.tolist()
+            fmax = p.thrust_max_n
+            for _ in range(p.physics_substeps):
+                xl = rk4_list(xl, self._h, u_eff, p, self.horizontal_coupling)
+                for i in range(12, 16):
+                    xl[i] = min(max(xl[i], 0.0), fmax)
+                self._contact(xl)
+                self.t += self._h
+            self.x = np.array(xl)
+        else:
+            for _ in range(p.physics_substeps):
                 self.x = rk4_step(self._linear_derivative, self.t, self.x, self._h, u_eff)
-            np.clip(self.x[IF], 0.0, p.thrust_max_n, out=self.x[IF])
-            self._contact()
-            self.t += self._h
+                np.clip(self.x[IF], 0.0, p.thrust_max_n, out=self.x[IF])
+                self._contact(self.x)
+                self.t += self._h
         self.step_count += 1
         self.t = self.step_count * p.dt_s  # no drift of the clock
 
-    def _contact(self) -> None:
-        x = self.x
+    def _contact(self, x) -> None:
+        """Ground contact and crash detection on the state ``x`` (array or list), in place."""
         tilt = max(abs(x[IPHI]), abs(x[ITH]))
         if not self.crashed and tilt > self.params.crash_tilt_rad:
             self._crash(f"tilt {math.degrees(tilt):.0f} deg")
@@ -151,7 +157,8 @@ class Plant:
         else:
             self.on_ground = x[IZ] <= 0.0
         if self.crashed:
-            x[IF] = 0.0
+            for i in range(12, 16):
+                x[i] = 0.0
 
     def _crash(self, reason: str) -> None:
         self.crashed = True
