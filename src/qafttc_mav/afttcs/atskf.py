@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .kernels import atskf_step
+
 
 @dataclass(frozen=True)
 class ATSKFConfig:
@@ -67,12 +69,14 @@ def adapt_covariance(P_gamma: np.ndarray, alpha_min: float, alpha_max: float) ->
 
 
 class ATSKF:
-    """The filter state and its step. After each step it keeps (filterpy habit) the residual
+    """The filter state and its step. ``use_kernel`` (default True) runs the compiled core of
+    kernels.py when its structure applies (C = [I 0], Q^gamma = q I); the numpy code below is the
+    general reference. After each step it keeps (filterpy habit) the residual
     ``r``, its covariance ``S`` (the fault filter's innovation covariance H P H^T + S-bar) and the
     gains ``K_x``, ``K_gamma``."""
 
     def __init__(self, A, B, C, cfg: ATSKFConfig, x0=None, gamma0=None):
-        self.A, self.B, self.C = (np.asarray(m, dtype=float) for m in (A, B, C))
+        self.A, self.B, self.C = (np.ascontiguousarray(m, dtype=float) for m in (A, B, C))
         n, p = self.B.shape
         self.n, self.p = n, p
         self.cfg = cfg
@@ -90,6 +94,7 @@ class ATSKF:
         self.K_gamma = np.zeros((p, self.C.shape[0]))
         self._I_n = np.eye(n)
         self._I_p = np.eye(p)
+        self.use_kernel = True
 
     @classmethod
     def with_covariances(cls, A, B, C, Q, R, Qg, P0x, P0g, x0, gamma0, adaptive=False,
@@ -99,9 +104,9 @@ class ATSKF:
         cfg = ATSKFConfig(tuple(np.diag(Q)) if n == 16 else (1.0,) * 16, tuple(np.diag(R)),
                           1.0, 1.0, 1.0, adaptive, alpha_min, alpha_max)
         f = cls.__new__(cls)
-        f.A, f.B, f.C = (np.asarray(m, dtype=float) for m in (A, B, C))
+        f.A, f.B, f.C = (np.ascontiguousarray(m, dtype=float) for m in (A, B, C))
         f.n, f.p, f.cfg = n, p, cfg
-        f.Q, f.R, f.Qg = (np.array(m, dtype=float) for m in (Q, R, Qg))
+        f.Q, f.R, f.Qg = (np.ascontiguousarray(m, dtype=float) for m in (Q, R, Qg))
         f.x_bar, f.gamma = np.array(x0, dtype=float), np.array(gamma0, dtype=float)
         f.Px, f.Pg = np.array(P0x, dtype=float), np.array(P0g, dtype=float)
         f.V = np.zeros((n, p))
@@ -109,6 +114,7 @@ class ATSKF:
         f.r, f.S = np.zeros(m), np.zeros((m, m))
         f.K_x, f.K_gamma = np.zeros((n, m)), np.zeros((p, m))
         f._I_n, f._I_p = np.eye(n), np.eye(p)
+        f.use_kernel = True
         return f
 
     @property
@@ -139,7 +145,7 @@ class ATSKF:
             else:
                 sel = np.array(rows) if rows is not None else None
             self._sel = sel
-            self._AT = self.A.T.copy()
+            self._AT = np.ascontiguousarray(self.A.T)
             q = self.Qg[0, 0]
             self._qg_scalar = float(q) if np.array_equal(self.Qg, q * np.eye(self.p)) else None
         return sel
@@ -151,6 +157,15 @@ class ATSKF:
         When C selects state entries (the measurement is part of the state, as here), products
         with C are row/column selections: the same equations with fewer operations."""
         sel = self._selection()
+        if (self.use_kernel and isinstance(sel, slice) and sel.start == 0
+                and self._qg_scalar is not None):
+            (self.x_bar, self.gamma, self.Px, self.Pg, self.V, self.r, self.S, self.K_x,
+             self.K_gamma) = atskf_step(self.A, self._AT, self.B, self.Q, self.R, self._qg_scalar,
+                                        self.cfg.adaptive, self.cfg.alpha_min, self.cfg.alpha_max,
+                                        self.x_bar, self.gamma, self.Px, self.Pg, self.V,
+                                        np.asarray(u, dtype=float), np.asarray(y_next, dtype=float),
+                                        np.asarray(E, dtype=float))
+            return
         A, C = self.A, self.C
         Pg_kk = self.Pg
         # fault filter prediction, eq. 14-15

@@ -28,6 +28,6 @@ class CompensationConfig:
 
 def compensate(u_nominal: np.ndarray, gamma_hat: np.ndarray, cfg: CompensationConfig) -> np.ndarray:
     """Eq. 51 in exact form: u = u_nom / (1 - gamma-hat)."""
-    g = np.clip(gamma_hat, 0.0, cfg.gamma_max)
-    g = np.where(g < cfg.deadband, 0.0, g)
+    g = np.minimum(gamma_hat, cfg.gamma_max)
+    g[g < cfg.deadband] = 0.0          # also catches negative estimates
     return u_nominal / (1.0 - g)

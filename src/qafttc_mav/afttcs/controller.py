@@ -162,6 +162,7 @@ class TrackingController:
         self.steps = 0
         self.r_shaped: np.ndarray | None = None
         self._r_step = np.array(cfg.reference_rate_limit) * self.dt
+        self._out_idx = np.array(OUTPUT_INDEX)
 
     def _plant_vector(self, xa_dev: np.ndarray) -> np.ndarray:
         return np.concatenate([xa_dev, self.e1]) if self.integral else xa_dev.copy()
@@ -188,20 +189,19 @@ class TrackingController:
         gamma_hat = self.filter.gamma.copy()
         if self.kind == "afttcs":
             u = compensate(u, gamma_hat, self.cfg.compensation)  # eq. 51
-        u = np.clip(u, 0.0, self.p.pwm_input_max)
+        u = np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
         # advance the reference model (eq. 32 / 37) and the integral of the tracking error (eq. 30)
         self.xm = self.d.Amd @ self.xm + self.d.Bmd @ np.concatenate([r, mod])
         if self.integral:
-            yk = xa[list(OUTPUT_INDEX)]
-            self.e1 = np.clip(self.e1 + self.dt * (r - yk), -self.cfg.integral_limit,
-                              self.cfg.integral_limit)
+            lim = self.cfg.integral_limit
+            self.e1 = np.minimum(np.maximum(self.e1 + self.dt * (r - xa[self._out_idx]), -lim), lim)
         self.u_prev = u
         self.steps += 1
         events = self._detections(gamma_hat) if self.kind == "afttcs" else ()
         x_abs = xa.copy()
         x_abs[IF] += self.F0
         return StepInfo(u, gamma_hat if self.kind == "afttcs" else None, x_abs,
-                        float(np.linalg.norm(e)), applied, events)
+                        float(np.sqrt(e @ e)), applied, events)
 
     def _shape(self, r: np.ndarray) -> np.ndarray:
         """Reference shaping: the commanded reference moves towards ``r`` at no more than
@@ -211,7 +211,8 @@ class TrackingController:
         if self.r_shaped is None:
             self.r_shaped = r.copy()
         else:
-            self.r_shaped = self.r_shaped + np.clip(r - self.r_shaped, -self._r_step, self._r_step)
+            d = np.minimum(np.maximum(r - self.r_shaped, -self._r_step), self._r_step)
+            self.r_shaped = self.r_shaped + d
         return self.r_shaped.copy()
 
     def _detections(self, g: np.ndarray) -> tuple[str, ...]:

@@ -109,5 +109,5 @@ class AdaptiveGains:
         g = self.BtP @ e
         self.K1 += dt * self.cfg.rate_k1 * np.outer(g, x)
         self.K2 += dt * self.cfg.rate_k2 * np.outer(g, r)
-        np.clip(self.K1, self._lo1, self._hi1, out=self.K1)
-        np.clip(self.K2, self._lo2, self._hi2, out=self.K2)
+        np.minimum(np.maximum(self.K1, self._lo1, out=self.K1), self._hi1, out=self.K1)
+        np.minimum(np.maximum(self.K2, self._lo2, out=self.K2), self._hi2, out=self.K2)

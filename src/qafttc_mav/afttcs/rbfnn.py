@@ -60,14 +60,15 @@ class RBFNN:
         self.out_idx = np.array(cfg.output_index, dtype=int)
         self.W = np.zeros((len(self.centers), len(self.out_idx)))    # W-hat, eq. 40
         self._inv2b2 = 1.0 / (2.0 * cfg.width ** 2)
+        self._cc = (self.centers ** 2).sum(axis=1)          # |c_j|^2 for eq. 38
         self.h = np.zeros(len(self.centers))
         self.applied = False
 
     def hidden(self, x: np.ndarray) -> np.ndarray:
         """Eq. 38."""
         s = x[self.in_idx] / self.in_scale
-        d2 = ((self.centers - s) ** 2).sum(axis=1)
-        return np.exp(-d2 * self._inv2b2)
+        d2 = self._cc - 2.0 * (self.centers @ s) + s @ s      # |s - c_j|^2 expanded
+        return np.exp(-np.maximum(d2, 0.0) * self._inv2b2)
 
     def output(self, x: np.ndarray) -> np.ndarray:
         """Eq. 40: delta-A-hat x as a full-size state vector."""
@@ -79,7 +80,7 @@ class RBFNN:
     def modification(self, x: np.ndarray) -> np.ndarray:
         """The term added to the reference model (eq. 37), zero below the Remark 3 threshold."""
         out = self.output(x)
-        self.applied = bool(np.max(np.abs(out)) > self.cfg.threshold)
+        self.applied = bool(np.abs(out).max() > self.cfg.threshold)
         return out if self.applied else np.zeros(self.n_state)
 
     def update(self, e: np.ndarray, P: np.ndarray, dt: float) -> None:

@@ -27,6 +27,7 @@ from ..model.linear import actuator_model, uncertain
 from ..params import VehicleConfig, VehicleParams
 from ..statevec import IF, IPHI, IPHID, IPSID, ITH, ITHD, IXD, IYD, IZ, IZD, NA, NP, VehicleState
 from .dynamics import motor_thrust_rate, rk4_list, rk4_step
+from .kernels import control_period, pack_params
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +74,8 @@ class Plant:
         self.crashed = False
         self.crash_reason = ""
         self.on_ground = self.x[IZ] <= 0.0
+        self.use_kernel = True          # False: the pure-Python loop (the reference)
+        self._packed = None
 
     def reconfigure(self, vehicle: VehicleParams | None = None, delta_a: float | None = None,
                     noise=None) -> None:
@@ -91,6 +94,7 @@ class Plant:
         self.params = realise_uncertainty(v, self.delta_a) if self.kind == "nonlinear" else v
         self.horizontal_coupling = 1.0 + self.delta_a if self.kind == "nonlinear" else 1.0
         self._h = self.params.dt_s / self.params.physics_substeps
+        self._packed = None
         if self.kind == "linear":
             lin = uncertain(actuator_model(v), self.delta_a)
             self._A, self._B = lin.A, lin.B
@@ -120,7 +124,19 @@ class Plant:
         u = [0.0 if (v != v or self.crashed) else min(max(float(v), 0.0), umax) for v in u]
         self.u_applied = np.array(u)
         u_eff = [(1.0 - g) * v for g, v in zip(self.gamma.tolist(), u)]   # eq. 8
-        if self.kind == "nonlinear":
+        if self.kind == "nonlinear" and self.use_kernel:
+            # compiled hot loop (kernels.py), bit for bit the Python loop below
+            if self._packed is None:
+                self._packed = pack_params(p, self.horizontal_coupling)
+            event, value, self.on_ground = control_period(
+                self.x, np.array(u_eff), self._packed, self.horizontal_coupling, self._h,
+                p.physics_substeps, self.crashed)
+            self.t += p.physics_substeps * self._h
+            if event == 1:
+                self._crash(f"tilt {math.degrees(value):.0f} deg")
+            elif event == 2:
+                self._crash(f"touch-down at {value:.2f} m/s")
+        elif self.kind == "nonlinear":
             # the hot loop on Python floats: rk4_list is rk4_step(state_derivative) bit for bit
             xl = self.x.tolist()
             fmax = p.thrust_max_n
