@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -75,6 +76,15 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
+        prof_dir = os.environ.get("QAFTTC_PROFILE")
+        if prof_dir:   # profile this process (any subcommand) into QAFTTC_PROFILE/<cmd>-<pid>.prof
+            import cProfile
+            prof = cProfile.Profile()
+            try:
+                return prof.runcall(args.func, args)
+            finally:
+                Path(prof_dir).mkdir(parents=True, exist_ok=True)
+                prof.dump_stats(str(Path(prof_dir) / f"{args.command}-{os.getpid()}.prof"))
         return args.func(args)
     except QafttcError as exc:
         print(f"qafttc-mav: error: {exc}", file=sys.stderr)

@@ -52,7 +52,9 @@ def cmd_run(args) -> int:
                                   realtime=args.realtime, speed=args.speed, tlog=tlog,
                                   log_dir=out / "logs", vehicle_config=args.vehicle_config,
                                   controller_config=args.controller_config)
-                print(f"     {sc.duration_s:.0f} s flown in {time.perf_counter() - tf:.1f} s wall",
+                fw = store[kind].flight_wall_s
+                print(f"     {sc.duration_s:.0f} s flown in {fw:.2f} s wall (real-time factor "
+                      f"{sc.duration_s / fw:.0f}); {time.perf_counter() - tf:.1f} s with process start",
                       file=sys.stderr, flush=True)
     finally:
         tlog.close()

@@ -126,9 +126,7 @@ class Recorder:
         k = int(round(ms / (self.dt * 1000)))
         return k if 0 <= k < self.n else None
 
-    def add(self, msg, raw: bytes) -> None:
-        if self.tlog is not None:
-            self.tlog.write(raw)
+    def add(self, msg) -> None:
         t = msg.get_type()
         if t == "LOCAL_POSITION_NED":
             self.last_boot_ms = max(self.last_boot_ms, msg.time_boot_ms)
@@ -224,9 +222,12 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
         procs.start("sitl", sitl_argv, log_dir / f"sitl-{tag}.log" if log_dir else None)
         procs.start("companion", comp_argv, log_dir / f"companion-{tag}.log" if log_dir else None)
         try:
-            drv = _Driver(link, rec, procs, scenario, with_faults, p.dt_s, step_timeout_s)
+            drv = _Driver(link, rec, procs, scenario, with_faults, p.dt_s, step_timeout_s, realtime)
             drv.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1,
                          30.0, "the SITL's HEARTBEAT")
+            # the companion must be listening before the first set-point is routed to it
+            drv.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191,
+                         30.0, "the companion's HEARTBEAT (routed by the SITL)")
             for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
                         M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW):
                 drv.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, p.dt_s * 1e6)
@@ -236,22 +237,63 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
                 drv.fly_lockstep()
         finally:
             link.close()
-    return rec.runlog(scenario, controller)
+    drv.finish()
+    run = rec.runlog(scenario, controller)
+    run.flight_wall_s = getattr(drv, "flight_wall_s", None)
+    return run
+
+
+# what the driver must decode during a flight; everything else is kept raw and decoded after it
+LIVE_IDS = {M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_PARAM_VALUE,
+            M.MAVLINK_MSG_ID_STATUSTEXT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
+
+
+def _msgid(raw: bytes) -> int | None:
+    if len(raw) >= 10 and raw[0] == 0xFD:
+        return raw[7] | (raw[8] << 8) | (raw[9] << 16)
+    if len(raw) >= 6 and raw[0] == 0xFE:
+        return raw[5]
+    return None
 
 
 class _Driver:
-    def __init__(self, link, rec, procs, scenario, with_faults, dt, step_timeout_s):
+    def __init__(self, link, rec, procs, scenario, with_faults, dt, step_timeout_s, realtime=False):
         self.link, self.rec, self.procs, self.sc = link, rec, procs, scenario
         self.with_faults, self.dt, self.step_timeout_s = with_faults, dt, step_timeout_s
         self.sysid = 1
+        self.raw: list[bytes] = []
+        self.live = LIVE_IDS if realtime else LIVE_IDS - {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
 
     def pump(self, timeout: float) -> list:
+        """Receive; keep every frame (tlog and memory), decode only what the flight needs now."""
         import select
         r, _, _ = select.select([self.link], [], [], timeout)
-        msgs = self.link.receive() if r else []
-        for msg, raw, _ in msgs:
-            self.rec.add(msg, raw)
-        return msgs
+        if not r:
+            return []
+        out = []
+        tlog = self.rec.tlog
+        for data, peer in self.link.receive_raw():
+            now = time.time()
+            self.raw.append(data)
+            if tlog is not None:
+                tlog.write(data, now)
+            if _msgid(data) in self.live:
+                out += [(m, data, peer) for m in self.link.decode(data)]
+        for m, _, _ in out:
+            if m.get_type() == "LOCAL_POSITION_NED":
+                self.rec.last_boot_ms = max(self.rec.last_boot_ms, m.time_boot_ms)
+        return out
+
+    def finish(self) -> None:
+        """Decode the whole flight's telemetry into the recorder."""
+        parser = mavlink2.MAVLink(None)
+        parser.robust_parsing = True
+        for data in self.raw:
+            parser.buf, parser.buf_index = bytearray(), 0
+            parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+            for m in parser.parse_buffer(data) or []:
+                if m.get_type() != "BAD_DATA":
+                    self.rec.add(m)
 
     def wait_for(self, pred, timeout: float, what: str):
         deadline = time.monotonic() + timeout
@@ -315,14 +357,17 @@ class _Driver:
     def fly_lockstep(self) -> None:
         ev = self.events()
         self.command(M.MAV_CMD_USER_1, ev[0])
+        self.t_start = time.perf_counter()
         for i, t in enumerate(ev):
             self.send_events(t)
             nxt = ev[i + 1] if i + 1 < len(ev) else self.sc.duration_s
             self.command(M.MAV_CMD_USER_1, nxt, timeout=self.step_timeout_s)
+        self.flight_wall_s = time.perf_counter() - self.t_start
 
     def fly_realtime(self) -> None:
         ev = self.events()
         i = 0
+        self.t_start = time.perf_counter()
         while True:
             self.pump(0.01)
             self.procs.check()
@@ -331,6 +376,7 @@ class _Driver:
                 self.send_events(ev[i])
                 i += 1
             if t >= self.sc.duration_s - self.dt - 1e-9:
+                self.flight_wall_s = time.perf_counter() - self.t_start
                 return
 
 

@@ -124,6 +124,37 @@ class UdpLink:
         self.rx.expected_length = mavlink2.HEADER_LEN_V1 + 2
         self.rx.have_prefix_error = False
 
+    def receive_raw(self) -> list:
+        """All datagrams waiting on the socket, undecoded: list of (bytes, peer)."""
+        out = []
+        while True:
+            try:
+                data, peer = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError as exc:
+                log.debug("%s: recv error %s", self.name, exc)
+                continue
+            self.counters.datagrams += 1
+            out.append((data, peer))
+
+    def decode(self, data: bytes) -> list:
+        """Decode one datagram (robustly, counting what is dropped): list of messages."""
+        self._reset_parser()
+        try:
+            msgs = self.rx.parse_buffer(data) or []
+        except Exception as exc:
+            self.counters.count("bad_data", f"parser: {type(exc).__name__}")
+            return []
+        if self.rx.buf_len() > 0:
+            self.counters.count("truncated", "truncated frame")
+        good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self.counters.count("bad_data", str(getattr(m, "reason", "bad data"))[:40])
+        self.counters.messages += len(good)
+        return good
+
     def receive(self) -> list:
         """All messages waiting on the socket: list of (msg, raw_bytes, peer)."""
         out = []

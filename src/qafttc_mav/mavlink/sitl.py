@@ -49,6 +49,7 @@ DEFAULT_INTERVALS_S = {
     M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 0.1,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
 }
 EARTH_RADIUS_M = 6378137.0
 
@@ -116,6 +117,8 @@ class Sitl:
         self.param_names = list(self.params)
         self.announced_crash = False
         self.started = False
+        self._ned, self._ned_k = None, -1
+        self._state_buf, self._state_k = b"", -1
 
     # ------------------------------------------------------------------ parameters
     def _make_params(self) -> dict[str, Param]:
@@ -194,8 +197,9 @@ class Sitl:
 
     def _msg(self, mid: int):
         tx = self.gcs.tx
-        x = self.plant.x
-        ned = model_to_ned(x)
+        if self._ned_k != self.k:
+            self._ned, self._ned_k = model_to_ned(self.plant.x), self.k
+        ned = self._ned
         tb = self._time_boot_ms()
         p = self.plant.params
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
@@ -242,6 +246,12 @@ class Sitl:
                     M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
             return tx.autopilot_version_encode(caps, 0x00010000, 0, 0, 0, [0] * 8, [0] * 8,
                                                [0] * 8, 0, 0, 0x51BA11 + self.opts.instance)
+        if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            h = self.vcfg.home
+            return tx.home_position_encode(int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)),
+                                           int(round(h.alt_m * 1000)), 0.0, 0.0, 0.0,
+                                           [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                           self.k * self.dt_us)
         if mid == M.MAVLINK_MSG_ID_ODOMETRY:
             y = self.plant.measure()
             mn = model_to_ned(y)
@@ -262,7 +272,13 @@ class Sitl:
                     self.next_send[mid] = t + interval
 
     def _send_state(self) -> None:
-        self.off.send(self._msg(M.MAVLINK_MSG_ID_ODOMETRY))
+        """ODOMETRY of step k. A resend repeats the same frame: drawing a new noisy measurement
+        would shift the noise sequence (and make the run differ from ``simulate``)."""
+        if self._state_k != self.k:
+            self._state_buf = self._msg(M.MAVLINK_MSG_ID_ODOMETRY).pack(self.off.tx)
+            self.off.tx.seq = (self.off.tx.seq + 1) % 256
+            self._state_k = self.k
+        self.off.send_raw(self._state_buf)
 
     # ------------------------------------------------------------------ input
     def poll(self, timeout: float) -> None:
@@ -349,8 +365,13 @@ class Sitl:
     def _on_command(self, link, msg) -> None:
         cmd = msg.command
         vals = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
-        if cmd != M.MAV_CMD_USER_1 and not all(math.isfinite(v) for v in vals[:3]):
+        # only the parameters a command uses must be finite (MAVSDK sends NaN in unused ones)
+        used = {M.MAV_CMD_REQUEST_MESSAGE: 1, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: 1,
+                M.MAV_CMD_SET_MESSAGE_INTERVAL: 2, M.MAV_CMD_INJECT_FAILURE: 3,
+                M.MAV_CMD_COMPONENT_ARM_DISARM: 1, M.MAV_CMD_USER_1: 1}.get(cmd, 0)
+        if not all(math.isfinite(v) for v in vals[:used]):
             link.counters.count("rejected", "non-finite command parameter")
+            log.warning("rejected COMMAND_LONG %d with non-finite parameters %s", cmd, vals[:used])
             self._ack(link, msg, M.MAV_RESULT_DENIED)
             return
         if cmd == M.MAV_CMD_REQUEST_MESSAGE or cmd in (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
@@ -394,7 +415,7 @@ class Sitl:
             if vals[0] >= 0.5:
                 self.armed = True
                 self._ack(link, msg, M.MAV_RESULT_ACCEPTED)
-            elif self.plant.on_ground or int(vals[1]) == 21196:
+            elif self.plant.on_ground or (math.isfinite(vals[1]) and int(vals[1]) == 21196):
                 self.armed = False
                 self.command = np.zeros(4)
                 self._ack(link, msg, M.MAV_RESULT_ACCEPTED)
@@ -497,8 +518,8 @@ class Sitl:
             if self.stop:
                 break
             self.poll(0.0)
-            self._streams()
-            self._send_state()
+            self._send_state()            # first: the companion starts computing at once
+            self._streams()               # GCS telemetry of the same step meanwhile
             wait_start = last_send = time.monotonic()
             limit = self.opts.startup_timeout_s if not self.started else self.opts.lockstep_timeout_s
             while self.command_step != self.k and not self.stop:

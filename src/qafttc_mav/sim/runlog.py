@@ -21,6 +21,7 @@ class RunLog:
     crash_reason: str = ""
     fault_onsets: list[tuple[float, int, float]] = field(default_factory=list)  # (t, motor, loe)
     pwm_max: float = 0.05
+    flight_wall_s: float | None = None   # wall time of the flight itself (MAVLink runs)
 
     @property
     def pwm_us(self) -> np.ndarray:
