@@ -48,6 +48,15 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from .bench import format_bench, run_bench
+    out = Path(args.json) if args.json else Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}.json"
+    r = run_bench(out, realtime_s=args.realtime_seconds)
+    print(format_bench(r))
+    print(f"JSON: {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="qafttc-mav", description=__doc__)
     ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -61,6 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--vehicle-config", help="vehicle YAML (default configs/qballx4.yaml)")
     s.add_argument("--controller-config", help="controller YAML (default configs/afttcs.yaml)")
     s.set_defaults(func=cmd_simulate)
+
+    b = sub.add_parser("bench", help="measure speed: real-time factors, step costs, latency")
+    b.add_argument("--json", help="write the table as JSON here (default runs/bench-<timestamp>.json)")
+    b.add_argument("--realtime-seconds", type=float, default=60.0)
+    b.set_defaults(func=cmd_bench)
 
     try:
         from .mavlink import cli as mavcli

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from time import perf_counter
 
 import numpy as np
 from scipy.signal import cont2discrete
@@ -161,6 +162,7 @@ class TrackingController:
         self.detected = np.zeros(4, dtype=bool)
         self.steps = 0
         self.r_shaped: np.ndarray | None = None
+        self.timing: dict[str, list[float]] | None = None   # set to {} to time ATSKF/MRAC/RBFNN
         self._r_step = np.array(cfg.reference_rate_limit) * self.dt
         self._out_idx = np.array(OUTPUT_INDEX)
 
@@ -169,23 +171,33 @@ class TrackingController:
 
     def step(self, y: np.ndarray, r: np.ndarray) -> StepInfo:
         """Measurement ``y`` (12-state x_p of eq. 4) at step k, reference ``r`` = [x, y, z, psi]."""
+        tm = self.timing
+        t0 = perf_counter() if tm is not None else 0.0
         y = np.asarray(y, dtype=float)
         r = self._shape(np.asarray(r, dtype=float))
         if self.u_prev is not None:
             E = fault_input_matrix(self.d.Bd, self.u_prev)
             self.filter.step(self.u_prev - self.u0, y, E)
         xa = self.filter.x                                        # eq. 28, deviation thrusts
+        if tm is not None:
+            t1 = perf_counter()
+            tm.setdefault("atskf", []).append(t1 - t0)
         x = self._plant_vector(xa)
         e = self.xm - x                                           # model tracking error
         self.gains.update(e, x, r, self.dt)                       # eq. 41-42
         u = self.u0 + self.gains.K1 @ x + self.gains.K2 @ r       # eq. 34
         mod = np.zeros(self.n)
         applied = False
+        if tm is not None:
+            t2 = perf_counter()
         if self.rbfnn is not None:
             mod = self.rbfnn.modification(x)                      # eq. 37-40
             if self.gains.active:                                 # same dead zone as eq. 41-42
                 self.rbfnn.update(e, self.d.P, self.dt)           # eq. 43
             applied = self.rbfnn.applied
+        if tm is not None:
+            t3 = perf_counter()
+            tm.setdefault("rbfnn", []).append(t3 - t2)
         gamma_hat = self.filter.gamma.copy()
         if self.kind == "afttcs":
             u = compensate(u, gamma_hat, self.cfg.compensation)  # eq. 51
@@ -197,6 +209,10 @@ class TrackingController:
             self.e1 = np.minimum(np.maximum(self.e1 + self.dt * (r - xa[self._out_idx]), -lim), lim)
         self.u_prev = u
         self.steps += 1
+        if tm is not None:
+            # MRAC: adaptive laws, control law, compensation, reference model, integral state
+            tm.setdefault("mrac", []).append(perf_counter() - t3 + (t2 - t1))
+            tm.setdefault("total", []).append(perf_counter() - t0)
         events = self._detections(gamma_hat) if self.kind == "afttcs" else ()
         x_abs = xa.copy()
         x_abs[IF] += self.F0

@@ -84,7 +84,8 @@ def cmd_sitl(args) -> int:
                        hold_start=args.hold_start, seed=args.seed, gcs_bind=args.gcs_bind,
                        gcs_remote=args.gcs_remote, offboard_bind=args.offboard_bind,
                        offboard_remote=args.offboard_remote, failsafe_timeout_s=args.failsafe_timeout,
-                       max_time_s=args.max_time, **_scenario_vehicle_options(args))
+                       max_time_s=args.max_time, stats_path=args.stats,
+                       **_scenario_vehicle_options(args))
     return Sitl(vcfg, opts).run()
 
 
@@ -95,7 +96,7 @@ def cmd_companion(args) -> int:
     vcfg = load_vehicle_config(args.config) if args.config else load_vehicle_config()
     ccfg = load_controller_config(args.controller_config) if args.controller_config else load_controller_config()
     opts = CompanionOptions(instance=args.instance, controller=args.controller, bind=args.bind,
-                            remote=args.remote, max_idle_s=args.max_idle)
+                            remote=args.remote, max_idle_s=args.max_idle, stats_path=args.stats)
     return Companion(vcfg, ccfg, opts).run()
 
 
@@ -137,6 +138,7 @@ def add_commands(sub) -> None:
     s.add_argument("--offboard-remote", type=_addr)
     s.add_argument("--failsafe-timeout", type=float, default=0.5, help="s without commands")
     s.add_argument("--max-time", type=float, help="stop after this much simulated time")
+    s.add_argument("--stats", help="write timing statistics (JSON) here on exit")
     s.set_defaults(func=cmd_sitl)
 
     c = sub.add_parser("companion", help="the AFTTCS alone (offboard computer)")
@@ -147,6 +149,7 @@ def add_commands(sub) -> None:
     c.add_argument("--bind", type=_addr, help="listen address (default 127.0.0.1:14540+i)")
     c.add_argument("--remote", type=_addr, help="SITL address (default: learnt)")
     c.add_argument("--max-idle", type=float, help="exit after this many s without a state")
+    c.add_argument("--stats", help="write timing statistics (JSON) here on exit")
     c.set_defaults(func=cmd_companion)
 
     j = sub.add_parser("inject", help="inject a motor fault over UDP")

@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from ..afttcs.controller import ControllerConfig, TrackingController, design
 from ..params import VehicleConfig
 from .frames import ned_to_model, reference_from_ned
-from .link import UdpLink
+from .link import UdpLink, write_stats
 
 log = logging.getLogger(__name__)
 M = mavlink2
@@ -43,6 +43,7 @@ class CompanionOptions:
     loe_interval_s: float = 0.02              # NAMED_VALUE_FLOAT every control step (50 Hz)
     lockstep_flag: bool = True
     max_idle_s: float | None = None           # exit after this long without any state
+    stats_path: str | None = None             # write step timing statistics here on exit
 
     @property
     def sysid(self) -> int:
@@ -95,6 +96,11 @@ class Companion:
                             log.exception("companion: error handling %s", msg.get_type())
         finally:
             self.link.close()
+            if self.opts.stats_path:
+                write_stats(self.opts.stats_path, {
+                    "companion_step_s": self.step_times,
+                    **({f"controller_{k}_s": v for k, v in self.ctrl.timing.items()}
+                       if self.ctrl is not None and self.ctrl.timing else {})})
         return 0
 
     def _on_signal(self, *_):
@@ -158,22 +164,25 @@ class Companion:
         t0 = time.perf_counter()
         if self.ctrl is None:
             self.ctrl = TrackingController(self.p, self.ccfg, self.opts.controller, y, d=self.design)
+            if self.opts.stats_path:
+                self.ctrl.timing = {}
             if self.reference is None:
                 self.reference = np.array([y[0], y[2], y[4], 0.0])
         info = self.ctrl.step(y, self.reference)
-        self.step_times.append(time.perf_counter() - t0)
         controls = [float(v) for v in info.u / self.p.pwm_input_max] + [0.0] * 12
         self.last_answer = self.link.tx.hil_actuator_controls_encode(
             t_us, controls, M.MAV_MODE_FLAG_SAFETY_ARMED, 1 if self.opts.lockstep_flag else 0)
         self.last_state_us = t_us
         self.link.send(self.last_answer)
+        self.step_times.append(time.perf_counter() - t0)
         self.steps += 1
         t_s = t_us * 1e-6
         tb = int(round(t_s * 1000))
         if info.gamma_hat is not None and t_s + 1e-9 >= self.next_loe_s:
             self.next_loe_s = t_s + self.opts.loe_interval_s - 1e-6
             for i, g in enumerate(info.gamma_hat):
-                self.link.send(self.link.tx.named_value_float_encode(tb, f"LOE{i + 1}".encode(), float(g)))
+                self.link.queue(self.link.tx.named_value_float_encode(tb, f"LOE{i + 1}".encode(), float(g)))
         for text in info.events:
             log.info("%s", text)
-            self.link.send(self.link.tx.statustext_encode(M.MAV_SEVERITY_WARNING, text[:50].encode()))
+            self.link.queue(self.link.tx.statustext_encode(M.MAV_SEVERITY_WARNING, text[:50].encode()))
+        self.link.flush()                 # one datagram, after the answer

@@ -31,7 +31,7 @@ from ..scenario import Scenario
 from ..sim.runlog import RunLog
 from ..statevec import NA
 from .frames import attitude_to_model, reference_to_ned
-from .link import TlogWriter, UdpLink
+from .link import TlogWriter, UdpLink, frame_msgid, split_frames
 
 log = logging.getLogger(__name__)
 M = mavlink2
@@ -194,7 +194,8 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
         with_faults: bool = True, realtime: bool = False, speed: float = 1.0,
         tlog: TlogWriter | None = None, log_dir: Path | None = None,
         vehicle_config: str | None = None, controller_config: str | None = None,
-        ports: FlightPorts | None = None, step_timeout_s: float = 20.0) -> RunLog:
+        ports: FlightPorts | None = None, step_timeout_s: float = 20.0,
+        sitl_args: tuple[str, ...] = (), companion_args: tuple[str, ...] = ()) -> RunLog:
     """Fly one scenario with one controller over MAVLink; returns the run rebuilt from telemetry."""
     from ..params import load_vehicle_config
     vcfg = load_vehicle_config(vehicle_config) if vehicle_config else load_vehicle_config()
@@ -210,11 +211,13 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
                          "--offboard-remote", f"127.0.0.1:{ports.companion}",
                          "--max-time", f"{scenario.duration_s + 1.0}"]
     sitl_argv += ["--speed", str(speed)] if realtime else ["--lockstep", "--hold-start"]
+    sitl_argv += list(sitl_args)
     comp_argv = _py() + ["companion", *cfg_args, "--controller", controller,
                          "--bind", f"127.0.0.1:{ports.companion}",
                          "--remote", f"127.0.0.1:{ports.sitl_offboard}", "--max-idle", "60"]
     if controller_config:
         comp_argv += ["--controller-config", controller_config]
+    comp_argv += list(companion_args)
     link = UdpLink("driver", ("127.0.0.1", ports.driver), ("127.0.0.1", ports.sitl_gcs),
                    DRIVER_SYSID, DRIVER_COMPID, learn_peers=False)
     tag = f"{controller}{'' if with_faults else '-twin'}"
@@ -228,8 +231,7 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
             # the companion must be listening before the first set-point is routed to it
             drv.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191,
                          30.0, "the companion's HEARTBEAT (routed by the SITL)")
-            for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
-                        M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW):
+            for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE):
                 drv.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, p.dt_s * 1e6)
             if realtime:
                 drv.fly_realtime()
@@ -246,14 +248,6 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
 # what the driver must decode during a flight; everything else is kept raw and decoded after it
 LIVE_IDS = {M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_PARAM_VALUE,
             M.MAVLINK_MSG_ID_STATUSTEXT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
-
-
-def _msgid(raw: bytes) -> int | None:
-    if len(raw) >= 10 and raw[0] == 0xFD:
-        return raw[7] | (raw[8] << 8) | (raw[9] << 16)
-    if len(raw) >= 6 and raw[0] == 0xFE:
-        return raw[5]
-    return None
 
 
 class _Driver:
@@ -274,11 +268,12 @@ class _Driver:
         tlog = self.rec.tlog
         for data, peer in self.link.receive_raw():
             now = time.time()
-            self.raw.append(data)
-            if tlog is not None:
-                tlog.write(data, now)
-            if _msgid(data) in self.live:
-                out += [(m, data, peer) for m in self.link.decode(data)]
+            for frame in split_frames(data):
+                self.raw.append(frame)
+                if tlog is not None:
+                    tlog.write(frame, now)
+                if frame_msgid(frame) in self.live:
+                    out += [(m, frame, peer) for m in self.link.decode(frame)]
         for m, _, _ in out:
             if m.get_type() == "LOCAL_POSITION_NED":
                 self.rec.last_boot_ms = max(self.rec.last_boot_ms, m.time_boot_ms)

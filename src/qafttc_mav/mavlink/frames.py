@@ -80,13 +80,27 @@ class NedState:
         self.euler = euler
         self.q = euler_to_quaternion(*euler)
         self.rates = rates
-        R = rotation_ned_from_frd(*euler)
-        self.vel_body = R.T @ np.asarray(vel)
+        self.vel_body = _rotate(euler, vel, transpose=True)
+
+
+def _rotate(euler, v, transpose=False):
+    """R v (or R^T v) with R = rotation_ned_from_frd(*euler), on floats."""
+    phi, theta, psi = euler
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(theta), math.sin(theta)
+    cpsi, spsi = math.cos(psi), math.sin(psi)
+    r00, r01, r02 = cth * cpsi, sphi * sth * cpsi - cphi * spsi, cphi * sth * cpsi + sphi * spsi
+    r10, r11, r12 = cth * spsi, sphi * sth * spsi + cphi * cpsi, cphi * sth * spsi - sphi * cpsi
+    r20, r21, r22 = -sth, sphi * cth, cphi * cth
+    a, b, c = v
+    if transpose:
+        return (r00 * a + r10 * b + r20 * c, r01 * a + r11 * b + r21 * c, r02 * a + r12 * b + r22 * c)
+    return (r00 * a + r01 * b + r02 * c, r10 * a + r11 * b + r12 * c, r20 * a + r21 * b + r22 * c)
 
 
 def model_to_ned(xp) -> NedState:
     """12-state x_p (z-up, eq. 4 ordering) -> NED state."""
-    x, xd, y, yd, z, zd, phi, phid, th, thd, psi, psid = (float(v) for v in xp[:NP])
+    x, xd, y, yd, z, zd, phi, phid, th, thd, psi, psid = xp[:NP].tolist() if hasattr(xp, "tolist") else xp[:NP]
     euler = (phi, -th, -psi)
     rates = euler_rates_to_body(phi, -th, phid, -thd, -psid)
     return NedState((x, -y, -z), (xd, -yd, -zd), euler, rates)
@@ -95,7 +109,7 @@ def model_to_ned(xp) -> NedState:
 def ned_to_model(pos, vel_body, q, rates) -> np.ndarray:
     """ODOMETRY-style NED position, FRD body velocity, quaternion and FRD body rates -> x_p."""
     phi_n, th_n, psi_n = quaternion_to_euler(q)
-    vel = rotation_ned_from_frd(phi_n, th_n, psi_n) @ np.asarray(vel_body, dtype=float)
+    vel = _rotate((phi_n, th_n, psi_n), vel_body)
     phid_n, thd_n, psid_n = body_to_euler_rates(phi_n, th_n, *rates)
     return np.array([pos[0], vel[0], -pos[1], -vel[1], -pos[2], -vel[2],
                      phi_n, phid_n, -th_n, -thd_n, -psi_n, -psid_n])

@@ -20,6 +20,49 @@ log = logging.getLogger(__name__)
 
 PEER_TTL_S = 10.0
 MAX_DATAGRAM = 65535
+BATCH_BYTES = 1400        # queued frames share a datagram up to this size (no IP fragmentation)
+
+
+def split_frames(data: bytes) -> list[bytes]:
+    """The MAVLink frames of one datagram, by their header lengths (whatever does not look like a
+    frame is returned as one chunk, for the parser to reject)."""
+    out, i, n = [], 0, len(data)
+    while i < n:
+        b = data[i]
+        if b == 0xFD and i + 10 <= n:
+            ln = 10 + data[i + 1] + 2 + (13 if data[i + 2] & 0x01 else 0)
+        elif b == 0xFE and i + 6 <= n:
+            ln = 6 + data[i + 1] + 2
+        else:
+            out.append(data[i:])
+            break
+        out.append(data[i:i + ln])
+        i += ln
+    return out
+
+
+def frame_crc_ok(frame: bytes) -> bool:
+    """CRC check of one unsigned MAVLink 2 frame with pymavlink's CRC_EXTRA table (no decode)."""
+    if len(frame) < 12 or frame[0] != 0xFD or frame[2] & 0x01:
+        return False
+    plen = frame[1]
+    if len(frame) != 12 + plen:
+        return False
+    msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    cls = mavlink2.mavlink_map.get(msgid)
+    if cls is None:
+        return False
+    crc = mavlink2.x25crc(frame[1:10 + plen])
+    crc.accumulate(bytes((cls.crc_extra,)))
+    return crc.crc == (frame[10 + plen] | (frame[11 + plen] << 8))
+
+
+def frame_msgid(frame: bytes) -> int | None:
+    if len(frame) >= 10 and frame[0] == 0xFD:
+        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    if len(frame) >= 6 and frame[0] == 0xFE:
+        return frame[5]
+    return None
 
 
 def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
@@ -87,6 +130,7 @@ class UdpLink:
         self.rx = mavlink2.MAVLink(None)
         self.rx.robust_parsing = True
         self.counters = LinkCounters()
+        self._pending: list[bytes] = []
 
     @property
     def address(self) -> tuple[str, int]:
@@ -105,12 +149,43 @@ class UdpLink:
                 dests.append(peer)
         return dests
 
-    def send(self, msg) -> None:
+    def pack(self, msg) -> bytes:
         buf = msg.pack(self.tx)
         self.tx.seq = (self.tx.seq + 1) % 256
-        self.send_raw(buf)
+        return buf
+
+    def send(self, msg) -> None:
+        """Send now (after whatever is queued, so the order on the link is kept)."""
+        self.send_raw(self.pack(msg))
+
+    def queue(self, msg) -> None:
+        """Queue a frame; queued frames leave together (one datagram) at :meth:`flush`."""
+        self._pending.append(self.pack(msg))
+
+    def queue_raw(self, buf: bytes) -> None:
+        self._pending.append(bytes(buf))
+
+    def flush(self) -> None:
+        if not self._pending:
+            return
+        frames, self._pending = self._pending, []
+        chunk = b""
+        for f in frames:
+            if chunk and len(chunk) + len(f) > BATCH_BYTES:
+                self._sendto_all(chunk)
+                chunk = b""
+            chunk += f
+        if chunk:
+            self._sendto_all(chunk)
 
     def send_raw(self, buf: bytes) -> None:
+        if self._pending:
+            self._pending.append(bytes(buf))
+            self.flush()
+            return
+        self._sendto_all(buf)
+
+    def _sendto_all(self, buf: bytes) -> None:
         for dest in self.destinations():
             try:
                 self.sock.sendto(buf, dest)
@@ -155,8 +230,10 @@ class UdpLink:
         self.counters.messages += len(good)
         return good
 
-    def receive(self) -> list:
-        """All messages waiting on the socket: list of (msg, raw_bytes, peer)."""
+    def receive(self, passthrough: frozenset = frozenset()) -> list:
+        """All messages waiting on the socket: list of (msg, raw_bytes, peer). Frames whose id is
+        in ``passthrough`` are only CRC-checked, not decoded: they come back as (None, raw, peer)
+        (a router forwards them without reading them)."""
         out = []
         while True:
             try:
@@ -167,6 +244,20 @@ class UdpLink:
                 log.debug("%s: recv error %s", self.name, exc)
                 continue
             self.counters.datagrams += 1
+            if passthrough:
+                frames = split_frames(data)
+                rest = []
+                for f in frames:
+                    if frame_msgid(f) in passthrough and frame_crc_ok(f):
+                        self.counters.messages += 1
+                        out.append((None, f, peer))
+                    else:
+                        rest.append(f)
+                if self.learn_peers and len(rest) < len(frames):
+                    self.peers[peer] = time.monotonic()
+                if not rest:
+                    continue
+                data = b"".join(rest)
             self._reset_parser()
             try:
                 msgs = self.rx.parse_buffer(data) or []
@@ -193,3 +284,10 @@ class UdpLink:
 
     def close(self) -> None:
         self.sock.close()
+
+
+def write_stats(path, series: dict) -> None:
+    """Timing series (seconds) as JSON, for ``qafttc-mav bench``."""
+    import json
+    with open(path, "w") as fh:
+        json.dump({k: [float(v) for v in vals] for k, vals in series.items()}, fh)

@@ -52,6 +52,10 @@ DEFAULT_INTERVALS_S = {
     M.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
 }
 EARTH_RADIUS_M = 6378137.0
+# companion frames the vehicle only routes (no target fields, nothing to handle): CRC-checked and
+# forwarded to the GCS link without decoding
+PASSTHROUGH = frozenset({M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, M.MAVLINK_MSG_ID_HEARTBEAT,
+                         M.MAVLINK_MSG_ID_STATUSTEXT})
 
 
 @dataclass(frozen=True)
@@ -72,6 +76,7 @@ class SitlOptions:
     startup_timeout_s: float = 30.0
     failsafe_timeout_s: float = 0.5
     max_time_s: float | None = None
+    stats_path: str | None = None          # write timing statistics here on exit
 
     @property
     def sysid(self) -> int:
@@ -119,6 +124,11 @@ class Sitl:
         self.started = False
         self._ned, self._ned_k = None, -1
         self._state_buf, self._state_k = b"", -1
+        self.physics_s: list[float] = []       # plant.step per control step
+        self.tick_late_s: list[float] = []     # real time: actual - scheduled tick
+        self.latency_s: list[float] = []       # real time: state sent -> its command received
+        self.missed = 0                        # real time: ticks without the previous answer
+        self._sent_at: dict[int, float] = {}
 
     # ------------------------------------------------------------------ parameters
     def _make_params(self) -> dict[str, Param]:
@@ -266,7 +276,7 @@ class Sitl:
             if interval is None or interval <= 0:
                 continue
             if t + 1e-9 >= self.next_send[mid]:
-                self.gcs.send(self._msg(mid))
+                self.gcs.queue(self._msg(mid))
                 self.next_send[mid] += interval
                 if self.next_send[mid] <= t + 1e-9:
                     self.next_send[mid] = t + interval
@@ -275,10 +285,9 @@ class Sitl:
         """ODOMETRY of step k. A resend repeats the same frame: drawing a new noisy measurement
         would shift the noise sequence (and make the run differ from ``simulate``)."""
         if self._state_k != self.k:
-            self._state_buf = self._msg(M.MAVLINK_MSG_ID_ODOMETRY).pack(self.off.tx)
-            self.off.tx.seq = (self.off.tx.seq + 1) % 256
+            self._state_buf = self.off.pack(self._msg(M.MAVLINK_MSG_ID_ODOMETRY))
             self._state_k = self.k
-        self.off.send_raw(self._state_buf)
+        self.off.send_raw(self._state_buf)      # after anything queued for the companion
 
     # ------------------------------------------------------------------ input
     def poll(self, timeout: float) -> None:
@@ -289,7 +298,10 @@ class Sitl:
             return
         for link in r:
             other = self.off if link is self.gcs else self.gcs
-            for msg, raw, _peer in link.receive():
+            for msg, raw, _peer in link.receive(PASSTHROUGH if link is self.off else frozenset()):
+                if msg is None:               # routed unread (see PASSTHROUGH)
+                    other.queue_raw(raw)
+                    continue
                 try:
                     self._handle(link, other, msg, raw)
                 except Exception:  # a handler bug must never stop the vehicle
@@ -319,7 +331,7 @@ class Sitl:
             return                            # our own echo
         here, forward = self._targets_me(link, msg)
         if forward:
-            other.send_raw(raw)
+            other.queue_raw(raw)          # leaves with the next flush, in order
         if not here:
             return
         if mtype == "HIL_ACTUATOR_CONTROLS" and link is self.off:
@@ -343,20 +355,23 @@ class Sitl:
             link.send(link.tx.timesync_encode(int(time.monotonic() * 1e9), msg.ts1))
 
     def _on_controls(self, link, msg) -> None:
-        p = self.plant.params
-        c = np.array(msg.controls[:4], dtype=float)
-        if not np.all(np.isfinite(c)):
+        umax = self.plant.params.pwm_input_max
+        c = list(msg.controls[:4])
+        if not all(math.isfinite(v) for v in c):
             link.counters.count("rejected", "non-finite controls")
             log.warning("rejected HIL_ACTUATOR_CONTROLS with non-finite controls %s", c)
             return
-        if np.any(c < 0) or np.any(c > 1):
+        if not all(0.0 <= v <= 1.0 for v in c):
             link.counters.count("rejected", "controls out of [0, 1] (clamped)")
             log.warning("clamped HIL_ACTUATOR_CONTROLS out of [0, 1]: %s", c)
-            c = np.clip(c, 0.0, 1.0)
-        self.command = c * p.pwm_input_max
+            c = [min(max(v, 0.0), 1.0) for v in c]
+        self.command = np.array(c) * umax
         self.command_step = int(round(msg.time_usec / self.dt_us))
+        sent = self._sent_at.pop(self.command_step, None)
+        if sent is not None and self.command_step > 50:
+            self.latency_s.append(time.perf_counter() - sent)
         self.last_command_wall = time.monotonic()
-        self.armed = bool(msg.mode & M.MAV_MODE_FLAG_SAFETY_ARMED) or np.any(c > 0)
+        self.armed = bool(msg.mode & M.MAV_MODE_FLAG_SAFETY_ARMED) or any(v > 0 for v in c)
 
     def _ack(self, link, msg, result, progress=0) -> None:
         link.send(link.tx.command_ack_encode(msg.command, result, progress, 0,
@@ -492,6 +507,12 @@ class Sitl:
         finally:
             self.gcs.close()
             self.off.close()
+            if self.opts.stats_path:
+                from .link import write_stats
+                write_stats(self.opts.stats_path, {
+                    "physics_s": self.physics_s, "tick_late_s": self.tick_late_s,
+                    "latency_s": self.latency_s, "missed": [self.missed],
+                    "ticks": [len(self.tick_late_s)]})
 
     def _on_signal(self, *_):
         self.stop = True
@@ -505,6 +526,8 @@ class Sitl:
             # the driver's hold: stop before step k, say so, wait for the next hold
             last_input = time.monotonic()
             while self._at_hold() and not self.stop:
+                self.gcs.flush()
+                self.off.flush()
                 if not self.hold_acked and getattr(self, "_hold_msg", None) is not None:
                     self._ack(self._hold_link, self._hold_msg, M.MAV_RESULT_ACCEPTED, 100)
                     self.hold_acked = True
@@ -519,7 +542,8 @@ class Sitl:
                 break
             self.poll(0.0)
             self._send_state()            # first: the companion starts computing at once
-            self._streams()               # GCS telemetry of the same step meanwhile
+            self._streams()               # GCS telemetry of the same step meanwhile,
+            self.gcs.flush()              # with the frames routed during the last step
             wait_start = last_send = time.monotonic()
             limit = self.opts.startup_timeout_s if not self.started else self.opts.lockstep_timeout_s
             while self.command_step != self.k and not self.stop:
@@ -537,7 +561,9 @@ class Sitl:
             if self.stop:
                 break
             self.started = True
+            t0 = time.perf_counter()
             self.plant.step(self.command)
+            self.physics_s.append(time.perf_counter() - t0)
             self.k += 1
             self._check_crash()
         return 0
@@ -557,13 +583,23 @@ class Sitl:
             while now < next_tick and not self.stop:
                 self.poll(next_tick - now)
                 now = time.monotonic()
+            self.tick_late_s.append(now - next_tick)
+            # the answer to the previous state did not come (the first second is start-up)
+            if self.k > 50 and (self.command_step is None or self.command_step < self.k - 1):
+                self.missed += 1
             next_tick += period
             if now - next_tick > 1.0:        # fell far behind (suspended): do not burst
                 next_tick = now + period
             u = self._realtime_input(now)
-            self._streams()
             self._send_state()
+            self._sent_at[self.k] = time.perf_counter()
+            self._sent_at.pop(self.k - 50, None)
+            self._streams()
+            self.gcs.flush()
+            self.off.flush()
+            t0 = time.perf_counter()
             self.plant.step(u)
+            self.physics_s.append(time.perf_counter() - t0)
             self.k += 1
             self._check_crash()
         return 0

@@ -1,0 +1,184 @@
+"""``qafttc-mav bench``: one table of the product's speed, measured in one run on one machine.
+
+- in-process ``simulate`` of scenario 2: real-time factor (simulated s / wall s) per controller;
+- lockstep over UDP (SITL and companion as processes), scenario 2, 100 s: real-time factor per
+  controller (the flight, from the first released step to the last; process start-up apart);
+- companion compute per control step (state in -> command out), split into ATSKF, MRAC and
+  RBFNN: median and p99 (from the lockstep afttcs flight);
+- SITL physics per control step: median and p99;
+- real time at 50 Hz for 60 s: tick lateness (control-period jitter) p99, state-to-command
+  latency p99, missed periods;
+- N instances in lockstep at once (N = 1, 2, 4): aggregate real-time factor.
+It prints the table and writes it as JSON for later comparison.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _pct(xs, q) -> float | None:
+    return float(np.percentile(np.asarray(xs) * 1e6, q)) if len(xs) else None
+
+
+def _stats_us(xs) -> dict:
+    return {"median_us": _pct(xs, 50), "p99_us": _pct(xs, 99), "n": len(xs)}
+
+
+def bench_inprocess(scenario, vcfg, ccfg) -> dict:
+    from .afttcs.controller import design
+    from .sim.simulate import simulate_run
+    out = {}
+    for kind in ("afttcs", "mrac"):
+        d = design(vcfg.vehicle, ccfg, kind)
+        simulate_run(scenario, vcfg, ccfg, kind, d=d)           # warm-up (compiled kernels)
+        t0 = time.perf_counter()
+        simulate_run(scenario, vcfg, ccfg, kind, d=d)
+        wall = time.perf_counter() - t0
+        out[kind] = {"wall_s": wall, "rtf": scenario.duration_s / wall}
+    return out
+
+
+def bench_lockstep(scenario, path, tmp: Path) -> tuple[dict, dict, dict]:
+    from .mavlink.driver import fly
+    out, comp, phys = {}, {}, {}
+    for kind in ("afttcs", "mrac"):
+        cs, ss = tmp / f"companion-{kind}.json", tmp / f"sitl-{kind}.json"
+        run = fly(scenario, path, kind, sitl_args=("--stats", str(ss)),
+                  companion_args=("--stats", str(cs)))
+        out[kind] = {"wall_s": run.flight_wall_s, "rtf": scenario.duration_s / run.flight_wall_s}
+        c = json.loads(cs.read_text())
+        s = json.loads(ss.read_text())
+        comp[kind] = {"step": _stats_us(c["companion_step_s"]),
+                      **{part: _stats_us(c.get(f"controller_{part}_s", []))
+                         for part in ("atskf", "mrac", "rbfnn")}}
+        phys[kind] = _stats_us(s["physics_s"])
+    return out, comp, phys
+
+
+def bench_realtime(duration_s: float, tmp: Path) -> dict:
+    from .mavlink.driver import FlightPorts, ProcessGroup
+    ports = FlightPorts.free()
+    py = [sys.executable, "-m", "qafttc_mav"]
+    ss, cs = tmp / "sitl-rt.json", tmp / "companion-rt.json"
+    with ProcessGroup() as procs:
+        comp = procs.start("companion", py + ["companion", "--bind", f"127.0.0.1:{ports.companion}",
+                                              "--remote", f"127.0.0.1:{ports.sitl_offboard}",
+                                              "--stats", str(cs), "--max-idle", "5"])
+        time.sleep(2.0)                                         # companion up before the clock starts
+        sitl = procs.start("sitl", py + ["sitl", "--scenario", "hover", "--speed", "1",
+                                         "--gcs-bind", f"127.0.0.1:{ports.sitl_gcs}",
+                                         "--gcs-remote", f"127.0.0.1:{ports.driver}",
+                                         "--offboard-bind", f"127.0.0.1:{ports.sitl_offboard}",
+                                         "--offboard-remote", f"127.0.0.1:{ports.companion}",
+                                         "--max-time", str(duration_s), "--stats", str(ss)])
+        sitl.wait(timeout=duration_s + 60)
+        comp.wait(timeout=30)
+    s = json.loads(ss.read_text())
+    late = np.asarray(s["tick_late_s"][50:])                   # the first second is start-up
+    return {"duration_s": duration_s, "ticks": int(s["ticks"][0]),
+            "jitter_p99_us": _pct(np.abs(late), 99), "jitter_max_us": float(np.abs(late).max() * 1e6),
+            "latency_median_us": _pct(s["latency_s"], 50), "latency_p99_us": _pct(s["latency_s"], 99),
+            "missed_periods": int(s["missed"][0])}
+
+
+def bench_instances(scenario, path, ns=(1, 2, 4)) -> dict:
+    from .mavlink.driver import fly
+    out = {}
+    for n in ns:
+        results, errors = [None] * n, []
+
+        def one(i):
+            try:
+                results[i] = fly(scenario, path, "afttcs")
+            except Exception as exc:  # reported in the table
+                errors.append(repr(exc))
+        threads = [threading.Thread(target=one, args=(i,)) for i in range(n)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        walls = [r.flight_wall_s for r in results if r is not None]
+        span = max(walls) if walls else float("nan")
+        out[str(n)] = {"aggregate_rtf": n * scenario.duration_s / span if walls else None,
+                       "slowest_flight_wall_s": span, "errors": errors}
+    return out
+
+
+def machine() -> dict:
+    info = {"python": platform.python_version(), "platform": platform.platform(),
+            "cpus": os.cpu_count()}
+    try:
+        model = [ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")]
+        info["cpu"] = model[0] if model else platform.processor()
+    except OSError:
+        info["cpu"] = platform.processor()
+    try:
+        info["git"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                                     text=True, cwd=Path(__file__).parent).stdout.strip()
+    except OSError:
+        pass
+    return info
+
+
+def format_bench(r: dict) -> str:
+    L = []
+    f = lambda v, d=0: "-" if v is None else f"{v:.{d}f}"  # noqa: E731
+    L.append(f"qafttc-mav bench  ({r['machine'].get('cpu', '?')}, {r['machine']['cpus']} cores, "
+             f"Python {r['machine']['python']}, {r['machine'].get('git', '')})")
+    L.append(f"{'measure':52s}{'afttcs':>12s}{'mrac':>12s}")
+    L.append(f"{'in-process simulate scenario2, real-time factor':52s}"
+             f"{f(r['inprocess']['afttcs']['rtf']):>12s}{f(r['inprocess']['mrac']['rtf']):>12s}")
+    L.append(f"{'lockstep over UDP scenario2 100 s, real-time factor':52s}"
+             f"{f(r['lockstep']['afttcs']['rtf']):>12s}{f(r['lockstep']['mrac']['rtf']):>12s}")
+    for part in ("step", "atskf", "mrac", "rbfnn"):
+        label = "companion step (state in -> command out)" if part == "step" else f"  of which {part.upper()}"
+        for q in ("median_us", "p99_us"):
+            a, m = r["companion"]["afttcs"][part][q], r["companion"]["mrac"][part][q]
+            L.append(f"{label + ' ' + q.replace('_us', '') + ' (us)':52s}{f(a, 1):>12s}{f(m, 1):>12s}")
+    for q in ("median_us", "p99_us"):
+        L.append(f"{'SITL physics per control step ' + q.replace('_us', '') + ' (us)':52s}"
+                 f"{f(r['physics']['afttcs'][q], 1):>12s}{f(r['physics']['mrac'][q], 1):>12s}")
+    rt = r["realtime"]
+    L.append(f"real time 50 Hz, {rt['duration_s']:.0f} s (afttcs): tick jitter p99 {f(rt['jitter_p99_us'])} us, "
+             f"state-to-command latency p99 {f(rt['latency_p99_us'])} us, missed periods {rt['missed_periods']}")
+    L.append("lockstep instances at once (afttcs, scenario2): " + ", ".join(
+        f"N={n}: aggregate RTF {f(v['aggregate_rtf'])}" for n, v in r["instances"].items()))
+    L.append(f"bench wall time {r['bench_wall_s']:.0f} s")
+    return "\n".join(L)
+
+
+def run_bench(out_json: Path | None, realtime_s: float = 60.0, instances=(1, 2, 4)) -> dict:
+    from .afttcs.controller import load_controller_config
+    from .params import load_vehicle_config
+    from .scenario import load_scenario, resolve_scenario_path
+    t0 = time.perf_counter()
+    path = resolve_scenario_path("scenario2")
+    sc = load_scenario(path)
+    vcfg, ccfg = load_vehicle_config(), load_controller_config()
+    r = {"machine": machine(), "scenario": sc.name, "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+    with tempfile.TemporaryDirectory() as td:
+        tmp = Path(td)
+        print("  .. in-process", file=sys.stderr, flush=True)
+        r["inprocess"] = bench_inprocess(sc, vcfg, ccfg)
+        print("  .. lockstep over UDP", file=sys.stderr, flush=True)
+        r["lockstep"], r["companion"], r["physics"] = bench_lockstep(sc, path, tmp)
+        print(f"  .. real time, {realtime_s:.0f} s", file=sys.stderr, flush=True)
+        r["realtime"] = bench_realtime(realtime_s, tmp)
+        print("  .. instances", file=sys.stderr, flush=True)
+        r["instances"] = bench_instances(sc, path, instances)
+    r["bench_wall_s"] = time.perf_counter() - t0
+    if out_json is not None:
+        out_json.parent.mkdir(parents=True, exist_ok=True)
+        out_json.write_text(json.dumps(r, indent=2) + "\n")
+    return r
