@@ -29,6 +29,7 @@ from ..params import VehicleParams
 from ..statevec import IF, NA, NP, NY, OUTPUT_INDEX
 from .atskf import ATSKF, ATSKFConfig
 from .compensation import CompensationConfig, compensate
+from .kernels import advance, mrac_step, rbfnn_step
 from .mrac import (AdaptationConfig, AdaptiveGains, equilibrium_feedforward, lqr_gain,
                    lyapunov_P, reference_model)
 from .rbfnn import RBFNN, RBFNNConfig
@@ -124,7 +125,9 @@ def design(p: VehicleParams, cfg: ControllerConfig, kind: str) -> Design:
     Ad, Bd = discretize(act.A, act.B, p.dt_s)
     Cy = np.zeros((NP, NA))
     Cy[:, :NP] = np.eye(NP)
-    return Design(kind, A0, B, Br, K1, K2, Am, Bm, P, Amd, Bmd, Ad, Bd, Cy)
+    c = np.ascontiguousarray       # the compiled kernels want C-ordered arrays
+    return Design(kind, c(A0), c(B), c(Br), c(K1), c(K2), c(Am), c(Bm), c(P), c(Amd), c(Bmd),
+                  c(Ad), c(Bd), c(Cy))
 
 
 @dataclass
@@ -165,6 +168,8 @@ class TrackingController:
         self.timing: dict[str, list[float]] | None = None   # set to {} to time ATSKF/MRAC/RBFNN
         self._r_step = np.array(cfg.reference_rate_limit) * self.dt
         self._out_idx = np.array(OUTPUT_INDEX)
+        self._zeros = np.zeros(self.n)
+        self.use_kernel = True           # False: the numpy reference implementation
 
     def _plant_vector(self, xa_dev: np.ndarray) -> np.ndarray:
         return np.concatenate([xa_dev, self.e1]) if self.integral else xa_dev.copy()
@@ -184,29 +189,52 @@ class TrackingController:
             tm.setdefault("atskf", []).append(t1 - t0)
         x = self._plant_vector(xa)
         e = self.xm - x                                           # model tracking error
-        self.gains.update(e, x, r, self.dt)                       # eq. 41-42
-        u = self.u0 + self.gains.K1 @ x + self.gains.K2 @ r       # eq. 34
-        mod = np.zeros(self.n)
+        if self.use_kernel:
+            g = self.gains
+            u, g.active = mrac_step(e, x, r, g.P, g.BtP, g.K1, g.K2, g._lo1, g._hi1, g._lo2,
+                                    g._hi2, g.cfg.rate_k1, g.cfg.rate_k2, g.cfg.dead_zone,
+                                    self.dt, self.u0)             # eq. 41-42, 34
+        else:
+            self.gains.update(e, x, r, self.dt)                   # eq. 41-42
+            u = self.u0 + self.gains.K1 @ x + self.gains.K2 @ r   # eq. 34
+        mod = self._zeros
         applied = False
         if tm is not None:
             t2 = perf_counter()
         if self.rbfnn is not None:
-            mod = self.rbfnn.modification(x)                      # eq. 37-40
-            if self.gains.active:                                 # same dead zone as eq. 41-42
-                self.rbfnn.update(e, self.d.P, self.dt)           # eq. 43
-            applied = self.rbfnn.applied
+            nn = self.rbfnn
+            if self.use_kernel:
+                mod, applied = rbfnn_step(x, e, self.d.P, nn.centers, nn._cc, nn.in_idx,
+                                          nn.in_scale, nn.out_idx, nn.W, nn._inv2b2, nn.cfg.tau,
+                                          nn.cfg.w_max, nn.cfg.threshold, self.n,
+                                          self.gains.active, self.dt)
+                nn.applied = applied
+            else:
+                mod = nn.modification(x)                          # eq. 37-40
+                if self.gains.active:                             # same dead zone as eq. 41-42
+                    nn.update(e, self.d.P, self.dt)               # eq. 43
+                applied = nn.applied
         if tm is not None:
             t3 = perf_counter()
             tm.setdefault("rbfnn", []).append(t3 - t2)
         gamma_hat = self.filter.gamma.copy()
-        if self.kind == "afttcs":
-            u = compensate(u, gamma_hat, self.cfg.compensation)  # eq. 51
-        u = np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
-        # advance the reference model (eq. 32 / 37) and the integral of the tracking error (eq. 30)
-        self.xm = self.d.Amd @ self.xm + self.d.Bmd @ np.concatenate([r, mod])
-        if self.integral:
-            lim = self.cfg.integral_limit
-            self.e1 = np.minimum(np.maximum(self.e1 + self.dt * (r - xa[self._out_idx]), -lim), lim)
+        if self.use_kernel:
+            cc = self.cfg.compensation
+            u, self.xm, self.e1 = advance(u, gamma_hat, self.kind == "afttcs", cc.gamma_max,
+                                          cc.deadband, self.p.pwm_input_max, self.d.Amd,
+                                          self.d.Bmd, self.xm, r, mod, self.e1,
+                                          xa[self._out_idx], self.integral, self.dt,
+                                          self.cfg.integral_limit)
+        else:
+            if self.kind == "afttcs":
+                u = compensate(u, gamma_hat, self.cfg.compensation)  # eq. 51
+            u = np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
+            # the reference model (eq. 32 / 37) and the integral of the tracking error (eq. 30)
+            self.xm = self.d.Amd @ self.xm + self.d.Bmd @ np.concatenate([r, mod])
+            if self.integral:
+                lim = self.cfg.integral_limit
+                self.e1 = np.minimum(np.maximum(self.e1 + self.dt * (r - xa[self._out_idx]), -lim),
+                                     lim)
         self.u_prev = u
         self.steps += 1
         if tm is not None:

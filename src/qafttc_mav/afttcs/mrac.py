@@ -90,7 +90,7 @@ class AdaptiveGains:
                  cfg: AdaptationConfig):
         self.K1_nom, self.K2_nom = K1.copy(), K2.copy()
         self.K1, self.K2 = K1.copy(), K2.copy()
-        self.BtP = B.T @ P
+        self.BtP = np.ascontiguousarray(B.T @ P)
         self.P = P
         self.cfg = cfg
         self._lo1, self._hi1 = self._bounds(K1)

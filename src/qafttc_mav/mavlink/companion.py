@@ -84,7 +84,9 @@ class Companion:
                 if self.opts.max_idle_s is not None and now - self._last_state_wall > self.opts.max_idle_s:
                     log.info("companion: no state for %.0f s, exiting", self.opts.max_idle_s)
                     break
-                r, _, _ = select.select([self.link], [], [], 0.2)
+                r, _, _ = select.select([self.link], [], [], 0.05)
+                if not r:
+                    self.link.flush()
                 if r:
                     for msg, _raw, peer in self.link.receive():
                         if self.link.remote is None:
@@ -185,4 +187,5 @@ class Companion:
         for text in info.events:
             log.info("%s", text)
             self.link.queue(self.link.tx.statustext_encode(M.MAV_SEVERITY_WARNING, text[:50].encode()))
-        self.link.flush()                 # one datagram, after the answer
+        # LOE and STATUSTEXT leave with the next answer (one datagram, one wake-up of the SITL),
+        # or when the link goes idle

@@ -131,6 +131,8 @@ class UdpLink:
         self.rx.robust_parsing = True
         self.counters = LinkCounters()
         self._pending: list[bytes] = []
+        self._pending_bytes = 0
+        self._last_flush = 0.0
 
     @property
     def address(self) -> tuple[str, int]:
@@ -159,16 +161,25 @@ class UdpLink:
         self.send_raw(self.pack(msg))
 
     def queue(self, msg) -> None:
-        """Queue a frame; queued frames leave together (one datagram) at :meth:`flush`."""
-        self._pending.append(self.pack(msg))
+        """Queue a frame; queued frames leave together (one datagram) at :meth:`flush`, or when
+        they fill a datagram."""
+        self.queue_raw(self.pack(msg))
 
     def queue_raw(self, buf: bytes) -> None:
         self._pending.append(bytes(buf))
+        self._pending_bytes += len(buf)
+        if self._pending_bytes >= BATCH_BYTES:
+            self.flush()
+
+    def flush_if_due(self, interval_s: float) -> None:
+        if self._pending and time.monotonic() - self._last_flush >= interval_s:
+            self.flush()
 
     def flush(self) -> None:
+        self._last_flush = time.monotonic()
         if not self._pending:
             return
-        frames, self._pending = self._pending, []
+        frames, self._pending, self._pending_bytes = self._pending, [], 0
         chunk = b""
         for f in frames:
             if chunk and len(chunk) + len(f) > BATCH_BYTES:
@@ -179,6 +190,7 @@ class UdpLink:
             self._sendto_all(chunk)
 
     def send_raw(self, buf: bytes) -> None:
+        """Send now, behind whatever is queued (order on the link is kept)."""
         if self._pending:
             self._pending.append(bytes(buf))
             self.flush()

@@ -125,6 +125,10 @@ class Sitl:
         self._ned, self._ned_k = None, -1
         self._state_buf, self._state_k = b"", -1
         self.physics_s: list[float] = []       # plant.step per control step
+        self.critical_s: list[float] = []      # lockstep: command in -> next state out
+        self.offpath_s: list[float] = []       # lockstep: GCS streams after the state
+        self.wait_s: list[float] = []          # lockstep: waiting for the command
+        self._t_cmd: float | None = None
         self.tick_late_s: list[float] = []     # real time: actual - scheduled tick
         self.latency_s: list[float] = []       # real time: state sent -> its command received
         self.missed = 0                        # real time: ticks without the previous answer
@@ -511,6 +515,8 @@ class Sitl:
                 from .link import write_stats
                 write_stats(self.opts.stats_path, {
                     "physics_s": self.physics_s, "tick_late_s": self.tick_late_s,
+                    "critical_s": self.critical_s, "offpath_s": self.offpath_s,
+                    "wait_s": self.wait_s,
                     "latency_s": self.latency_s, "missed": [self.missed],
                     "ticks": [len(self.tick_late_s)]})
 
@@ -542,10 +548,15 @@ class Sitl:
                 break
             self.poll(0.0)
             self._send_state()            # first: the companion starts computing at once
-            self._streams()               # GCS telemetry of the same step meanwhile,
-            self.gcs.flush()              # with the frames routed during the last step
+            t_sent = time.perf_counter()
+            if self._t_cmd is not None:
+                self.critical_s.append(t_sent - self._t_cmd)
+            self._streams()               # GCS telemetry of the same step meanwhile; it leaves
+            self.gcs.flush_if_due(0.02)   # with the routed frames every 20 ms of wall time
+            self.offpath_s.append(time.perf_counter() - t_sent)
             wait_start = last_send = time.monotonic()
             limit = self.opts.startup_timeout_s if not self.started else self.opts.lockstep_timeout_s
+            t_wait = time.perf_counter()
             while self.command_step != self.k and not self.stop:
                 self.poll(0.2)
                 now = time.monotonic()
@@ -560,12 +571,14 @@ class Sitl:
                     last_send = now
             if self.stop:
                 break
+            self.wait_s.append(time.perf_counter() - t_wait)
             self.started = True
             t0 = time.perf_counter()
             self.plant.step(self.command)
             self.physics_s.append(time.perf_counter() - t0)
             self.k += 1
             self._check_crash()
+            self._t_cmd = t0
         return 0
 
     def _streams_idle(self) -> None:
