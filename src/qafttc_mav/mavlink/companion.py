@@ -44,6 +44,7 @@ class CompanionOptions:
     lockstep_flag: bool = True
     max_idle_s: float | None = None           # exit after this long without any state
     stats_path: str | None = None             # write step timing statistics here on exit
+    spin_s: float = 0.002                     # spin this long for the next state before sleeping
 
     @property
     def sysid(self) -> int:
@@ -84,7 +85,7 @@ class Companion:
                 if self.opts.max_idle_s is not None and now - self._last_state_wall > self.opts.max_idle_s:
                     log.info("companion: no state for %.0f s, exiting", self.opts.max_idle_s)
                     break
-                r, _, _ = select.select([self.link], [], [], 0.05)
+                r = self.link.wait_readable(0.05, self.opts.spin_s if self.steps else 0.0)
                 if not r:
                     self.link.flush()
                 if r:

@@ -321,8 +321,11 @@ class _Driver:
         times = {0.0} | {s.t_s for s in self.sc.reference.steps}
         if self.with_faults:
             times |= {f.t_s for f in self.sc.faults}
-        # an event lands on the control step at its time (as in simulate)
-        return sorted({round(t / self.dt) * self.dt for t in times if t < self.sc.duration_s})
+        # an event lands on the first control step at or after its time (as in simulate)
+        return sorted({self._step_time(t) for t in times if t < self.sc.duration_s})
+
+    def _step_time(self, t: float) -> float:
+        return math.ceil(t / self.dt - 1e-9) * self.dt
 
     def send_events(self, t: float) -> None:
         r = self.sc.reference_at(t)
@@ -337,7 +340,7 @@ class _Driver:
         if not self.with_faults:
             return
         for f in self.sc.faults:
-            if abs(round(f.t_s / self.dt) * self.dt - t) > 1e-9:
+            if abs(self._step_time(f.t_s) - t) > 1e-9:
                 continue
             if self.sc.fault_injection == "command":
                 ftype = M.FAILURE_TYPE_OFF if f.loe >= 1.0 else M.FAILURE_TYPE_OK

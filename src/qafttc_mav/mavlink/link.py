@@ -211,6 +211,28 @@ class UdpLink:
         self.rx.expected_length = mavlink2.HEADER_LEN_V1 + 2
         self.rx.have_prefix_error = False
 
+    def wait_readable(self, timeout: float, spin_s: float = 0.0) -> bool:
+        """True when a datagram is waiting. Spins (non-blocking peeks) for up to ``spin_s``
+        before blocking in select: in lockstep the answer usually comes within a fraction of a
+        millisecond, and a vCPU that went idle pays a wake-up penalty on every step."""
+        if spin_s > 0.0:
+            end = time.perf_counter() + min(spin_s, timeout)
+            peek = self.sock.recv
+            while True:
+                try:
+                    peek(1, socket.MSG_PEEK)
+                    return True
+                except (BlockingIOError, InterruptedError):
+                    pass
+                except OSError:
+                    return True          # an error is waiting: let receive() consume it
+                if time.perf_counter() >= end:
+                    break
+            timeout = max(0.0, timeout - spin_s)
+        import select as _select
+        r, _, _ = _select.select([self.sock], [], [], timeout)
+        return bool(r)
+
     def receive_raw(self) -> list:
         """All datagrams waiting on the socket, undecoded: list of (bytes, peer)."""
         out = []
@@ -235,10 +257,12 @@ class UdpLink:
             return []
         if self.rx.buf_len() > 0:
             self.counters.count("truncated", "truncated frame")
-        good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        good = [m for m in msgs if m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN")]
         for m in msgs:
             if m.get_type() == "BAD_DATA":
                 self.counters.count("bad_data", str(getattr(m, "reason", "bad data"))[:40])
+            elif m.get_type().startswith("UNKNOWN"):
+                self.counters.count("bad_data", "unknown message id")
         self.counters.messages += len(good)
         return good
 
@@ -287,6 +311,10 @@ class UdpLink:
                     self.counters.count("bad_data", str(getattr(m, "reason", "bad data"))[:40])
                     log.info("%s: dropped bad data from %s: %s", self.name, peer,
                              getattr(m, "reason", ""))
+                    continue
+                if m.get_type().startswith("UNKNOWN"):   # valid frame, message id unknown
+                    self.counters.count("bad_data", "unknown message id")
+                    log.info("%s: dropped frame with unknown message id from %s", self.name, peer)
                     continue
                 good = True
                 self.counters.messages += 1

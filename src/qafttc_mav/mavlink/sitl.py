@@ -77,6 +77,7 @@ class SitlOptions:
     failsafe_timeout_s: float = 0.5
     max_time_s: float | None = None
     stats_path: str | None = None          # write timing statistics here on exit
+    spin_s: float = 0.002                  # lockstep: spin this long for the answer before sleeping
 
     @property
     def sysid(self) -> int:
@@ -124,6 +125,8 @@ class Sitl:
         self.started = False
         self._ned, self._ned_k = None, -1
         self._state_buf, self._state_k = b"", -1
+        self._systems = {"gcs": set(), "offboard": set()}   # system ids heard on each link
+        self._last_routed_hil = -1
         self.physics_s: list[float] = []       # plant.step per control step
         self.critical_s: list[float] = []      # lockstep: command in -> next state out
         self.offpath_s: list[float] = []       # lockstep: GCS streams after the state
@@ -294,12 +297,16 @@ class Sitl:
         self.off.send_raw(self._state_buf)      # after anything queued for the companion
 
     # ------------------------------------------------------------------ input
-    def poll(self, timeout: float) -> None:
-        """Wait up to ``timeout`` for input on either link and handle all of it."""
-        try:
-            r, _, _ = select.select([self.gcs, self.off], [], [], max(0.0, timeout))
-        except InterruptedError:
-            return
+    def poll(self, timeout: float, spin_s: float = 0.0) -> None:
+        """Wait up to ``timeout`` for input on either link and handle all of it (``spin_s``:
+        first spin on the offboard link, see UdpLink.wait_readable)."""
+        if spin_s > 0.0 and self.off.wait_readable(spin_s, spin_s):
+            r = [self.off]
+        else:
+            try:
+                r, _, _ = select.select([self.gcs, self.off], [], [], max(0.0, timeout - spin_s))
+            except InterruptedError:
+                return
         for link in r:
             other = self.off if link is self.gcs else self.gcs
             for msg, raw, _peer in link.receive(PASSTHROUGH if link is self.off else frozenset()):
@@ -320,8 +327,11 @@ class Sitl:
         if ts is None:                       # broadcast message without a target
             return True, True
         if ts not in (0, me):
+            other = self.off if link is self.gcs else self.gcs
+            if ts in self._systems[other.name]:
+                return False, True           # routed to the system on the other link
             link.counters.count("wrong_target", f"target system {ts}")
-            log.info("%s: dropped %s for system %d", link.name, msg.get_type(), ts)
+            log.info("%s: dropped %s for unknown system %d", link.name, msg.get_type(), ts)
             return False, False
         if tc in (None, 0):
             return True, True
@@ -333,6 +343,13 @@ class Sitl:
         mtype = msg.get_type()
         if msg.get_srcSystem() == self.opts.sysid and msg.get_srcComponent() == COMPID:
             return                            # our own echo
+        self._systems[link.name].add(msg.get_srcSystem())
+        if mtype == "HIL_ACTUATOR_CONTROLS" and link is self.off:
+            # one per control step on the GCS link, even when a resent state was answered twice
+            if msg.time_usec == self._last_routed_hil:
+                self._on_controls(link, msg)
+                return
+            self._last_routed_hil = msg.time_usec
         here, forward = self._targets_me(link, msg)
         if forward:
             other.queue_raw(raw)          # leaves with the next flush, in order
@@ -558,7 +575,7 @@ class Sitl:
             limit = self.opts.startup_timeout_s if not self.started else self.opts.lockstep_timeout_s
             t_wait = time.perf_counter()
             while self.command_step != self.k and not self.stop:
-                self.poll(0.2)
+                self.poll(0.2, spin_s=self.opts.spin_s)
                 now = time.monotonic()
                 if self.command_step == self.k:
                     break
@@ -566,7 +583,7 @@ class Sitl:
                     raise LockstepTimeout(
                         f"lockstep: no HIL_ACTUATOR_CONTROLS for t={self.k * self.dt:.3f} s "
                         f"within {limit:.0f} s (is the companion running on {self.off.remote}?)")
-                if now - last_send > 0.2:
+                if now - last_send > 0.5:
                     self._send_state()    # lost on the way? send the same state again
                     last_send = now
             if self.stop:
