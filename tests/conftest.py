@@ -17,6 +17,14 @@ CONFIGS = REPO / "configs"
 SRC = REPO / "src" / "qafttc_mav"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels():
+    """Compile numba's kernels once (a fresh checkout has no cache) before any test starts a
+    SITL or companion process, so those load the cache instead of compiling side by side."""
+    from qafttc_mav.warmup import warm_up
+    warm_up()
+
+
 @pytest.fixture(scope="session")
 def vcfg():
     return load_vehicle_config()

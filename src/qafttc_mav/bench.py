@@ -162,6 +162,8 @@ def run_bench(out_json: Path | None, realtime_s: float = 60.0, instances=(1, 2, 
     from .afttcs.controller import load_controller_config
     from .params import load_vehicle_config
     from .scenario import load_scenario, resolve_scenario_path
+    from .warmup import warm_up
+    warm_up()
     t0 = time.perf_counter()
     path = resolve_scenario_path("scenario2")
     sc = load_scenario(path)

@@ -34,6 +34,8 @@ def cmd_run(args) -> int:
 
     signal.signal(signal.SIGTERM, _raise_interrupt)
     path = resolve_scenario_path(args.scenario)
+    from ..warmup import warm_up
+    warm_up()     # fill numba's cache once here, so the two processes load it instead of compiling
     sc = load_scenario(path)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     (out / "logs").mkdir(parents=True, exist_ok=True)

@@ -56,6 +56,8 @@ class Companion:
         self.p = vcfg.vehicle
         self.ccfg = ccfg
         self.opts = opts
+        from ..warmup import warm_up
+        warm_up(vcfg, ccfg)          # compiled kernels ready before the first state arrives
         self.link = UdpLink("companion", opts.bind or ("127.0.0.1", 14540 + opts.instance),
                             opts.remote, opts.sysid, COMPID)
         self.design = design(self.p, ccfg, opts.controller)

@@ -97,6 +97,7 @@ class Sitl:
     def __init__(self, vcfg: VehicleConfig, opts: SitlOptions):
         self.vcfg = vcfg
         self.opts = opts
+        Plant(vcfg).step(np.full(4, vcfg.vehicle.hover_input))   # compile/load the plant kernel
         i = opts.instance
         self.gcs = UdpLink("gcs", opts.gcs_bind or ("127.0.0.1", 18570 + i),
                            opts.gcs_remote or ("127.0.0.1", 14550 + i), opts.sysid, COMPID)

@@ -1,0 +1,23 @@
+"""Compile (or load from numba's on-disk cache) the hot-loop kernels before a process announces
+itself, so that its first control step is as fast as the others. On a fresh checkout the first
+compilation takes a few seconds; later processes load the cache in well under a second."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def warm_up(vcfg=None, ccfg=None) -> None:
+    """One throwaway plant step and one step of each controller with the real argument types."""
+    from .afttcs.controller import load_controller_config, TrackingController
+    from .params import load_vehicle_config
+    from .vehicle.plant import Plant
+    vcfg = vcfg or load_vehicle_config()
+    ccfg = ccfg or load_controller_config()
+    plant = Plant(vcfg)
+    y = plant.measure()
+    for kind in ("afttcs", "mrac"):
+        ctrl = TrackingController(vcfg.vehicle, ccfg, kind, y)
+        for _ in range(2):   # the second step runs the ATSKF
+            u = ctrl.step(y, np.array([0.0, 0.0, 1.0, 0.0])).u
+            plant.step(u)
