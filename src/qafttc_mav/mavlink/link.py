@@ -9,6 +9,7 @@ recently (so a GCS, ``qafttc-mav inject`` and a scenario driver can share one li
 from __future__ import annotations
 
 import logging
+import os
 import socket
 import struct
 import time
@@ -228,6 +229,7 @@ class UdpLink:
                     return True          # an error is waiting: let receive() consume it
                 if time.perf_counter() >= end:
                     break
+                os.sched_yield()         # other runnable processes first (several instances)
             timeout = max(0.0, timeout - spin_s)
         import select as _select
         r, _, _ = _select.select([self.sock], [], [], timeout)

@@ -612,7 +612,10 @@ class Sitl:
         while not self._done():
             now = time.monotonic()
             while now < next_tick and not self.stop:
-                self.poll(next_tick - now)
+                # spin briefly for the answer to the state just sent (a sleeping vCPU adds
+                # milliseconds of wake-up latency), then sleep until the next tick
+                waiting = self.k > 0 and self.command_step != self.k - 1
+                self.poll(next_tick - now, spin_s=self.opts.spin_s if waiting else 0.0)
                 now = time.monotonic()
             self.tick_late_s.append(now - next_tick)
             # the answer to the previous state did not come (the first second is start-up)
