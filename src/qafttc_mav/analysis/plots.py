@@ -23,8 +23,24 @@ def _faults(ax, run: RunLog):
         ax.axvline(t0, color="0.6", lw=0.8, ls=":")
 
 
+def _figure(height: float):
+    return plt.subplots(4, 1, figsize=(9, height), sharex=True)
+
+
+def _finish(fig, axes, path: Path, title: str) -> None:
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_tracking(runs: dict, path: Path, title: str) -> None:
-    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    """Figs. 2, 4, 7: reference and output per axis."""
+    fig, axes = _figure(9)
     first = next(iter(runs.values()))
     for ax, idx, col, name in zip(axes, (IX, IY, IZ, IPSI), range(4), ("x (m)", "y (m)", "z (m)", "psi (rad)")):
         ax.plot(first.t, first.r[:, col], color="k", lw=1.0, label="reference")
@@ -32,45 +48,29 @@ def plot_tracking(runs: dict, path: Path, title: str) -> None:
             ax.plot(run.t, run.x[:, idx], label=LABEL.get(kind, kind), **STYLE.get(kind, {}))
         _faults(ax, first)
         ax.set_ylabel(name)
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title(title)
-    axes[-1].set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, axes, path, title)
 
 
 def plot_inputs(runs: dict, path: Path, title: str) -> None:
-    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    """Figs. 3, 5, 8: the PWM inputs of the four motors."""
+    fig, axes = _figure(9)
     for i, ax in enumerate(axes):
         for kind, run in runs.items():
             ax.plot(run.t, run.u[:, i], label=LABEL.get(kind, kind), **STYLE.get(kind, {}))
             _faults(ax, run)
         ax.set_ylabel(f"u{i + 1} (PWM)")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title(title)
-    axes[-1].set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, axes, path, title)
 
 
 def plot_fault_estimates(run: RunLog, path: Path, title: str) -> None:
-    fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
+    """Figs. 6, 9: true LOE and the ATSKF's estimate per motor."""
+    fig, axes = _figure(8)
     for i, ax in enumerate(axes):
         ax.plot(run.t, run.gamma[:, i], color="k", lw=1.0, label="true LOE")
         ax.plot(run.t, run.gamma_hat[:, i], color="tab:blue", lw=1.0, label="ATSKF estimate")
         ax.set_ylabel(f"gamma{i + 1}")
         ax.set_ylim(-0.1, max(0.5, float(np.nanmax(run.gamma[:, i])) + 0.1))
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title(title)
-    axes[-1].set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, axes, path, title)
 
 
 def write_plots(runs: dict, out_dir: Path, scenario: str) -> list[Path]:

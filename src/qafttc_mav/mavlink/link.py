@@ -249,22 +249,32 @@ class UdpLink:
             self.counters.datagrams += 1
             out.append((data, peer))
 
-    def decode(self, data: bytes) -> list:
-        """Decode one datagram (robustly, counting what is dropped): list of messages."""
+    def decode(self, data: bytes, peer=None) -> list:
+        """Decode one datagram robustly: its good messages; what is dropped is counted and
+        logged (random bytes, bad CRC, unknown message ids, a truncated frame)."""
         self._reset_parser()
         try:
             msgs = self.rx.parse_buffer(data) or []
-        except Exception as exc:
+        except Exception as exc:  # pymavlink raises on some malformed input even when robust
             self.counters.count("bad_data", f"parser: {type(exc).__name__}")
+            log.info("%s: dropped malformed datagram from %s: %s", self.name, peer, exc)
             return []
         if self.rx.buf_len() > 0:
             self.counters.count("truncated", "truncated frame")
-        good = [m for m in msgs if m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN")]
+            log.info("%s: dropped truncated frame (%d bytes) from %s", self.name,
+                     self.rx.buf_len(), peer)
+        good = []
         for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                self.counters.count("bad_data", str(getattr(m, "reason", "bad data"))[:40])
-            elif m.get_type().startswith("UNKNOWN"):
+            mtype = m.get_type()
+            if mtype == "BAD_DATA":
+                reason = str(getattr(m, "reason", "bad data"))
+                self.counters.count("bad_data", reason[:40])
+                log.info("%s: dropped bad data from %s: %s", self.name, peer, reason)
+            elif mtype.startswith("UNKNOWN"):     # a valid frame, message id unknown
                 self.counters.count("bad_data", "unknown message id")
+                log.info("%s: dropped frame with unknown message id from %s", self.name, peer)
+            else:
+                good.append(m)
         self.counters.messages += len(good)
         return good
 
@@ -273,56 +283,25 @@ class UdpLink:
         in ``passthrough`` are only CRC-checked, not decoded: they come back as (None, raw, peer)
         (a router forwards them without reading them)."""
         out = []
-        while True:
-            try:
-                data, peer = self.sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except OSError as exc:  # ICMP port unreachable surfaces here on Linux
-                log.debug("%s: recv error %s", self.name, exc)
-                continue
-            self.counters.datagrams += 1
+        for data, peer in self.receive_raw():
+            heard = False
             if passthrough:
-                frames = split_frames(data)
                 rest = []
-                for f in frames:
+                for f in split_frames(data):
                     if frame_msgid(f) in passthrough and frame_crc_ok(f):
                         self.counters.messages += 1
                         out.append((None, f, peer))
+                        heard = True
                     else:
                         rest.append(f)
-                if self.learn_peers and len(rest) < len(frames):
-                    self.peers[peer] = time.monotonic()
-                if not rest:
-                    continue
                 data = b"".join(rest)
-            self._reset_parser()
-            try:
-                msgs = self.rx.parse_buffer(data) or []
-            except Exception as exc:  # pymavlink raises on some malformed input even when robust
-                self.counters.count("bad_data", f"parser: {type(exc).__name__}")
-                log.info("%s: dropped malformed datagram from %s: %s", self.name, peer, exc)
-                continue
-            if self.rx.buf_len() > 0:
-                self.counters.count("truncated", "truncated frame")
-                log.info("%s: dropped truncated frame (%d bytes) from %s", self.name,
-                         self.rx.buf_len(), peer)
-            good = False
-            for m in msgs:
-                if m.get_type() == "BAD_DATA":
-                    self.counters.count("bad_data", str(getattr(m, "reason", "bad data"))[:40])
-                    log.info("%s: dropped bad data from %s: %s", self.name, peer,
-                             getattr(m, "reason", ""))
-                    continue
-                if m.get_type().startswith("UNKNOWN"):   # valid frame, message id unknown
-                    self.counters.count("bad_data", "unknown message id")
-                    log.info("%s: dropped frame with unknown message id from %s", self.name, peer)
-                    continue
-                good = True
-                self.counters.messages += 1
-                out.append((m, bytes(m.get_msgbuf()), peer))
-            if good and self.learn_peers:
+            if data:
+                msgs = self.decode(data, peer)
+                out += [(m, bytes(m.get_msgbuf()), peer) for m in msgs]
+                heard = heard or bool(msgs)
+            if heard and self.learn_peers:
                 self.peers[peer] = time.monotonic()
+        return out
 
     def close(self) -> None:
         self.sock.close()

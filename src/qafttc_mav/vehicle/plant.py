@@ -26,7 +26,7 @@ import numpy as np
 from ..model.linear import actuator_model, uncertain
 from ..params import VehicleConfig, VehicleParams
 from ..statevec import IF, IPHI, IPHID, IPSID, ITH, ITHD, IXD, IYD, IZ, IZD, NA, NP, VehicleState
-from .dynamics import motor_thrust_rate, rk4_list, rk4_step
+from .dynamics import motor_thrust_rate, rk4_step, state_derivative
 from .kernels import control_period, pack_params
 
 log = logging.getLogger(__name__)
@@ -125,7 +125,7 @@ class Plant:
         self.u_applied = np.array(u)
         u_eff = [(1.0 - g) * v for g, v in zip(self.gamma.tolist(), u)]   # eq. 8
         if self.kind == "nonlinear" and self.use_kernel:
-            # compiled hot loop (kernels.py), bit for bit the Python loop below
+            # compiled hot loop (kernels.py)
             if self._packed is None:
                 self._packed = pack_params(p, self.horizontal_coupling)
             event, value, self.on_ground = control_period(
@@ -136,20 +136,15 @@ class Plant:
                 self._crash(f"tilt {math.degrees(value):.0f} deg")
             elif event == 2:
                 self._crash(f"touch-down at {value:.2f} m/s")
-        elif self.kind == "nonlinear":
-            # the hot loop on Python floats: rk4_list is rk4_step(state_derivative) bit for bit
-            xl = self.x.tolist()
-            fmax = p.thrust_max_n
-            for _ in range(p.physics_substeps):
-                xl = rk4_list(xl, self._h, u_eff, p, self.horizontal_coupling)
-                for i in range(12, 16):
-                    xl[i] = min(max(xl[i], 0.0), fmax)
-                self._contact(xl)
-                self.t += self._h
-            self.x = np.array(xl)
         else:
+            # the reference loop (pure functions of dynamics.py); the kernel above is the same
+            # computation bit for bit for the nonlinear plant (tests check it)
+            if self.kind == "nonlinear":
+                f, args = state_derivative, (np.array(u_eff), p, self.horizontal_coupling)
+            else:
+                f, args = self._linear_derivative, (u_eff,)
             for _ in range(p.physics_substeps):
-                self.x = rk4_step(self._linear_derivative, self.t, self.x, self._h, u_eff)
+                self.x = rk4_step(f, self.t, self.x, self._h, *args)
                 np.clip(self.x[IF], 0.0, p.thrust_max_n, out=self.x[IF])
                 self._contact(self.x)
                 self.t += self._h
