@@ -1,0 +1,62 @@
+"""The compiled kernels against their reference implementations (pure Python / numpy)."""
+
+import numpy as np
+
+from qafttc_mav.afttcs.controller import TrackingController, design
+from qafttc_mav.vehicle.plant import Plant
+
+
+def _flight(vcfg, use_kernel, seed=3, delta_a=-0.3, steps=400):
+    rng = np.random.default_rng(seed)
+    plant = Plant(vcfg, delta_a=delta_a, seed=seed)
+    plant.use_kernel = use_kernel
+    plant.x[:12] += rng.normal(size=12) * 0.05
+    xs = []
+    for k in range(steps):
+        if k == 100:
+            plant.set_loe(2, 0.3)
+        plant.step(rng.uniform(0.0, 0.06, 4))
+        xs.append(plant.x.copy())
+    return np.array(xs), plant
+
+
+def test_plant_kernel_is_bit_identical_to_reference_loop(vcfg):
+    a, pa = _flight(vcfg, True)
+    b, pb = _flight(vcfg, False)
+    assert np.array_equal(a, b)            # same operations in the same order
+    assert pa.crashed == pb.crashed and pa.crash_reason == pb.crash_reason
+
+
+def test_plant_kernel_detects_the_same_crash(vcfg):
+    # random full-range inputs tumble the vehicle: both paths must see the same crash
+    a, pa = _flight(vcfg, True, seed=11, steps=600)
+    b, pb = _flight(vcfg, False, seed=11, steps=600)
+    assert pa.crashed and pb.crashed
+    assert pa.crash_reason == pb.crash_reason
+    assert np.array_equal(a, b)
+
+
+def test_controller_kernels_match_numpy_reference(vcfg, ccfg):
+    p = vcfg.vehicle
+    d = design(p, ccfg, "afttcs")
+    plant = Plant(vcfg, delta_a=-0.3, seed=1)
+    y0 = plant.measure()
+    fast = TrackingController(p, ccfg, "afttcs", y0, d=d)
+    ref = TrackingController(p, ccfg, "afttcs", y0, d=d)
+    ref.use_kernel = False
+    ref.filter.use_kernel = False
+    worst = 0.0
+    for k in range(1500):
+        if k == 300:
+            plant.set_loe(1, 0.3)
+        r = np.array([1.0 if k > 50 else 0.0, 0.0, 1.0 + 0.5 * (k > 800), 0.0])
+        y = plant.measure()
+        a, b = fast.step(y, r), ref.step(y, r)
+        worst = max(worst, np.abs(a.u - b.u).max(), np.abs(a.gamma_hat - b.gamma_hat).max(),
+                    np.abs(fast.xm - ref.xm).max(), np.abs(fast.gains.K1 - ref.gains.K1).max(),
+                    np.abs(fast.rbfnn.W - ref.rbfnn.W).max())
+        plant.step(a.u)
+    # the comparison exercised learning: the network's weights and the gains moved
+    assert np.abs(ref.rbfnn.W).max() > 1e-6
+    assert np.abs(ref.gains.K1 - ref.gains.K1_nom).max() > 1e-9
+    assert worst < 1e-10                   # same algebra, summation order may differ
