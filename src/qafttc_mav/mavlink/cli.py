@@ -32,7 +32,10 @@ def cmd_run(args) -> int:
     from .driver import fly
     from .link import TlogWriter
 
+    # Ctrl-C and SIGTERM stop the run and its processes, even where SIGINT was inherited as
+    # ignored (a background job of a non-interactive shell)
     signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     path = resolve_scenario_path(args.scenario)
     from ..warmup import warm_up
     warm_up()     # fill numba's cache once here, so the two processes load it instead of compiling
