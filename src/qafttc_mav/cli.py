@@ -103,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     except QafttcError as exc:
         print(f"qafttc-mav: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:        # e.g. a UDP port already in use, an unwritable --out
+        print(f"qafttc-mav: error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("qafttc-mav: interrupted", file=sys.stderr)
         return 130
