@@ -34,11 +34,3 @@ def write_timeseries(runs: dict[str, RunLog], path: Path) -> None:
         for row in data:
             w.writerow(["" if np.isnan(v) else f"{v:.6g}" for v in row])
 
-
-def read_timeseries(path: Path) -> dict[str, np.ndarray]:
-    """Columns of a timeseries.csv as float arrays (empty cells are NaN)."""
-    with open(path) as fh:
-        rows = list(csv.reader(fh))
-    header, body = rows[0], rows[1:]
-    arr = np.array([[float(v) if v != "" else np.nan for v in r] for r in body])
-    return {h: arr[:, i] for i, h in enumerate(header)}

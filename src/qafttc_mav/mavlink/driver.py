@@ -318,9 +318,8 @@ class _Driver:
         return ack
 
     def events(self):
-        times = {0.0} | {s.t_s for s in self.sc.reference.steps}
-        if self.with_faults:
-            times |= {f.t_s for f in self.sc.faults}
+        flown = self.sc if self.with_faults else self.sc.without_faults()
+        times = {0.0, *flown.events()}
         # an event lands on the first control step at or after its time (as in simulate)
         return sorted({self._step_time(t) for t in times if t < self.sc.duration_s})
 

@@ -57,17 +57,6 @@ def quaternion_to_euler(q):
     return phi, theta, psi
 
 
-def rotation_ned_from_frd(phi, theta, psi) -> np.ndarray:
-    """R such that v_ned = R v_frd (ZYX, NED Euler angles)."""
-    cphi, sphi = math.cos(phi), math.sin(phi)
-    cth, sth = math.cos(theta), math.sin(theta)
-    cpsi, spsi = math.cos(psi), math.sin(psi)
-    return np.array([
-        [cth * cpsi, sphi * sth * cpsi - cphi * spsi, cphi * sth * cpsi + sphi * spsi],
-        [cth * spsi, sphi * sth * spsi + cphi * cpsi, cphi * sth * spsi - sphi * cpsi],
-        [-sth, sphi * cth, cphi * cth]])
-
-
 class NedState:
     """A vehicle state in MAVLink terms: NED position and velocity, NED Euler angles, quaternion,
     FRD body rates and body-frame (FRD) velocity."""
@@ -84,7 +73,7 @@ class NedState:
 
 
 def _rotate(euler, v, transpose=False):
-    """R v (or R^T v) with R = rotation_ned_from_frd(*euler), on floats."""
+    """R v (or R^T v) on floats, R the ZYX rotation with v_ned = R v_frd (NED Euler angles)."""
     phi, theta, psi = euler
     cphi, sphi = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(theta), math.sin(theta)
@@ -129,6 +118,3 @@ def reference_to_ned(r):
 def reference_from_ned(x, y, z, yaw):
     return np.array([x, -y, -z, -yaw], dtype=float)
 
-
-def wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi

@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from ..faults import apply_loe
 from ..model.linear import actuator_model, uncertain
 from ..params import VehicleConfig, VehicleParams
 from ..statevec import IF, IPHI, IPHID, IPSID, ITH, ITHD, IXD, IYD, IZ, IZD, NA, NP, VehicleState
@@ -111,7 +112,7 @@ class Plant:
         p = self.nominal
         dev = x.copy()
         dev[IF] -= p.hover_thrust_n
-        xd = self._A @ dev + self._B @ (np.asarray(u_eff) - p.hover_input)
+        xd = self._A @ dev + self._B @ (u_eff - p.hover_input)
         for i in range(4):  # eq. 5-6 limits on the thrust states
             xd[12 + i] = _limit_rate(xd[12 + i], x[12 + i], p)
         return xd
@@ -123,13 +124,13 @@ class Plant:
         # NaN -> 0 (motor off), then clamp to [0, u_max]; a crashed vehicle has its motors off
         u = [0.0 if (v != v or self.crashed) else min(max(float(v), 0.0), umax) for v in u]
         self.u_applied = np.array(u)
-        u_eff = [(1.0 - g) * v for g, v in zip(self.gamma.tolist(), u)]   # eq. 8
+        u_eff = apply_loe(self.u_applied, self.gamma)                     # eq. 8
         if self.kind == "nonlinear" and self.use_kernel:
             # compiled hot loop (kernels.py)
             if self._packed is None:
                 self._packed = pack_params(p, self.horizontal_coupling)
             event, value, self.on_ground = control_period(
-                self.x, np.array(u_eff), self._packed, self.horizontal_coupling, self._h,
+                self.x, u_eff, self._packed, self.horizontal_coupling, self._h,
                 p.physics_substeps, self.crashed)
             self.t += p.physics_substeps * self._h
             if event == 1:
@@ -140,7 +141,7 @@ class Plant:
             # the reference loop (pure functions of dynamics.py); the kernel above is the same
             # computation bit for bit for the nonlinear plant (tests check it)
             if self.kind == "nonlinear":
-                f, args = state_derivative, (np.array(u_eff), p, self.horizontal_coupling)
+                f, args = state_derivative, (u_eff, p, self.horizontal_coupling)
             else:
                 f, args = self._linear_derivative, (u_eff,)
             for _ in range(p.physics_substeps):
