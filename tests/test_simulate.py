@@ -152,3 +152,17 @@ def test_different_seed_gives_different_noise(runs, metrics):
     assert c0["afttcs.u1"][0] != c1["afttcs.u1"][0]
     # the true initial state is the same: only the noise differs
     assert c0["afttcs.z"][0] == c1["afttcs.z"][0]
+
+
+def test_false_alarm_ignores_steps_without_an_estimate():
+    """Real-time MAVLink runs have no gamma-hat before the companion's first LOE frame."""
+    import numpy as np
+    from qafttc_mav.analysis.metrics import false_alarm_max
+    from qafttc_mav.sim.runlog import RunLog
+    t = np.arange(10) * 0.02
+    gh = np.zeros((10, 4))
+    gh[:3] = np.nan
+    gh[5, 2] = 0.04
+    run = RunLog("afttcs", t, np.zeros((10, 4)), np.zeros((10, 16)), np.zeros((10, 4)),
+                 np.zeros((10, 4)), gh)
+    assert false_alarm_max(run) == 0.04

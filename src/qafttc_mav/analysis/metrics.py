@@ -83,6 +83,7 @@ def false_alarm_max(run: RunLog) -> float | None:
     for t0, _, _ in run.fault_onsets:
         mask[(run.t >= t0 - 1e-9) & (run.t < t0 + 2.0 - 1e-9)] = False
     vals = np.abs(run.gamma_hat)[mask]
+    vals = vals[~np.isnan(vals)]          # steps with no estimate recorded (real-time start)
     return float(vals.max()) if vals.size else 0.0
 
 
