@@ -179,10 +179,17 @@ class Recorder:
 
 
 def _ffill(a: np.ndarray) -> np.ndarray:
+    """Fill steps whose frame was not received with the previous value (leading gaps, as at the
+    start of a real-time run, with the first received one)."""
     a = a.copy()
     for k in range(1, len(a)):
         bad = np.isnan(a[k])
         a[k, bad] = a[k - 1, bad]
+    for j in range(a.shape[1]):
+        col = a[:, j]
+        ok = np.flatnonzero(~np.isnan(col))
+        if len(ok) and ok[0] > 0:
+            col[:ok[0]] = col[ok[0]]
     return a
 
 
