@@ -7,8 +7,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def warm_up(vcfg=None, ccfg=None) -> None:
-    """One throwaway plant step and one step of each controller with the real argument types."""
+def warm_up(vcfg=None, ccfg=None, kinds=("afttcs", "mrac")) -> None:
+    """A throwaway plant step and two steps of each controller in ``kinds``, with the real
+    argument types."""
     from .afttcs.controller import load_controller_config, TrackingController
     from .params import load_vehicle_config
     from .vehicle.plant import Plant
@@ -16,7 +17,7 @@ def warm_up(vcfg=None, ccfg=None) -> None:
     ccfg = ccfg or load_controller_config()
     plant = Plant(vcfg)
     y = plant.measure()
-    for kind in ("afttcs", "mrac"):
+    for kind in kinds:
         ctrl = TrackingController(vcfg.vehicle, ccfg, kind, y)
         for _ in range(2):   # the second step runs the ATSKF
             u = ctrl.step(y, np.array([0.0, 0.0, 1.0, 0.0])).u

@@ -57,7 +57,7 @@ class Companion:
         self.ccfg = ccfg
         self.opts = opts
         from ..warmup import warm_up
-        warm_up(vcfg, ccfg)          # compiled kernels ready before the first state arrives
+        warm_up(vcfg, ccfg, (opts.controller,))   # kernels ready before the first state arrives
         self.link = UdpLink("companion", opts.bind or ("127.0.0.1", 14540 + opts.instance),
                             opts.remote, opts.sysid, COMPID)
         self.design = design(self.p, ccfg, opts.controller)
@@ -68,7 +68,7 @@ class Companion:
         self.next_loe_s = 0.0
         self.stop = False
         self.steps = 0
-        self.step_times: list[float] = []
+        self.step_times: list[float] | None = [] if opts.stats_path else None   # --stats only
         self._hb = 0.0
         self._last_state_wall = time.monotonic()
 
@@ -179,7 +179,8 @@ class Companion:
             t_us, controls, M.MAV_MODE_FLAG_SAFETY_ARMED, 1 if self.opts.lockstep_flag else 0)
         self.last_state_us = t_us
         self.link.send(self.last_answer)
-        self.step_times.append(time.perf_counter() - t0)
+        if self.step_times is not None:
+            self.step_times.append(time.perf_counter() - t0)
         self.steps += 1
         t_s = t_us * 1e-6
         tb = int(round(t_s * 1000))

@@ -57,8 +57,12 @@ class ProcessGroup:
     def start(self, name: str, argv: list[str], log_path: Path | None = None) -> subprocess.Popen:
         out = open(log_path, "wb") if log_path else subprocess.DEVNULL
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+        try:
+            proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env,
+                                    stdin=subprocess.DEVNULL, start_new_session=True)
+        finally:
+            if log_path:
+                out.close()          # the child has its own copy of the descriptor
         self.procs.append((name, proc))
         return proc
 
@@ -109,10 +113,10 @@ class FlightPorts:
 
 
 class Recorder:
-    """Rebuilds per-step arrays from the telemetry stream (and writes every frame to the tlog)."""
+    """Rebuilds per-step arrays from the telemetry stream."""
 
-    def __init__(self, n_steps: int, dt: float, u_max: float, tlog: TlogWriter | None):
-        self.n, self.dt, self.u_max, self.tlog = n_steps, dt, u_max, tlog
+    def __init__(self, n_steps: int, dt: float, u_max: float):
+        self.n, self.dt, self.u_max = n_steps, dt, u_max
         self.x = np.full((n_steps, NA), np.nan)
         self.u = np.full((n_steps, 4), np.nan)
         self.gh = np.full((n_steps, 4), np.nan)
@@ -209,7 +213,7 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
     p = vcfg.vehicle
     ports = ports or FlightPorts.free()
     n_steps = int(round(scenario.duration_s / p.dt_s))
-    rec = Recorder(n_steps, p.dt_s, p.pwm_input_max, tlog)
+    rec = Recorder(n_steps, p.dt_s, p.pwm_input_max)
     cfg_args = ["--config", vehicle_config] if vehicle_config else []
     sitl_argv = _py() + ["sitl", *cfg_args, "--scenario", str(scenario_path), "--seed", str(seed),
                          "--gcs-bind", f"127.0.0.1:{ports.sitl_gcs}",
@@ -232,7 +236,8 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
         procs.start("sitl", sitl_argv, log_dir / f"sitl-{tag}.log" if log_dir else None)
         procs.start("companion", comp_argv, log_dir / f"companion-{tag}.log" if log_dir else None)
         try:
-            drv = _Driver(link, rec, procs, scenario, with_faults, p.dt_s, step_timeout_s, realtime)
+            drv = _Driver(link, rec, procs, scenario, with_faults, p.dt_s, step_timeout_s,
+                          realtime, tlog)
             drv.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1,
                          30.0, "the SITL's HEARTBEAT")
             # the companion must be listening before the first set-point is routed to it
@@ -248,7 +253,7 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
             link.close()
     drv.finish()
     run = rec.runlog(scenario, controller)
-    run.flight_wall_s = getattr(drv, "flight_wall_s", None)
+    run.flight_wall_s = drv.flight_wall_s
     return run
 
 
@@ -258,11 +263,14 @@ LIVE_IDS = {M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_
 
 
 class _Driver:
-    def __init__(self, link, rec, procs, scenario, with_faults, dt, step_timeout_s, realtime=False):
+    def __init__(self, link, rec, procs, scenario, with_faults, dt, step_timeout_s, realtime=False,
+                 tlog: TlogWriter | None = None):
         self.link, self.rec, self.procs, self.sc = link, rec, procs, scenario
         self.with_faults, self.dt, self.step_timeout_s = with_faults, dt, step_timeout_s
         self.sysid = 1
         self.raw: list[bytes] = []
+        self.tlog = tlog
+        self.flight_wall_s: float | None = None
         self.live = LIVE_IDS if realtime else LIVE_IDS - {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
 
     def pump(self, timeout: float) -> list:
@@ -272,7 +280,7 @@ class _Driver:
         if not r:
             return []
         out = []
-        tlog = self.rec.tlog
+        tlog = self.tlog
         for data, peer in self.link.receive_raw():
             now = time.time()
             for frame in split_frames(data):

@@ -128,15 +128,19 @@ class Sitl:
         self._state_buf, self._state_k = b"", -1
         self._systems = {"gcs": set(), "offboard": set()}   # system ids heard on each link
         self._last_routed_hil = -1
-        self.physics_s: list[float] = []       # plant.step per control step
-        self.critical_s: list[float] = []      # lockstep: command in -> next state out
-        self.offpath_s: list[float] = []       # lockstep: GCS streams after the state
-        self.wait_s: list[float] = []          # lockstep: waiting for the command
-        self._t_cmd: float | None = None
-        self.tick_late_s: list[float] = []     # real time: actual - scheduled tick
-        self.latency_s: list[float] = []       # real time: state sent -> its command received
+        # timing statistics, kept only with --stats (a long real-time session must not grow):
+        # physics_s plant.step per step; critical_s (lockstep) command in -> next state out;
+        # offpath_s (lockstep) GCS streams after the state; wait_s (lockstep) waiting for the
+        # command; tick_late_s (real time) actual - scheduled tick; latency_s (real time) state
+        # sent -> its command received
+        self.stats = ({k: [] for k in ("physics_s", "critical_s", "offpath_s", "wait_s",
+                                       "tick_late_s", "latency_s")}
+                      if opts.stats_path else None)
         self.missed = 0                        # real time: ticks without the previous answer
+        self._t_cmd: float | None = None
         self._sent_at: dict[int, float] = {}
+        self._hold_link = self._hold_msg = None
+        self._idle_hb = 0.0
 
     # ------------------------------------------------------------------ parameters
     def _make_params(self) -> dict[str, Param]:
@@ -166,6 +170,8 @@ class Sitl:
     def _apply_param(self, name: str, value: float) -> None:
         if name.startswith("SIM_MOT") and name.endswith("_LOE"):
             self._set_loe(int(name[7]), value)
+            return
+        if name == "SIM_FS_TMO":              # read where it is used, not a plant parameter
             return
         pv = {k: p.value for k, p in self.params.items()}
         v = self.plant.cfg.vehicle
@@ -391,7 +397,7 @@ class Sitl:
         self.command_step = int(round(msg.time_usec / self.dt_us))
         sent = self._sent_at.pop(self.command_step, None)
         if sent is not None and self.command_step > 50:
-            self.latency_s.append(time.perf_counter() - sent)
+            self._stat("latency_s", time.perf_counter() - sent)
         self.last_command_wall = time.monotonic()
         self.armed = bool(msg.mode & M.MAV_MODE_FLAG_SAFETY_ARMED) or any(v > 0 for v in c)
 
@@ -529,14 +535,10 @@ class Sitl:
         finally:
             self.gcs.close()
             self.off.close()
-            if self.opts.stats_path:
+            if self.stats is not None:
                 from .link import write_stats
-                write_stats(self.opts.stats_path, {
-                    "physics_s": self.physics_s, "tick_late_s": self.tick_late_s,
-                    "critical_s": self.critical_s, "offpath_s": self.offpath_s,
-                    "wait_s": self.wait_s,
-                    "latency_s": self.latency_s, "missed": [self.missed],
-                    "ticks": [len(self.tick_late_s)]})
+                write_stats(self.opts.stats_path, {**self.stats, "missed": [self.missed],
+                                                   "ticks": [len(self.stats["tick_late_s"])]})
 
     def _on_signal(self, *_):
         self.stop = True
@@ -552,7 +554,7 @@ class Sitl:
             while self._at_hold() and not self.stop:
                 self.gcs.flush()
                 self.off.flush()
-                if not self.hold_acked and getattr(self, "_hold_msg", None) is not None:
+                if not self.hold_acked and self._hold_msg is not None:
                     self._ack(self._hold_link, self._hold_msg, M.MAV_RESULT_ACCEPTED, 100)
                     self.hold_acked = True
                 self._streams_idle()
@@ -568,10 +570,10 @@ class Sitl:
             self._send_state()            # first: the companion starts computing at once
             t_sent = time.perf_counter()
             if self._t_cmd is not None:
-                self.critical_s.append(t_sent - self._t_cmd)
+                self._stat("critical_s", t_sent - self._t_cmd)
             self._streams()               # GCS telemetry of the same step meanwhile; it leaves
             self.gcs.flush_if_due(0.02)   # with the routed frames every 20 ms of wall time
-            self.offpath_s.append(time.perf_counter() - t_sent)
+            self._stat("offpath_s", time.perf_counter() - t_sent)
             wait_start = last_send = time.monotonic()
             limit = self.opts.startup_timeout_s if not self.started else self.opts.lockstep_timeout_s
             t_wait = time.perf_counter()
@@ -589,20 +591,24 @@ class Sitl:
                     last_send = now
             if self.stop:
                 break
-            self.wait_s.append(time.perf_counter() - t_wait)
+            self._stat("wait_s", time.perf_counter() - t_wait)
             self.started = True
             t0 = time.perf_counter()
             self.plant.step(self.command)
-            self.physics_s.append(time.perf_counter() - t0)
+            self._stat("physics_s", time.perf_counter() - t0)
             self.k += 1
             self._check_crash()
             self._t_cmd = t0
         return 0
 
+    def _stat(self, key: str, value: float) -> None:
+        if self.stats is not None:
+            self.stats[key].append(value)
+
     def _streams_idle(self) -> None:
         """While held, keep the heartbeat going on the wall clock (a GCS must not time out)."""
         now = time.monotonic()
-        if now - getattr(self, "_idle_hb", 0.0) >= 1.0:
+        if now - self._idle_hb >= 1.0:
             self._idle_hb = now
             self.gcs.send(self._msg(M.MAVLINK_MSG_ID_HEARTBEAT))
 
@@ -617,7 +623,7 @@ class Sitl:
                 waiting = self.k > 0 and self.command_step != self.k - 1
                 self.poll(next_tick - now, spin_s=self.opts.spin_s if waiting else 0.0)
                 now = time.monotonic()
-            self.tick_late_s.append(now - next_tick)
+            self._stat("tick_late_s", now - next_tick)
             # the answer to the previous state did not come (the first second is start-up)
             if self.k > 50 and (self.command_step is None or self.command_step < self.k - 1):
                 self.missed += 1
@@ -633,7 +639,7 @@ class Sitl:
             self.off.flush()
             t0 = time.perf_counter()
             self.plant.step(u)
-            self.physics_s.append(time.perf_counter() - t0)
+            self._stat("physics_s", time.perf_counter() - t0)
             self.k += 1
             self._check_crash()
         return 0
