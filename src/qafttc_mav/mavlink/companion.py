@@ -189,6 +189,7 @@ class Companion:
             for i, g in enumerate(info.gamma_hat):
                 self.link.queue(self.link.tx.named_value_float_encode(tb, f"LOE{i + 1}".encode(), float(g)))
         for text in info.events:
+            text = f"{text} t={t_s:.3f}"            # the step's time: runs rebuild events from it
             log.info("%s", text)
             self.link.queue(self.link.tx.statustext_encode(M.MAV_SEVERITY_WARNING, text[:50].encode()))
         # LOE and STATUSTEXT leave with the next answer (one datagram, one wake-up of the SITL),

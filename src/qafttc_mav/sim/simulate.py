@@ -17,7 +17,7 @@ from ..params import VehicleConfig
 from ..scenario import Scenario
 from ..statevec import VehicleState
 from ..vehicle.plant import Plant
-from .runlog import RunLog, RunRecorder
+from .runlog import RunLog, RunRecorder, parse_detection
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +34,7 @@ def simulate_run(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig
     ctrl = None
     onsets = []
     crash_t = None
+    detections = []
     pending = sorted(scenario.faults, key=lambda f: f.t_s)
     for k in range(n_steps):
         t = k * p.dt_s
@@ -46,13 +47,17 @@ def simulate_run(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig
             ctrl = TrackingController(p, ccfg, kind, y, d=d)
         r = scenario.reference_at(t)
         info = ctrl.step(y, r)
+        for text in info.events:
+            ev = parse_detection(text)
+            if ev is not None:
+                detections.append((t, *ev))
         rec.add(t, r, plant.x, info.u, plant.gamma, info.gamma_hat)
         plant.step(info.u)
         if plant.crashed and crash_t is None:
             crash_t = plant.t
         if progress is not None and k % 500 == 0:
             progress(k / n_steps)
-    return rec.finish(plant.crashed, crash_t, plant.crash_reason, onsets)
+    return rec.finish(plant.crashed, crash_t, plant.crash_reason, onsets, detections)
 
 
 def simulate_with_twins(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig,
