@@ -7,11 +7,10 @@ lqr:
   # e1 of x, y, z, psi (afttcs only). Gentle on x and y: a strong horizontal integral winds up
   # while a slower (uncertain) plant lags the reference and overshoots (scenario 1: x RMS 0.358
   # with weight 0.5 against 0.346 with 0.01); strong on z, where it removes the thrust offset.
-  q_integral: [0.01, 0.01, 3, 1]
+  q_integral: [0.01, 0.01, 3, 0.01]
   r_input: 6000.0                 # per PWM input (u is O(0.03)); 2000 saturated on every step
-adaptation:                       # eq. 41-42
+adaptation:                       # eq. 41 (K-hat_2 = -K-hat_1 S is tied, see afttcs/mrac.py)
   rate_k1: 1.0e-4
-  rate_k2: 1.0e-4
   dead_zone: 0.05                 # on sqrt(e^T P e)
   bound_rel: 0.5                  # projection: |K-hat - K| <= 0.5 |K| + 0.002
   bound_abs: 0.002
@@ -30,10 +29,16 @@ atskf:                            # eq. 12-29
   adaptive: true
   alpha_min: 1.0e-4               # eq. 15 eigenvalue floor (2e-3 gave sigma(gamma-hat) = 0.03)
   alpha_max: 1.0e-2
+fdd:                              # where the ATSKF knows its input model is wrong (FDDConfig)
+  rate_margin: 0.9                # predicted thrust rate beyond 90 % of eq. 6's limit: rate-limited
+  q_thrust_unmodelled: 1.0        # Q^x of a rate-limited motor's thrust, N^2
+  unmodelled_hold_steps: 5        # and for 5 periods (0.1 s) after
+  uncertainty: 0.4                # relative uncertainty of the entries delta A scales (scenario 1: 40 %)
+  q_thrust_missing: 1.0           # Q^x of every thrust in a period whose applied input is unknown
 rbfnn:                            # eq. 37-40, 43
   input_index: [5, 7, 9, 11]      # z', phi', theta', psi'
   input_scale: [1.0, 1.0, 1.0, 1.0]
-  output_index: [1, 3, 5, 7, 9, 11, 12, 13, 14, 15]   # acceleration and thrust rows
+  output_index: [7, 9, 11, 12, 13, 14, 15]   # rotational-acceleration and thrust rows (where delta A acts)
   centers_per_input: 3
   width: 1.0
   tau: 0.5
@@ -41,9 +46,14 @@ rbfnn:                            # eq. 37-40, 43
   threshold: 0.02
 compensation:                     # eq. 51
   gamma_max: 0.8
-  deadband: 0.03
+  deadband: 0.06
+envelope:                         # set-points outside are rejected (companion)
+  xy_max_m: 5.0
+  z_min_m: 0.3
+  z_max_m: 3.0
 # reference shaping (both controllers): a step set-point is followed at most this fast
 reference_rate_limit: [1.0, 1.0, 0.5, 0.5]   # x, y, z (m/s), psi (rad/s)
 integral_limit: 3.0               # |e1| clamp, m s
+integral_gate: 0.05               # integrate an axis only while |y_m - r| < 0.05 m (rad) and r is not ramping
 detect_threshold: 0.1             # STATUSTEXT "FDD: motor i LOE g" above this
 clear_threshold: 0.05             # and "cleared" below this

@@ -318,3 +318,54 @@ def corrupt_crc(frame: bytes) -> bytes:
     b[-2] ^= 0x5A
     return bytes(b)
 
+
+
+# ------------------------------------------------------------------ lossy link (tests/lossy_proxy.py)
+@dataclass
+class Proxy:
+    proc: object
+    a: tuple[str, int]            # endpoint A sends here (e.g. the SITL's offboard remote)
+    b: tuple[str, int]            # endpoint B sends here (e.g. the companion's --remote)
+    stats_path: Path
+    log_path: Path | None
+
+
+def start_proxy(procs: ProcessGroup, stats_path: Path, *, to_a: tuple[str, int] | None = None,
+                to_b: tuple[str, int] | None = None, listen_a: int = 0, listen_b: int = 0,
+                loss_ab: float = 0.0, loss_ba: float = 0.0, jitter_ms: float = 0.0,
+                seed: int = 0, log_path: Path | None = None, name: str = "proxy") -> Proxy:
+    """tests/lossy_proxy.py as a process; returns once it is listening (its bound ports)."""
+    import json
+    ready = stats_path.with_name(stats_path.stem + ".ready.json")
+    ready.unlink(missing_ok=True)
+    argv = [sys.executable, str(REPO / "tests" / "lossy_proxy.py"),
+            "--listen-a", f"{LOCAL}:{listen_a}", "--listen-b", f"{LOCAL}:{listen_b}",
+            "--loss-ab", str(loss_ab), "--loss-ba", str(loss_ba), "--jitter-ms", str(jitter_ms),
+            "--seed", str(seed), "--stats", str(stats_path), "--ready", str(ready)]
+    if to_a is not None:
+        argv += ["--to-a", f"{to_a[0]}:{to_a[1]}"]
+    if to_b is not None:
+        argv += ["--to-b", f"{to_b[0]}:{to_b[1]}"]
+    proc = procs.start(name, argv, log_path)
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(f"lossy proxy exited early with code {proc.returncode}: "
+                                 f"{read_log(log_path)}")
+        try:
+            addrs = json.loads(ready.read_text())
+            return Proxy(proc, tuple(addrs["listen_a"]), tuple(addrs["listen_b"]), stats_path,
+                         log_path)
+        except (OSError, ValueError, KeyError):
+            time.sleep(0.02)
+    raise AssertionError(f"lossy proxy not listening within {START_TIMEOUT_S:g} s")
+
+
+def stop_proxy(proxy: Proxy, timeout: float = 5.0) -> dict:
+    """SIGTERM the proxy, wait for it, and return its JSON counters."""
+    import json
+    if proxy.proc.poll() is None:
+        proxy.proc.terminate()
+    proxy.proc.wait(timeout)
+    assert proxy.proc.returncode == 0, f"lossy proxy exited with {proxy.proc.returncode}"
+    return json.loads(proxy.stats_path.read_text())

@@ -25,12 +25,19 @@ def test_lyapunov_residual_of_designed_reference_model(designed, ccfg):
     n = NX if kind == "afttcs" else NA
     assert d.Am.shape == (n, n) and d.P.shape == (n, n)
     assert np.max(np.linalg.eigvals(d.Am).real) < 0          # A_m Hurwitz
-    Q = ccfg.adaptation.lyapunov_q * np.eye(n)
-    res = d.Am.T @ d.P + d.P @ d.Am + Q
+    # eq. 44 is solved on the proportional loop A_a + B_a K_1[:, x_a] (the x_a block of A_m),
+    # the same for every controller; with integral action P is that block padded with zeros
+    Am_p = d.Am[:NA, :NA]
+    assert np.max(np.linalg.eigvals(Am_p).real) < 0
+    np.testing.assert_array_equal(d.P[NA:], 0.0)
+    np.testing.assert_array_equal(d.P[:, NA:], 0.0)
+    Q = ccfg.adaptation.lyapunov_q * np.eye(NA)
+    P = d.P[:NA, :NA]
+    res = Am_p.T @ P + P @ Am_p + Q
     # scipy's Bartels-Stewart solve leaves rounding only (seen ~5e-12 with |P| ~ 50, |A_m| ~ 280)
     assert np.linalg.norm(res) < 1e-8 * np.linalg.norm(Q)
-    np.testing.assert_array_equal(d.P, d.P.T)
-    assert np.linalg.eigvalsh(d.P).min() > 0
+    np.testing.assert_array_equal(P, P.T)
+    assert np.linalg.eigvalsh(P).min() > 0
 
 
 def test_lyapunov_P_random_hurwitz():
@@ -65,28 +72,37 @@ def test_reference_model_has_unit_dc_gain(designed):
 
 # -- eq. 41-42 ---------------------------------------------------------------------------------
 
-def _scalar_mrac(rate: float, T=40.0, dt=0.02, delta=1.5):
-    """Plant x' = (a0 + delta) x + b u, nominal a0 = -1; reference model A_m = a0 + b K1 = -2,
-    K2 such that the DC gain is 1. Returns the integral of e^2 over the second half."""
-    a0, b = -1.0, 1.0
-    K1, K2 = np.array([[-1.0]]), np.array([[2.0]])
-    Am, Bm = a0 + b * K1[0, 0], b * K2[0, 0]
-    P = lyapunov_P(np.array([[Am]]), np.eye(1))
-    cfg = AdaptationConfig(rate_k1=rate, rate_k2=rate, dead_zone=0.0, bound_rel=5.0,
-                           bound_abs=5.0, lyapunov_q=1.0)
-    gains = AdaptiveGains(K1, K2, np.array([[b]]), P, cfg)
-    x = xm = 0.0
+def _scalar_mrac(rate: float, T=40.0, dt=0.01, delta=-1.5):
+    """Double integrator p' = v, v' = (a0 + delta) v + b u with nominal a0 = 0, output p. The
+    tied law acts on the tracking error x-tilde = (p - r, v): u = K1 x-tilde. Reference model
+    A_m = A_0 + b K1 (poles -2, -2). The ideal gain differs from K1 by -delta / b in the v
+    column. Returns the integral of |e|^2 over the second half."""
+    b = 1.0
+    A0 = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [b]])
+    K1 = np.array([[-4.0, -4.0]])
+    Am = A0 + B @ K1
+    P = lyapunov_P(Am, np.eye(2))
+    cfg = AdaptationConfig(rate_k1=rate, dead_zone=0.0, bound_rel=5.0, bound_abs=5.0,
+                           lyapunov_q=1.0)
+    gains = AdaptiveGains(K1, B, P, cfg)
+    x = np.zeros(2)
+    xm = np.zeros(2)                      # reference model in error coordinates
     cost = 0.0
     n = int(T / dt)
+    r_prev = 0.0
     for k in range(n):
         r = 1.0 if (k * dt) % 4.0 < 2.0 else -1.0         # square wave: persistent excitation
-        e = np.array([xm - x])
-        gains.update(e, np.array([x]), np.array([r]), dt)
-        u = gains.K1[0, 0] * x + gains.K2[0, 0] * r
-        x += dt * ((a0 + delta) * x + b * u)
-        xm += dt * (Am * xm + Bm * r)
+        xm[0] -= r - r_prev                                # error coordinates follow r
+        r_prev = r
+        xt = np.array([x[0] - r, x[1]])
+        e = xm - xt
+        gains.update(e, xt, dt)
+        u = gains.control(xt, 0.0)[0]
+        x = x + dt * np.array([x[1], delta * x[1] + b * u])
+        xm = xm + dt * (Am @ xm)
         if k >= n // 2:
-            cost += dt * (xm - x) ** 2
+            cost += dt * float(e @ e)
     return cost, gains
 
 
@@ -95,8 +111,8 @@ def test_mrac_adaptation_reduces_model_mismatch():
     cost_on, g_on = _scalar_mrac(rate=2.0)
     cost_flipped, _ = _scalar_mrac(rate=-2.0)    # the law with the wrong sign
     np.testing.assert_array_equal(g0.K1, g0.K1_nom)
-    # adaptation moves K1 towards the matching gain K1* = K1 - delta / b = -2.5 ...
-    assert g_on.K1[0, 0] < g_on.K1_nom[0, 0] - 0.5
+    # adaptation moves the v gain towards the matching gain K1* = K1 - delta / b (-2.5) ...
+    assert g_on.K1[0, 1] > g_on.K1_nom[0, 1] + 0.5
     # ... and the model tracking error shrinks several-fold (a flipped sign would make it grow)
     assert cost_on < 0.2 * cost0
     assert cost_flipped > cost0
@@ -105,31 +121,31 @@ def test_mrac_adaptation_reduces_model_mismatch():
 def test_projection_keeps_gains_within_bounds(designed, ccfg):
     _, d = designed
     cfg = ccfg.adaptation
-    gains = AdaptiveGains(d.K1, d.K2, d.B, d.P, AdaptationConfig(
-        rate_k1=1e6, rate_k2=1e6, dead_zone=0.0, bound_rel=cfg.bound_rel,
-        bound_abs=cfg.bound_abs, lyapunov_q=cfg.lyapunov_q))
+    gains = AdaptiveGains(d.K1, d.B, d.P, AdaptationConfig(
+        rate_k1=1e6, dead_zone=0.0, bound_rel=cfg.bound_rel, bound_abs=cfg.bound_abs,
+        lyapunov_q=cfg.lyapunov_q))
     rng = np.random.default_rng(8)
     n = d.Am.shape[0]
+    w1 = cfg.bound_rel * np.abs(d.K1) + cfg.bound_abs
     for _ in range(50):
-        gains.update(rng.standard_normal(n), rng.standard_normal(n), rng.standard_normal(NY), 0.02)
-        w1 = cfg.bound_rel * np.abs(d.K1) + cfg.bound_abs
-        w2 = cfg.bound_rel * np.abs(d.K2) + cfg.bound_abs
+        gains.update(rng.standard_normal(n), rng.standard_normal(n), 0.02)
         assert np.all(np.abs(gains.K1 - d.K1) <= w1 * (1 + 1e-12))
-        assert np.all(np.abs(gains.K2 - d.K2) <= w2 * (1 + 1e-12))
+        np.testing.assert_array_equal(gains.K2, -gains.K1[:, list(OUTPUT_INDEX)])   # tied
     # with such rates the bounds are reached, so the checks above are not vacuous
     assert np.isclose(np.abs(gains.K1 - d.K1), w1).any()
+    assert gains.bound_hits > 0
 
 
 def test_dead_zone_stops_adaptation(designed, ccfg):
     _, d = designed
-    gains = AdaptiveGains(d.K1, d.K2, d.B, d.P, ccfg.adaptation)
+    gains = AdaptiveGains(d.K1, d.B, d.P, ccfg.adaptation)
     n = d.Am.shape[0]
     e = np.ones(n)
     e *= 0.5 * ccfg.adaptation.dead_zone / np.sqrt(e @ d.P @ e)   # |e|_P = dead_zone / 2
-    gains.update(e, np.ones(n), np.ones(NY), 0.02)
+    gains.update(e, np.ones(n), 0.02)
     assert not gains.active
     np.testing.assert_array_equal(gains.K1, d.K1)
-    gains.update(4 * e, np.ones(n), np.ones(NY), 0.02)          # |e|_P = 2 dead_zone
+    gains.update(4 * e, np.ones(n), 0.02)          # |e|_P = 2 dead_zone
     assert gains.active
     assert not np.array_equal(gains.K1, d.K1)
 

@@ -14,9 +14,10 @@ from qafttc_mav import cli
 
 FAULT = {"t_s": 3.0, "motor": 2, "loe": 0.3}
 DURATION = 9.0
-CONTROLLER_KEYS = {"rms_error_m", "crashed", "faults", "false_alarm_max"}
+CONTROLLER_KEYS = {"rms_error_m", "crashed", "faults", "false_alarm_max", "false_detections",
+                   "max_overshoot_m"}
 FAULT_KEYS = {"t_s", "motor", "loe", "estimate_abs_error", "time_to_within_0p05_s",
-              "peak_deviation_m"}
+              "detection_delay_s", "peak_deviation_m"}
 STATE = ("x", "vx", "y", "vy", "z", "vz", "phi", "phi_rate", "theta", "theta_rate", "psi",
          "psi_rate", "F1", "F2", "F3", "F4")
 
@@ -96,12 +97,14 @@ def test_metrics_schema(metrics):
         f = c["faults"][0]
         assert set(f) == FAULT_KEYS
         assert (f["t_s"], f["motor"], f["loe"]) == (3.0, 2, 0.3)
-        assert set(f["estimate_abs_error"]) == {"after_2s", "after_5s"}
+        assert set(f["estimate_abs_error"]) == {"after_2s", "after_5s", "max_after_2s"}
         assert set(f["peak_deviation_m"]) == {"x", "y", "z"}
         assert all(isinstance(v, float) for v in f["peak_deviation_m"].values())
     m = metrics["controllers"]["mrac"]
-    assert m["faults"][0]["estimate_abs_error"] == {"after_2s": None, "after_5s": None}
+    assert m["faults"][0]["estimate_abs_error"] == {"after_2s": None, "after_5s": None,
+                                                    "max_after_2s": None}
     assert m["faults"][0]["time_to_within_0p05_s"] is None
+    assert m["faults"][0]["detection_delay_s"] is None
     assert m["false_alarm_max"] is None
 
 

@@ -150,23 +150,58 @@ class ATSKF:
             self._qg_scalar = float(q) if np.array_equal(self.Qg, q * np.eye(self.p)) else None
         return sel
 
-    def step(self, u: np.ndarray, y_next: np.ndarray, E: np.ndarray) -> None:
+    def step(self, u: np.ndarray, y_next: np.ndarray, E: np.ndarray, A: np.ndarray | None = None,
+             Q: np.ndarray | None = None) -> None:
         """One cycle: predict with the input ``u`` applied over [k, k+1] and its fault matrix
         ``E`` = E_k (eq. 10, -B U_k), then correct with the measurement ``y_next`` = y_{k+1}.
+
+        ``A`` and ``Q`` replace A_k and Q^x_k for this step only (eq. 12 allows both to vary with
+        k: the controller schedules A_k on the heading and raises Q^x_k where it knows its input
+        model is wrong).
 
         When C selects state entries (the measurement is part of the state, as here), products
         with C are row/column selections: the same equations with fewer operations."""
         sel = self._selection()
+        A = self.A if A is None else A
+        Q = self.Q if Q is None else Q
         if (self.use_kernel and isinstance(sel, slice) and sel.start == 0
                 and self._qg_scalar is not None):
+            AT = self._AT if A is self.A else np.ascontiguousarray(A.T)
             (self.x_bar, self.gamma, self.Px, self.Pg, self.V, self.r, self.S, self.K_x,
-             self.K_gamma) = atskf_step(self.A, self._AT, self.B, self.Q, self.R, self._qg_scalar,
-                                        self.cfg.adaptive, self.cfg.alpha_min, self.cfg.alpha_max,
-                                        self.x_bar, self.gamma, self.Px, self.Pg, self.V,
-                                        np.asarray(u, dtype=float), np.asarray(y_next, dtype=float),
-                                        np.asarray(E, dtype=float))
+             self.K_gamma) = atskf_step(np.ascontiguousarray(A), AT, self.B, Q, self.R,
+                                        self._qg_scalar, self.cfg.adaptive, self.cfg.alpha_min,
+                                        self.cfg.alpha_max, self.x_bar, self.gamma, self.Px,
+                                        self.Pg, self.V, np.asarray(u, dtype=float),
+                                        np.asarray(y_next, dtype=float), np.asarray(E, dtype=float))
             return
-        A, C = self.A, self.C
+        self._reference_step(u, y_next, E, A, Q, sel)
+
+    def predict(self, u: np.ndarray, E: np.ndarray, A: np.ndarray | None = None,
+                Q: np.ndarray | None = None) -> None:
+        """Eq. 14-15, 19-20, 24-25 without a measurement: a control period whose state never
+        arrived (a lost packet). The fault estimate keeps its value (eq. 14), its covariance
+        grows (eq. 15), and the state estimate is propagated with the input the vehicle applied.
+        The next :meth:`step` corrects both."""
+        A = self.A if A is None else A
+        Q = self.Q if Q is None else Q
+        Pg_kk = self.Pg
+        if self.cfg.adaptive:
+            Pg_pred = adapt_covariance(Pg_kk, self.cfg.alpha_min, self.cfg.alpha_max) + self.Qg
+        else:
+            Pg_pred = Pg_kk + self.Qg
+        W = A @ self.V + E                                                  # eq. 24
+        WPg = W @ Pg_kk
+        V_pred = np.linalg.solve(Pg_pred.T, WPg.T).T                        # eq. 25
+        WmV = W - V_pred
+        self.x_bar = A @ self.x_bar + self.B @ u + WmV @ self.gamma         # eq. 19
+        Px = A @ self.Px @ A.T + Q + WmV @ WPg.T                            # eq. 20
+        self.Px = 0.5 * (Px + Px.T)
+        self.Pg = 0.5 * (Pg_pred + Pg_pred.T)
+        self.V = V_pred
+
+    def _reference_step(self, u, y_next, E, A, Q, sel) -> None:
+        """The numpy reference of :meth:`step` (any C, any Q^gamma)."""
+        C = self.C
         Pg_kk = self.Pg
         # fault filter prediction, eq. 14-15
         if self.cfg.adaptive and self._qg_scalar is not None:
@@ -190,7 +225,7 @@ class ATSKF:
         WmV = W - V_pred
         x_pred = A @ self.x_bar + self.B @ u + WmV @ self.gamma
         # eq. 20: W P W^T - V P_pred V^T = (W - V) (W P)^T, since V P_pred = W P (eq. 25)
-        Px_pred = A @ self.Px @ self._AT + self.Q + WmV @ WPg.T
+        Px_pred = A @ self.Px @ A.T + Q + WmV @ WPg.T
         CP = Px_pred[sel] if sel is not None else C @ Px_pred              # C P (m x n)
         S_bar = (CP[:, sel] if sel is not None else CP @ C.T) + self.R
         S_bar_inv = np.linalg.inv(S_bar)

@@ -1,24 +1,32 @@
-"""The two tracking controllers, built from the nominal model only.
+"""The tracking controllers, built from the nominal model only.
 
 ``afttcs`` (the paper's proposed system): ATSKF state and fault estimates (eq. 12-29) -> MRAC with
 integral action (eq. 30-34, 41-44) -> reference model modified by the RBFNN (eq. 37-40, 43) ->
 fault compensation u = u_nom / (1 - gamma-hat) (eq. 50-51).
 
-``mrac`` (the paper's "normal controller", conventional MRAC): the *same* LQR weights, feedforward
-gain K_2, adaptive laws (rates, dead zone, projection), state estimator (the same ATSKF, used for
-its state estimate only), noise and limits, but it lacks exactly the three things the paper's
-conclusion names: (1) no integral action (state x_a, 16 entries, no e1), (2) no RBFNN (reference
-model unmodified), (3) no fault compensation (gamma-hat is not used, and not reported).
+``mrac`` (the paper's "normal controller", conventional MRAC) is afttcs with exactly the three
+additions the paper's conclusion names removed: no integral action, no RBFNN, no fault
+compensation. It keeps the *same* proportional feedback (the x_a columns of afttcs's LQR gain),
+the same adaptive law, state estimator (the ATSKF), shaping and limits, so the comparison
+isolates the three additions. The single-removal ablations ``afttcs-no-integral``,
+``afttcs-no-rbfnn`` and ``afttcs-no-compensation`` remove one each.
 
-Both controllers work in deviations from the nominal hover trim u0 = m g / (4 K): the commanded
-PWM input is u = u0 + K-hat_1 x + K-hat_2 r (eq. 34), then clipped to [0, u_max].
+Both work in deviations from the nominal hover trim u0 = m g / (4 K) and on the heading-frame
+tracking error x-tilde = T(psi)^T (x - S r) (heading.py, mrac.py): u = u0 + K-hat_1 x-tilde
+(eq. 34 with K-hat_2 = -K-hat_1 S), clipped to [0, u_max].
+
+The algorithm reads once, in :meth:`TrackingController.step`. Its numeric steps go through a
+:class:`Path`: ``NUMPY`` (the reference) or ``KERNEL`` (compiled, the same algebra, tested equal);
+timing wraps a path from outside (:class:`TimedPath`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path as FilePath
 from time import perf_counter
+from typing import Callable
 
 import numpy as np
 from scipy.signal import cont2discrete
@@ -26,16 +34,35 @@ from scipy.signal import cont2discrete
 from ..config import REPO_CONFIGS, from_mapping, load_yaml
 from ..model.linear import actuator_model, discretize, fault_input_matrix, tracking_model
 from ..params import VehicleParams
-from ..statevec import IF, NA, NP, NY, OUTPUT_INDEX
+from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IXD, IYD, NA, NP, NY,
+                        OUTPUT_INDEX)
 from .atskf import ATSKF, ATSKFConfig
 from .compensation import CompensationConfig, compensate
-from .kernels import advance, mrac_step, rbfnn_step
-from .mrac import (AdaptationConfig, AdaptiveGains, equilibrium_feedforward, lqr_gain,
-                   lyapunov_P, reference_model)
+from .heading import PAIRS_X, rotate, scheduled, to_heading, wrap_angle
+from .kernels import mrac_step, rbfnn_step
+from .mrac import AdaptationConfig, AdaptiveGains, lqr_gain, lyapunov_P, reference_model
 from .rbfnn import RBFNN, RBFNNConfig
 
 DEFAULT_CONTROLLER_CONFIG = REPO_CONFIGS / "afttcs.yaml"
-CONTROLLER_KINDS = ("afttcs", "mrac")
+
+
+@dataclass(frozen=True)
+class Features:
+    """The paper's three additions to conventional MRAC."""
+
+    integral: bool        # eq. 30: the integral of the tracking error as a state
+    rbfnn: bool           # eq. 37-40, 43: reference model modified by the RBFNN
+    compensation: bool    # eq. 50-51: u / (1 - gamma-hat)
+
+
+CONTROLLER_FEATURES = {
+    "afttcs": Features(True, True, True),
+    "mrac": Features(False, False, False),
+    "afttcs-no-integral": Features(False, True, True),
+    "afttcs-no-rbfnn": Features(True, False, True),
+    "afttcs-no-compensation": Features(True, True, False),
+}
+CONTROLLER_KINDS = tuple(CONTROLLER_FEATURES)
 
 
 @dataclass(frozen=True)
@@ -59,14 +86,67 @@ class LQRConfig:
 
 
 @dataclass(frozen=True)
+class FDDConfig:
+    """Where the ATSKF's input model (eq. 10-12) is known to be wrong, Q^x_k is raised for that
+    period (eq. 12 lets Q^x vary with k), so the residual goes to the state and not to gamma:
+
+    - a motor whose predicted thrust rate K omega (1 - gamma-hat) u - omega F-hat is beyond
+      ``rate_margin`` times its eq. 6 limit is rate-limited, not linear: Q^x of its thrust is
+      ``q_thrust_unmodelled`` (N^2) for that period and ``unmodelled_hold_steps`` after;
+    - model uncertainty: the entries of A_a that delta A scales (rotational acceleration per
+      thrust, tilt coupling, motor bandwidth) are known only within ``uncertainty`` (relative);
+      Q^x of the rates they drive gets (uncertainty * |term| * dt)^2, zero in a steady hover, so
+      a fault at hover is still seen at once;
+    - a period whose applied input is unknown (a lost state without the input history) gets
+      ``q_thrust_missing`` on every thrust."""
+
+    rate_margin: float
+    q_thrust_unmodelled: float
+    unmodelled_hold_steps: int
+    uncertainty: float
+    q_thrust_missing: float
+
+    def validate(self) -> None:
+        if not 0 < self.rate_margin <= 1:
+            raise ValueError("rate_margin", "must be within (0, 1]")
+        for n in ("q_thrust_unmodelled", "uncertainty", "q_thrust_missing"):
+            if getattr(self, n) < 0:
+                raise ValueError(n, "must be >= 0")
+        if self.unmodelled_hold_steps < 0:
+            raise ValueError("unmodelled_hold_steps", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class EnvelopeConfig:
+    """The flight envelope set-points must lie in (the companion rejects the rest)."""
+
+    xy_max_m: float
+    z_min_m: float
+    z_max_m: float
+
+    def validate(self) -> None:
+        if self.xy_max_m <= 0:
+            raise ValueError("xy_max_m", "must be > 0")
+        if not 0 <= self.z_min_m < self.z_max_m:
+            raise ValueError("z_min_m", "need 0 <= z_min_m < z_max_m")
+
+    def contains(self, r) -> bool:
+        return (abs(r[0]) <= self.xy_max_m and abs(r[1]) <= self.xy_max_m
+                and self.z_min_m <= r[2] <= self.z_max_m)
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     lqr: LQRConfig
     adaptation: AdaptationConfig
     atskf: ATSKFConfig
+    fdd: FDDConfig
     rbfnn: RBFNNConfig
     compensation: CompensationConfig
+    envelope: EnvelopeConfig
     reference_rate_limit: tuple[float, float, float, float]  # shaping of r: x, y, z (m/s), psi (rad/s)
     integral_limit: float           # |e1| clamp (anti wind-up), m s
+    integral_gate: float            # integrate only while |y_m - r| is below this (m, rad)
     detect_threshold: float         # gamma-hat above this: fault detected (STATUSTEXT)
     clear_threshold: float          # gamma-hat below this: fault cleared
 
@@ -75,11 +155,13 @@ class ControllerConfig:
             raise ValueError("reference_rate_limit", "must be 4 entries > 0")
         if self.integral_limit <= 0:
             raise ValueError("integral_limit", "must be > 0")
+        if self.integral_gate <= 0:
+            raise ValueError("integral_gate", "must be > 0")
         if not 0 < self.clear_threshold < self.detect_threshold < 1:
             raise ValueError("detect_threshold", "need 0 < clear_threshold < detect_threshold < 1")
 
 
-def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG) -> ControllerConfig:
+def load_controller_config(path: str | FilePath = DEFAULT_CONTROLLER_CONFIG) -> ControllerConfig:
     return from_mapping(ControllerConfig, load_yaml(path), path)
 
 
@@ -88,6 +170,7 @@ class Design:
     """Everything computed once from the nominal model (shared by a controller's instances)."""
 
     kind: str
+    features: Features
     A0: np.ndarray
     B: np.ndarray
     Br: np.ndarray
@@ -96,47 +179,135 @@ class Design:
     Am: np.ndarray
     Bm: np.ndarray
     P: np.ndarray
-    Amd: np.ndarray     # ZOH of the reference model, input [r; modification]
-    Bmd: np.ndarray
-    Ad: np.ndarray      # ZOH of eq. 7 for the ATSKF (eq. 12)
+    Amd: np.ndarray     # ZOH of the reference model (eq. 32)
+    Bmd_mod: np.ndarray  # ZOH input matrix of the RBFNN term (eq. 37)
+    Ad: np.ndarray      # ZOH of eq. 7 for the ATSKF (eq. 12), at psi = 0
     Bd: np.ndarray
     Cy: np.ndarray      # measurement matrix of the ATSKF (x_p measured)
 
 
 def design(p: VehicleParams, cfg: ControllerConfig, kind: str) -> Design:
-    """LQR reference model (eq. 32-33), feedforward K_2, Lyapunov P (eq. 44), discretisations."""
-    if kind not in CONTROLLER_KINDS:
+    """LQR reference model (eq. 32-33), K_2, Lyapunov P (eq. 44), discretisations.
+
+    The proportional gain comes from one LQR on the tracking model with integral action
+    (eq. 30); a controller without integral action keeps its x_a columns, so every controller
+    has the same proportional feedback."""
+    if kind not in CONTROLLER_FEATURES:
         raise ValueError(f"controller must be one of {CONTROLLER_KINDS}, got {kind!r}")
+    feats = CONTROLLER_FEATURES[kind]
     act = actuator_model(p)
+    tm = tracking_model(act)
     R = cfg.lqr.r_input * np.eye(4)
-    if kind == "mrac":
-        A0, B, Br = act.A, act.B, np.zeros((NA, NY))
-        K1 = -lqr_gain(A0, B, np.diag(cfg.lqr.q_state), R)
+    K1_full = -lqr_gain(tm.A0, tm.B, np.diag(cfg.lqr.q_state + cfg.lqr.q_integral), R)
+    if feats.integral:
+        A0, B, Br, K1 = tm.A0, tm.B, tm.Br, K1_full
     else:
-        tm = tracking_model(act)
-        A0, B, Br = tm.A0, tm.B, tm.Br
-        K1 = -lqr_gain(A0, B, np.diag(cfg.lqr.q_state + cfg.lqr.q_integral), R)
-    K2 = equilibrium_feedforward(K1)
+        A0, B, Br, K1 = act.A, act.B, np.zeros((NA, NY)), K1_full[:, :NA]
+    K2 = -K1[:, list(OUTPUT_INDEX)]
     Am, Bm = reference_model(A0, B, Br, K1, K2)
+    if np.max(np.linalg.eigvals(Am).real) >= 0:
+        raise ValueError(f"{kind}: the reference model A_m is not Hurwitz")
     n = Am.shape[0]
-    P = lyapunov_P(Am, cfg.adaptation.lyapunov_q * np.eye(n))
-    Amd, Bmd, *_ = cont2discrete((Am, np.hstack([Bm, np.eye(n)]), np.eye(n), np.zeros((n, NY + n))),
-                                 p.dt_s, method="zoh")
+    # eq. 44 on the proportional loop A_a + B K_1[:, x_a], the same P for every controller; with
+    # integral action P is that block padded with zeros, so the adaptive laws (eq. 41, 43) see
+    # the x_a part of the model error only and the integral gains stay as designed. Solving eq.
+    # 44 on the 20-state A_m instead made adaptation raise afttcs's overshoot in scenario 1
+    # (x: 0.11 m without adaptation, 0.15 m with it, against mrac's 0.11 -> 0.07 m).
+    Am_p = act.A + act.B @ K1[:, :NA]
+    P = np.zeros((n, n))
+    P[:NA, :NA] = lyapunov_P(Am_p, cfg.adaptation.lyapunov_q * np.eye(NA))
+    Amd, Bmd_mod, *_ = cont2discrete((Am, np.eye(n), np.eye(n), np.zeros((n, n))), p.dt_s,
+                                     method="zoh")
     Ad, Bd = discretize(act.A, act.B, p.dt_s)
     Cy = np.zeros((NP, NA))
     Cy[:, :NP] = np.eye(NP)
     c = np.ascontiguousarray       # the compiled kernels want C-ordered arrays
-    return Design(kind, c(A0), c(B), c(Br), c(K1), c(K2), c(Am), c(Bm), c(P), c(Amd), c(Bmd),
-                  c(Ad), c(Bd), c(Cy))
+    return Design(kind, feats, c(A0), c(B), c(Br), c(K1), c(K2), c(Am), c(Bm), c(P), c(Amd),
+                  c(Bmd_mod), c(Ad), c(Bd), c(Cy))
 
+
+# ---------------------------------------------------------------------------------------------
+# The numeric steps, in two interchangeable paths with one signature each.
+
+def _mrac_numpy(g: AdaptiveGains, e, x, dt, u0):
+    g.update(e, x, dt)                                   # eq. 41
+    return g.control(x, u0)                              # eq. 34
+
+
+def _mrac_kernel(g: AdaptiveGains, e, x, dt, u0):
+    u, g.active, clipped = mrac_step(e, x, g.P, g.BtP, g.K1, g.lo, g.hi, g.cfg.rate_k1,
+                                     g.cfg.dead_zone, dt, u0, g.n_adapt)
+    g.bound_hits += int(clipped)
+    return u
+
+
+def _rbfnn_numpy(nn: RBFNN, x, e, P, learn, dt):
+    term = nn.modification(x)                            # eq. 37-40
+    if learn:
+        nn.update(e, P, dt)                              # eq. 43
+    return term
+
+
+def _rbfnn_kernel(nn: RBFNN, x, e, P, learn, dt):
+    term, nn.applied = rbfnn_step(x, e, P, nn.centers, nn._cc, nn.in_idx, nn.in_scale,
+                                  nn.out_idx, nn.W, nn._inv2b2, nn.cfg.tau, nn.cfg.w_max,
+                                  nn.cfg.threshold, nn.n_state, learn, dt)
+    return term
+
+
+def _atskf_numpy(f: ATSKF, u, y, E, A, Q):
+    f.use_kernel = False
+    f.step(u, y, E, A, Q)
+
+
+def _atskf_kernel(f: ATSKF, u, y, E, A, Q):
+    f.use_kernel = True
+    f.step(u, y, E, A, Q)
+
+
+@dataclass(frozen=True)
+class Path:
+    """One implementation of the per-step numerics."""
+
+    name: str
+    atskf: Callable        # (filter, u, y, E, A, Q) -> None           eq. 14-29
+    mrac: Callable         # (gains, e, x, dt, u0) -> u                 eq. 41, 34
+    rbfnn: Callable        # (nn, x, e, P, learn, dt) -> term           eq. 37-40, 43
+
+
+NUMPY = Path("numpy", _atskf_numpy, _mrac_numpy, _rbfnn_numpy)
+KERNEL = Path("kernel", _atskf_kernel, _mrac_kernel, _rbfnn_kernel)
+
+
+class TimedPath:
+    """A path whose steps are timed from outside: ``timing[name]`` lists seconds per call."""
+
+    def __init__(self, path: Path, timing: dict[str, list[float]]):
+        self.name = path.name
+        self.timing = timing
+        for step in ("atskf", "mrac", "rbfnn"):
+            setattr(self, step, self._timed(step, getattr(path, step)))
+
+    def _timed(self, name: str, fn: Callable) -> Callable:
+        series = self.timing.setdefault(name, [])
+
+        def timed(*args):
+            t0 = perf_counter()
+            out = fn(*args)
+            series.append(perf_counter() - t0)
+            return out
+        return timed
+
+
+# ---------------------------------------------------------------------------------------------
 
 @dataclass
 class StepInfo:
     """What one control step produced (for logs, telemetry and MAVLink)."""
 
     u: np.ndarray                  # commanded PWM inputs, total (trim included), [0, u_max]
-    gamma_hat: np.ndarray | None   # ATSKF LOE estimates (None for mrac)
-    x_hat: np.ndarray              # estimated x_a (absolute thrusts)
+    gamma_hat: np.ndarray | None   # ATSKF LOE estimates (None for mrac, which has no FDD)
+    x_hat: np.ndarray              # estimated x_a (absolute thrusts, world frame)
     model_error: float             # |e|
     rbfnn_applied: bool
     events: tuple[str, ...]        # detection / clearing messages
@@ -149,123 +320,205 @@ class TrackingController:
                  y0: np.ndarray, d: Design | None = None):
         self.p, self.cfg, self.kind = p, cfg, kind
         self.d = d if d is not None else design(p, cfg, kind)
+        self.features = self.d.features
         self.dt = p.dt_s
         self.u0 = p.hover_input
         self.F0 = p.hover_thrust_n
-        self.gains = AdaptiveGains(self.d.K1, self.d.K2, self.d.B, self.d.P, cfg.adaptation)
-        self.integral = kind == "afttcs"
+        self.gains = AdaptiveGains(self.d.K1, self.d.B, self.d.P, cfg.adaptation, n_adapt=NA)
         self.n = self.d.Am.shape[0]
-        self.rbfnn = RBFNN(cfg.rbfnn, self.n) if self.integral else None
+        self.pairs = PAIRS_X if self.features.integral else PAIRS_X[:2]
+        self.rbfnn = RBFNN(cfg.rbfnn, self.n) if self.features.rbfnn else None
         x0 = np.zeros(NA)
         x0[:NP] = y0
         self.filter = ATSKF(self.d.Ad, self.d.Bd, self.d.Cy, cfg.atskf, x0=x0)
-        self.e1 = np.zeros(NY)
-        self.xm = self._plant_vector(x0)
+        self.Q0 = np.diag(cfg.atskf.q_state)
+        self.e1 = np.zeros(NY)                     # eq. 30's integral, world frame
+        self.xm = np.zeros(self.n)                 # reference model, error coordinates, world
         self.u_prev: np.ndarray | None = None
-        self.detected = np.zeros(4, dtype=bool)
-        self.steps = 0
         self.r_shaped: np.ndarray | None = None
-        self.timing: dict[str, list[float]] | None = None   # set to {} to time ATSKF/MRAC/RBFNN
+        self._ramping = np.zeros(NY, dtype=bool)
+        self.detected = np.zeros(4, dtype=bool)
+        self.announced = np.zeros(4)               # gamma-hat of each motor's last detection
+        self.unmodelled = np.zeros(4, dtype=int)   # periods left with a rate-limited motor
+        self.steps = 0
+        self.path: Path | TimedPath = KERNEL
         self._r_step = np.array(cfg.reference_rate_limit) * self.dt
-        self._out_idx = np.array(OUTPUT_INDEX)
-        self._zeros = np.zeros(self.n)
-        self.use_kernel = True           # False: the numpy reference implementation
+        self._out = list(OUTPUT_INDEX)
 
-    def _plant_vector(self, xa_dev: np.ndarray) -> np.ndarray:
-        return np.concatenate([xa_dev, self.e1]) if self.integral else xa_dev.copy()
+    # -- the algorithm ---------------------------------------------------------------------
+    def step(self, y: np.ndarray, r: np.ndarray, applied=None) -> StepInfo:
+        """One control period.
 
-    def step(self, y: np.ndarray, r: np.ndarray) -> StepInfo:
-        """Measurement ``y`` (12-state x_p of eq. 4) at step k, reference ``r`` = [x, y, z, psi]."""
-        tm = self.timing
-        t0 = perf_counter() if tm is not None else 0.0
-        y = np.asarray(y, dtype=float)
+        ``y``: the measured x_p (eq. 4) at this step, world frame. ``r``: the set-point
+        [x, y, z, psi]. ``applied``: the PWM inputs the vehicle applied in each period since the
+        previous state, oldest first (more than one when states were lost; an entry None where
+        that period's input is not known); None means the controller's own last command, once."""
         r = self._shape(np.asarray(r, dtype=float))
-        if self.u_prev is not None:
-            E = fault_input_matrix(self.d.Bd, self.u_prev)
-            self.filter.step(self.u_prev - self.u0, y, E)
-        xa = self.filter.x                                        # eq. 28, deviation thrusts
-        if tm is not None:
-            t1 = perf_counter()
-            tm.setdefault("atskf", []).append(t1 - t0)
-        x = self._plant_vector(xa)
-        e = self.xm - x                                           # model tracking error
-        if self.use_kernel:
-            g = self.gains
-            u, g.active = mrac_step(e, x, r, g.P, g.BtP, g.K1, g.K2, g._lo1, g._hi1, g._lo2,
-                                    g._hi2, g.cfg.rate_k1, g.cfg.rate_k2, g.cfg.dead_zone,
-                                    self.dt, self.u0)             # eq. 41-42, 34
-        else:
-            self.gains.update(e, x, r, self.dt)                   # eq. 41-42
-            u = self.u0 + self.gains.K1 @ x + self.gains.K2 @ r   # eq. 34
-        mod = self._zeros
-        applied = False
-        if tm is not None:
-            t2 = perf_counter()
-        if self.rbfnn is not None:
-            nn = self.rbfnn
-            if self.use_kernel:
-                mod, applied = rbfnn_step(x, e, self.d.P, nn.centers, nn._cc, nn.in_idx,
-                                          nn.in_scale, nn.out_idx, nn.W, nn._inv2b2, nn.cfg.tau,
-                                          nn.cfg.w_max, nn.cfg.threshold, self.n,
-                                          self.gains.active, self.dt)
-                nn.applied = applied
-            else:
-                mod = nn.modification(x)                          # eq. 37-40
-                if self.gains.active:                             # same dead zone as eq. 41-42
-                    nn.update(e, self.d.P, self.dt)               # eq. 43
-                applied = nn.applied
-        if tm is not None:
-            t3 = perf_counter()
-            tm.setdefault("rbfnn", []).append(t3 - t2)
+        y = self._unwrap_heading(np.asarray(y, dtype=float))
+        self._estimate(y, applied)                                   # eq. 12-29
+        xa = self.filter.x                                           # eq. 28
+        c, s = math.cos(xa[IPSI]), math.sin(xa[IPSI])
+        x = self._tracking_error(xa, r, c, s)                        # heading frame
+        # the reference model starts where the vehicle is
+        xm = to_heading(self.xm, c, s, self.pairs) if self.steps else x.copy()
+        e = xm - x                                                   # model tracking error
+        u = self.path.mrac(self.gains, e, x, self.dt, self.u0)       # eq. 41, 34
+        term = np.zeros(self.n)
+        if self.rbfnn is not None:                                   # eq. 37-40, 43
+            term = self.path.rbfnn(self.rbfnn, x, e, self.d.P, self.gains.active, self.dt)
         gamma_hat = self.filter.gamma.copy()
-        if self.use_kernel:
-            cc = self.cfg.compensation
-            u, self.xm, self.e1 = advance(u, gamma_hat, self.kind == "afttcs", cc.gamma_max,
-                                          cc.deadband, self.p.pwm_input_max, self.d.Amd,
-                                          self.d.Bmd, self.xm, r, mod, self.e1,
-                                          xa[self._out_idx], self.integral, self.dt,
-                                          self.cfg.integral_limit)
-        else:
-            if self.kind == "afttcs":
-                u = compensate(u, gamma_hat, self.cfg.compensation)  # eq. 51
-            u = np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
-            # the reference model (eq. 32 / 37) and the integral of the tracking error (eq. 30)
-            self.xm = self.d.Amd @ self.xm + self.d.Bmd @ np.concatenate([r, mod])
-            if self.integral:
-                lim = self.cfg.integral_limit
-                self.e1 = np.minimum(np.maximum(self.e1 + self.dt * (r - xa[self._out_idx]), -lim),
-                                     lim)
+        if self.features.compensation:
+            u = compensate(u, gamma_hat, self.cfg.compensation)      # eq. 51
+        u = np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
+        # eq. 37 (32 without the RBFNN) in error coordinates: r is constant over the period
+        xm_next = self.d.Amd @ xm + self.d.Bmd_mod @ term
+        if self.features.integral:                                   # eq. 30: e1' = r - y
+            self._integrate(xm, xm_next, xa, r)
+        self.xm = rotate(xm_next, c, s, self.pairs)
         self.u_prev = u
         self.steps += 1
-        if tm is not None:
-            # MRAC: adaptive laws, control law, compensation, reference model, integral state
-            tm.setdefault("mrac", []).append(perf_counter() - t3 + (t2 - t1))
-            tm.setdefault("total", []).append(perf_counter() - t0)
-        events = self._detections(gamma_hat) if self.kind == "afttcs" else ()
         x_abs = xa.copy()
         x_abs[IF] += self.F0
-        return StepInfo(u, gamma_hat if self.kind == "afttcs" else None, x_abs,
-                        float(np.sqrt(e @ e)), applied, events)
+        if self.kind == "mrac":          # the normal controller has no FDD: no estimates out
+            return StepInfo(u, None, x_abs, float(np.sqrt(e @ e)), False, ())
+        return StepInfo(u, gamma_hat, x_abs, float(np.sqrt(e @ e)),
+                        bool(self.rbfnn is not None and self.rbfnn.applied),
+                        self._detections(gamma_hat))
+
+    # -- its parts ---------------------------------------------------------------------------
+    def _estimate(self, y: np.ndarray, applied) -> None:
+        """The ATSKF over the periods since the last state: a prediction for each period whose
+        state was lost, then a full step with this state (eq. 12-29), each with the input the
+        vehicle applied in that period, A_k at the current heading and Q^x_k raised where the
+        input model is known to be wrong (FDDConfig)."""
+        if self.u_prev is None:
+            return                                       # the first state initialised the filter
+        periods = list(applied) if applied is not None and len(applied) else [self.u_prev]
+        psi = self.filter.x[IPSI]
+        A = scheduled(self.d.Ad, math.cos(psi), math.sin(psi))
+        guess = self.u_prev
+        for j, u in enumerate(periods):
+            known = u is not None
+            u = np.asarray(u, dtype=float) if known else guess   # unknown: the vehicle holds
+            guess = u                                           # the last command it had
+            Q = self._process_noise(u, known)
+            E = fault_input_matrix(self.d.Bd, u)                    # eq. 10
+            if j < len(periods) - 1:
+                self.filter.predict(u - self.u0, E, A, Q)
+            else:
+                self.path.atskf(self.filter, u - self.u0, y, E, A, Q)
+
+    def _process_noise(self, u: np.ndarray, known: bool) -> np.ndarray:
+        """Q^x_k for one period with input ``u`` (see FDDConfig)."""
+        p, f = self.p, self.cfg.fdd
+        xa = self.filter.x
+        F = xa[IF] + self.F0
+        w = p.motor_bandwidth_radps
+        g_hat = np.clip(self.filter.gamma, 0.0, 1.0)
+        drive = p.thrust_gain_n * w * (1.0 - g_hat) * u - w * F        # eq. 6 before its limits
+        limited = ((drive > f.rate_margin * p.thrust_rate_max_nps) |
+                   (drive < f.rate_margin * p.thrust_rate_min_nps))
+        self.unmodelled = np.where(limited, f.unmodelled_hold_steps + 1,
+                                   np.maximum(self.unmodelled - 1, 0))
+        q = np.diag(self.Q0).copy()
+        dt, k = self.dt, f.uncertainty
+        if k > 0:
+            L, ky = p.arm_length_m, p.yaw_moment_coeff_m
+            q[IPHID] += (k * L * (F[2] - F[3]) / p.ixx_kgm2 * dt) ** 2
+            q[ITHD] += (k * L * (F[0] - F[1]) / p.iyy_kgm2 * dt) ** 2
+            q[IPSID] += (k * ky * (F[0] + F[1] - F[2] - F[3]) / p.izz_kgm2 * dt) ** 2
+            g = p.gravity_mps2
+            q[IXD] += (k * g * max(abs(xa[ITH]), abs(xa[IPHI])) * dt) ** 2
+            q[IYD] += (k * g * max(abs(xa[ITH]), abs(xa[IPHI])) * dt) ** 2
+            q[IF] += (k * np.abs(np.clip(drive, p.thrust_rate_min_nps, p.thrust_rate_max_nps))
+                      * dt) ** 2
+        q[IF] = np.where(self.unmodelled > 0, np.maximum(q[IF], f.q_thrust_unmodelled), q[IF])
+        if not known:
+            q[IF] = np.maximum(q[IF], f.q_thrust_missing)
+        return np.diag(q)
+
+    def _tracking_error(self, xa: np.ndarray, r: np.ndarray, c: float, s: float) -> np.ndarray:
+        """x-tilde = T(psi)^T (x - S r): the tracking state (x_a, and e1 with integral action)
+        relative to the reference, horizontal pairs in the heading frame, yaw error wrapped."""
+        x = np.concatenate([xa, self.e1]) if self.features.integral else xa.copy()
+        x[self._out] -= r
+        x[IPSI] = wrap_angle(x[IPSI])
+        return to_heading(x, c, s, self.pairs)
+
+    def _integrate(self, xm: np.ndarray, xm_next: np.ndarray, xa: np.ndarray,
+                   r: np.ndarray) -> None:
+        """Eq. 30's e1' = r - y, with anti-wind-up (conditional integration): an axis integrates
+        only while its shaped reference is at the set-point and the reference model's output is
+        within ``integral_gate`` of it (not while the reference ramps or the reference model is
+        still on its way: that lag is the designed response, not a model error), and |e1| is
+        clamped. The reference model's own integral states (eq. 32) get the same gate and clamp,
+        so the model error e carries no wind-up. Without the gate a 6 m move wound e1 up to its
+        clamp and the vehicle settled 0.65 m off the set-point (issue 7)."""
+        err = r - xa[self._out]
+        err[3] = wrap_angle(err[3])
+        lim = self.cfg.integral_limit
+        # xm is in error coordinates: its output entries are y_m - r
+        gate = self.cfg.integral_gate
+        hold = self._ramping | (np.abs(xm[self._out]) > gate) | (np.abs(err) > gate)
+        self.e1 = np.where(hold, self.e1, np.clip(self.e1 + self.dt * err, -lim, lim))
+        e1m = slice(NA, NA + NY)
+        xm_next[e1m] = np.where(hold, xm[e1m], np.clip(xm_next[e1m], -lim, lim))
+
+    def _unwrap_heading(self, y: np.ndarray) -> np.ndarray:
+        """A measured yaw in (-pi, pi] made continuous with the estimate (the models need psi
+        to be continuous through +/-pi)."""
+        if self.u_prev is None:
+            return y
+        y = y.copy()
+        ref = self.filter.x[IPSI]
+        y[IPSI] = ref + wrap_angle(y[IPSI] - ref)
+        return y
 
     def _shape(self, r: np.ndarray) -> np.ndarray:
         """Reference shaping: the commanded reference moves towards ``r`` at no more than
         ``reference_rate_limit`` (as PX4's and ArduPilot's position controllers shape a step
-        set-point), so a square wave does not turn into a bang-bang input. Same for both
-        controllers."""
+        set-point), so a square wave does not turn into a bang-bang input. Yaw turns the short
+        way. Same for every controller. The reference model, kept relative to the shaped
+        reference, moves back by the same amount."""
         if self.r_shaped is None:
             self.r_shaped = r.copy()
-        else:
-            d = np.minimum(np.maximum(r - self.r_shaped, -self._r_step), self._r_step)
-            self.r_shaped = self.r_shaped + d
+            return r.copy()
+        want = r - self.r_shaped
+        want[3] = wrap_angle(want[3])
+        d = np.minimum(np.maximum(want, -self._r_step), self._r_step)
+        self._ramping = np.abs(want - d) > 1e-12      # still on the way after this period
+        self.r_shaped = self.r_shaped + d
+        self.xm[self._out] -= d
         return self.r_shaped.copy()
 
     def _detections(self, g: np.ndarray) -> tuple[str, ...]:
+        """A detection when gamma-hat crosses ``detect_threshold``; a new detection when a
+        detected fault's estimate moves by more than ``detect_threshold`` from the value last
+        announced (a fault that grows, 0.20 -> 0.36, is announced again); cleared below
+        ``clear_threshold``."""
         events = []
+        th = self.cfg.detect_threshold
         for i in range(4):
-            if not self.detected[i] and g[i] > self.cfg.detect_threshold:
-                self.detected[i] = True
-                events.append(f"FDD: motor {i + 1} LOE {g[i]:.2f}")
-            elif self.detected[i] and g[i] < self.cfg.clear_threshold:
+            if self.detected[i] and g[i] < self.cfg.clear_threshold:
                 self.detected[i] = False
                 events.append(f"FDD: motor {i + 1} fault cleared")
+            elif g[i] > th and (not self.detected[i] or abs(g[i] - self.announced[i]) > th):
+                self.detected[i] = True
+                self.announced[i] = g[i]
+                events.append(f"FDD: motor {i + 1} LOE {g[i]:.2f}")
         return tuple(events)
+
+    # -- compatibility switches -------------------------------------------------------------
+    @property
+    def use_kernel(self) -> bool:
+        return self.path.name == "kernel"
+
+    @use_kernel.setter
+    def use_kernel(self, on: bool) -> None:
+        self.path = KERNEL if on else NUMPY
+
+    def time_steps(self) -> dict[str, list[float]]:
+        """Time the numeric steps from now on; returns the dict the timings go to."""
+        timing: dict[str, list[float]] = {}
+        self.path = TimedPath(self.path, timing)
+        return timing

@@ -54,25 +54,25 @@ def atskf_step(A, AT, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
 
 
 @njit(cache=True)
-def mrac_step(e, x, r, P, BtP, K1, K2, lo1, hi1, lo2, hi2, rate1, rate2, dead_zone, dt, u0):
-    """Eq. 41-42 (dead zone, Euler step, projection; K1, K2 in place) and eq. 34.
-    Returns (u, active), as AdaptiveGains.update followed by u0 + K1 x + K2 r."""
+def mrac_step(e, x, P, BtP, K1, lo, hi, rate, dead_zone, dt, u0, n_adapt):
+    """Eq. 41 (dead zone, Euler step, projection; the first ``n_adapt`` columns of K1 in place)
+    and eq. 34 on the tracking-error state. Returns (u, active, clipped), as
+    AdaptiveGains.update followed by .control."""
     active = e @ (P @ e) > dead_zone * dead_zone
+    clipped = False
     if active:
         g = BtP @ e
-        p, n = K1.shape
-        m = K2.shape[1]
+        p = K1.shape[0]
         for i in range(p):
-            gi1 = dt * rate1 * g[i]
-            for j in range(n):
-                v = K1[i, j] + gi1 * x[j]
-                K1[i, j] = min(max(v, lo1[i, j]), hi1[i, j])
-            gi2 = dt * rate2 * g[i]
-            for j in range(m):
-                v = K2[i, j] + gi2 * r[j]
-                K2[i, j] = min(max(v, lo2[i, j]), hi2[i, j])
-    u = u0 + K1 @ x + K2 @ r
-    return u, active
+            gi = dt * rate * g[i]
+            for j in range(n_adapt):
+                v = K1[i, j] + gi * x[j]
+                c = min(max(v, lo[i, j]), hi[i, j])
+                if c != v:
+                    clipped = True
+                K1[i, j] = c
+    u = u0 + K1 @ x
+    return u, active, clipped
 
 
 @njit(cache=True)
@@ -104,31 +104,3 @@ def rbfnn_step(x, e, P, centers, cc, in_idx, in_scale, out_idx, W, inv2b2, tau, 
         if norm > w_max:
             W *= w_max / norm
     return term, applied
-
-
-@njit(cache=True)
-def advance(u, gamma_hat, compensate, gamma_max, deadband, u_max, Amd, Bmd, xm, r, term,
-            e1, y_out, integral, dt, limit):
-    """Eq. 51 (u / (1 - gamma-hat), estimates below the dead band count as 0), the input clip,
-    the reference model step (eq. 32 / 37, ZOH) and the integral of the tracking error (eq. 30).
-    Returns (u, xm, e1)."""
-    p = u.shape[0]
-    out = np.empty(p)
-    for i in range(p):
-        v = u[i]
-        if compensate:
-            g = min(gamma_hat[i], gamma_max)
-            if g < deadband:
-                g = 0.0
-            v = v / (1.0 - g)
-        out[i] = min(max(v, 0.0), u_max)
-    nr = r.shape[0]
-    ext = np.empty(nr + term.shape[0])
-    ext[:nr] = r
-    ext[nr:] = term
-    xm_new = Amd @ xm + Bmd @ ext
-    e1_new = e1.copy()
-    if integral:
-        for i in range(nr):
-            e1_new[i] = min(max(e1[i] + dt * (r[i] - y_out[i]), -limit), limit)
-    return out, xm_new, e1_new

@@ -31,17 +31,16 @@ from ..statevec import OUTPUT_INDEX
 
 @dataclass(frozen=True)
 class AdaptationConfig:
-    """Rates and bounds of eq. 41-42."""
+    """Rate and bounds of eq. 41 (eq. 42's K-hat_2 is tied to K-hat_1, see AdaptiveGains)."""
 
     rate_k1: float                  # R_1 = rate_k1 * I
-    rate_k2: float                  # R_2 = rate_k2 * I
     dead_zone: float                # no adaptation while sqrt(e^T P e) < dead_zone
     bound_rel: float                # projection: |K-hat - K| <= bound_rel |K| + bound_abs
     bound_abs: float
     lyapunov_q: float               # Q = lyapunov_q * I in eq. 44
 
     def validate(self) -> None:
-        for n in ("rate_k1", "rate_k2", "dead_zone", "bound_rel", "bound_abs"):
+        for n in ("rate_k1", "dead_zone", "bound_rel", "bound_abs"):
             if getattr(self, n) < 0:
                 raise ValueError(n, "must be >= 0")
         if self.lyapunov_q <= 0:
@@ -84,30 +83,49 @@ def feedforward_gain(Am: np.ndarray, B: np.ndarray, C: np.ndarray, Br: np.ndarra
 
 
 class AdaptiveGains:
-    """K-hat_1, K-hat_2 of eq. 34 with the laws of eq. 41-42 (see module doc for the sign)."""
+    """K-hat_1 of eq. 34 with the law of eq. 41 (see the module doc for the sign), acting on the
+    tracking-error state x-tilde = x - S r (S puts r = [x, y, z, psi] into the output entries).
 
-    def __init__(self, K1: np.ndarray, K2: np.ndarray, B: np.ndarray, P: np.ndarray,
-                 cfg: AdaptationConfig):
-        self.K1_nom, self.K2_nom = K1.copy(), K2.copy()
-        self.K1, self.K2 = K1.copy(), K2.copy()
+    Eq. 42 is not integrated separately: K-hat_2 = -K-hat_1 S is tied to K-hat_1, so
+
+        u = u0 + K-hat_1 x + K-hat_2 r = u0 + K-hat_1 (x - S r)          (eq. 34)
+
+    and hovering at the reference stays the equilibrium whatever the adaptation does. With a free
+    K-hat_2 (and absolute positions in the regressors of eq. 41-42) the adapted gains depended on
+    where the vehicle flew, and the equilibrium moved off the reference as K-hat_1 and K-hat_2
+    adapted apart: a 3 m set-point drifted back by 3 m (issue 7)."""
+
+    def __init__(self, K1: np.ndarray, B: np.ndarray, P: np.ndarray, cfg: AdaptationConfig,
+                 n_adapt: int | None = None):
+        self.n_adapt = K1.shape[1] if n_adapt is None else n_adapt   # adapted columns of K1
+        self.K1_nom = K1.copy()
+        self.K1 = K1.copy()
         self.BtP = np.ascontiguousarray(B.T @ P)
         self.P = P
         self.cfg = cfg
-        self._lo1, self._hi1 = self._bounds(K1)
-        self._lo2, self._hi2 = self._bounds(K2)
+        w = cfg.bound_rel * np.abs(K1) + cfg.bound_abs
+        self.lo, self.hi = K1 - w, K1 + w
         self.active = False
+        self.bound_hits = 0          # steps in which the projection clipped a gain
 
-    def _bounds(self, K):
-        w = self.cfg.bound_rel * np.abs(K) + self.cfg.bound_abs
-        return K - w, K + w
+    @property
+    def K2(self) -> np.ndarray:
+        """The tied feedforward gain K-hat_2 = -K-hat_1 S."""
+        return -self.K1[:, list(OUTPUT_INDEX)]
 
-    def update(self, e: np.ndarray, x: np.ndarray, r: np.ndarray, dt: float) -> None:
-        """Integrate eq. 41-42 over one period (Euler), with dead zone and projection."""
+    def update(self, e: np.ndarray, x: np.ndarray, dt: float) -> None:
+        """Integrate eq. 41 over one period (Euler), with dead zone and projection."""
         self.active = float(e @ self.P @ e) > self.cfg.dead_zone ** 2
         if not self.active:
             return
-        g = self.BtP @ e
-        self.K1 += dt * self.cfg.rate_k1 * np.outer(g, x)
-        self.K2 += dt * self.cfg.rate_k2 * np.outer(g, r)
-        np.minimum(np.maximum(self.K1, self._lo1, out=self.K1), self._hi1, out=self.K1)
-        np.minimum(np.maximum(self.K2, self._lo2, out=self.K2), self._hi2, out=self.K2)
+        K1 = self.K1.copy()
+        n = self.n_adapt
+        K1[:, :n] += dt * self.cfg.rate_k1 * np.outer(self.BtP @ e, x[:n])
+        clipped = np.minimum(np.maximum(K1, self.lo), self.hi)
+        if not np.array_equal(clipped, K1):
+            self.bound_hits += 1
+        self.K1 = clipped
+
+    def control(self, x: np.ndarray, u0: float) -> np.ndarray:
+        """Eq. 34 on the tracking-error state."""
+        return u0 + self.K1 @ x

@@ -1,16 +1,37 @@
 """The metrics of DESIGN section 4, computed from RunLogs (the same code for in-process and
 MAVLink runs).
 
+Per controller:
+
 - ``rms_error_m``: RMS of reference minus true output over the whole run (x, y, z in m, psi in rad).
-- per fault (actual onset time as the vehicle applied it):
-  ``estimate_abs_error.after_2s`` / ``after_5s``: |gamma-hat - gamma| of the faulted motor 2 s / 5 s
-  after onset; ``time_to_within_0p05_s``: how long after onset the estimate enters and stays within
-  0.05 of the truth, until that motor's next fault or the end of the run (null if never);
-  ``peak_deviation_m``: largest |position - twin position| per axis in the 10 s after onset, the
-  twin being the fault-free run of the same scenario, seed and controller.
+- ``crashed``: the vehicle crashed (tilt or hard touch-down).
 - ``false_alarm_max``: largest |gamma-hat_i| on a motor with no fault at that time, not counting the
   2 s after any fault onset.
-Estimates are null for a controller that has none (mrac).
+- ``false_detections``: number of FDD "detect" events naming a motor whose true gamma is 0 at the
+  event's step.
+- ``max_overshoot_m`` {x, y, z}: per axis, the largest excursion beyond a reference step's target,
+  in the step's direction, from the step until the next step on that axis (or the end). A step is
+  a control step where the reference on that axis changes (the initial reference is no step); an
+  excursion that never passes the target counts 0; 0.0 on an axis without a step.
+
+Per fault event (actual onset time as the vehicle applied it; "window" = from onset until that
+motor's next fault event or the end of the run):
+
+- ``estimate_abs_error.after_2s`` / ``after_5s``: |gamma-hat - gamma| of the faulted motor at the
+  one sample 2 s / 5 s after onset; ``max_after_2s``: the worst |gamma-hat - gamma| of that motor
+  over the window from onset + 2 s on (null if the window ends before onset + 2 s).
+- ``time_to_within_0p05_s``: how long after onset the estimate enters and stays within 0.05 of the
+  truth over the window (null if never).
+- ``detection_delay_s``: onset to the first FDD "detect" event naming that motor within the
+  window (for a repair, loe = 0: to the first "clear" event); null if none.
+- ``peak_deviation_m``: largest |position - twin position| per axis in the 10 s after onset, the
+  twin being the fault-free run of the same scenario, seed and controller.
+
+Estimate figures (estimate errors, time to within, detection delay, false alarms, false
+detections) are null for a controller that has no estimate (all gamma-hat NaN, as mrac).
+
+Over several seeds (``seed_summary``), every numeric leaf becomes {mean, std, worst, n, nulls} and
+every boolean leaf {count, any, n}; see ``summarize_leaf``.
 """
 
 from __future__ import annotations
@@ -23,6 +44,8 @@ from ..sim.runlog import RunLog
 from ..statevec import IPSI, IX, IY, IZ
 
 AXES = {"x": IX, "y": IY, "z": IZ}
+REF_COLUMN = {"x": 0, "y": 1, "z": 2}
+FAULT_ID_KEYS = ("t_s", "motor", "loe")
 
 
 def _at(t: np.ndarray, when: float) -> int | None:
@@ -34,35 +57,70 @@ def _num(v) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
 
 
+def has_estimates(run: RunLog) -> bool:
+    return not np.all(np.isnan(run.gamma_hat))
+
+
 def rms_errors(run: RunLog) -> dict:
     err = run.r - run.x[:, [IX, IY, IZ, IPSI]]
     rms = np.sqrt(np.mean(err ** 2, axis=0))
     return {"x": float(rms[0]), "y": float(rms[1]), "z": float(rms[2]), "psi_rad": float(rms[3])}
 
 
+def _window_end(run: RunLog, t0: float, motor: int,
+                all_onsets: list[tuple[float, int, float]]) -> tuple[float | None, int]:
+    """Time of that motor's next fault event after ``t0`` (None if none) and the step index where
+    the window ends (exclusive)."""
+    later = [o[0] for o in all_onsets if o[1] == motor and o[0] > t0 + 1e-9]
+    t_next = min(later) if later else None
+    k1 = _at(run.t, t_next) if t_next is not None else None
+    return t_next, len(run.t) if k1 is None else k1
+
+
+def detection_delay(run: RunLog, onset: tuple[float, int, float],
+                    all_onsets: list[tuple[float, int, float]]) -> float | None:
+    """Onset to the first event naming the motor at or after onset and before that motor's next
+    fault event: "detect" for a fault (loe > 0), "clear" for a repair (loe = 0)."""
+    t0, motor, loe = onset
+    want = "detect" if loe > 0.0 else "clear"
+    t_next, _ = _window_end(run, t0, motor, all_onsets)
+    for t, m, kind in sorted(run.detections):
+        if m == motor and kind == want and t >= t0 - 1e-9 and (t_next is None or t < t_next - 1e-9):
+            return round(max(0.0, float(t - t0)), 9)
+    return None
+
+
 def fault_metrics(run: RunLog, twin: RunLog | None, onset: tuple[float, int, float],
                   all_onsets: list[tuple[float, int, float]]) -> dict:
     t0, motor, loe = onset
     m = motor - 1
-    has_est = not np.all(np.isnan(run.gamma_hat))
+    has_est = has_estimates(run)
     out = {"t_s": float(t0), "motor": int(motor), "loe": float(loe)}
-    est = {"after_2s": None, "after_5s": None}
+    est = {"after_2s": None, "after_5s": None, "max_after_2s": None}
     ttw = None
+    delay = None
     if has_est:
         err = np.abs(run.gamma_hat[:, m] - run.gamma[:, m])
         for key, dt in (("after_2s", 2.0), ("after_5s", 5.0)):
             k = _at(run.t, t0 + dt)
             est[key] = _num(err[k]) if k is not None else None
-        later = [o[0] for o in all_onsets if o[1] == motor and o[0] > t0 + 1e-9]
+        _, k1 = _window_end(run, t0, motor, all_onsets)
         k0 = _at(run.t, t0)
-        k1 = _at(run.t, min(later)) if later else len(run.t)
-        k1 = len(run.t) if k1 is None else k1
+        k0 = len(run.t) if k0 is None else k0
+        k2 = _at(run.t, t0 + 2.0)
+        k2 = len(run.t) if k2 is None else k2
+        late = err[k2:k1]
+        late = late[~np.isnan(late)]
+        if late.size:
+            est["max_after_2s"] = float(late.max())
         window = err[k0:k1]
         bad = np.nonzero(window > 0.05)[0]
         if len(window) and (len(bad) == 0 or bad[-1] < len(window) - 1):
-            ttw = 0.0 if len(bad) == 0 else float(run.t[k0 + bad[-1] + 1] - t0)
+            ttw = 0.0 if len(bad) == 0 else round(float(run.t[k0 + bad[-1] + 1] - t0), 9)
+        delay = detection_delay(run, onset, all_onsets)
     out["estimate_abs_error"] = est
     out["time_to_within_0p05_s"] = ttw
+    out["detection_delay_s"] = delay
     peak = {a: None for a in AXES}
     if twin is not None:
         k0 = _at(run.t, t0)
@@ -77,7 +135,7 @@ def fault_metrics(run: RunLog, twin: RunLog | None, onset: tuple[float, int, flo
 
 
 def false_alarm_max(run: RunLog) -> float | None:
-    if np.all(np.isnan(run.gamma_hat)):
+    if not has_estimates(run):
         return None
     mask = run.gamma == 0.0
     for t0, _, _ in run.fault_onsets:
@@ -87,12 +145,49 @@ def false_alarm_max(run: RunLog) -> float | None:
     return float(vals.max()) if vals.size else 0.0
 
 
+def false_detections(run: RunLog) -> int | None:
+    """"detect" events naming a motor whose true gamma is 0 at the event's step (null for a
+    controller without estimates that reported no event)."""
+    if not has_estimates(run) and not run.detections:
+        return None
+    count = 0
+    for t, motor, kind in run.detections:
+        if kind != "detect":
+            continue
+        k = _at(run.t, t)
+        if k is not None and run.gamma[k, motor - 1] == 0.0:
+            count += 1
+    return count
+
+
+def max_overshoot(run: RunLog) -> dict:
+    """Per axis, the largest excursion beyond a reference step's target in the step's direction,
+    before the next step on that axis (0.0 if it never passes the target or there is no step)."""
+    out = {}
+    for a, i in AXES.items():
+        ref = run.r[:, REF_COLUMN[a]]
+        pos = run.x[:, i]
+        steps = np.flatnonzero(np.diff(ref) != 0.0) + 1     # first step of each new target
+        worst = 0.0
+        for j, k in enumerate(steps):
+            k_end = steps[j + 1] if j + 1 < len(steps) else len(ref)
+            direction = math.copysign(1.0, ref[k] - ref[k - 1])
+            exc = direction * (pos[k:k_end] - ref[k])
+            exc = exc[~np.isnan(exc)]
+            if exc.size:
+                worst = max(worst, float(exc.max()))
+        out[a] = worst
+    return out
+
+
 def controller_metrics(run: RunLog, twin: RunLog | None) -> dict:
     return {
         "rms_error_m": rms_errors(run),
         "crashed": bool(run.crashed),
         "faults": [fault_metrics(run, twin, o, run.fault_onsets) for o in run.fault_onsets],
         "false_alarm_max": false_alarm_max(run),
+        "false_detections": false_detections(run),
+        "max_overshoot_m": max_overshoot(run),
     }
 
 
@@ -101,26 +196,155 @@ def scenario_metrics(name: str, seed: int, runs: dict, twins: dict) -> dict:
             "controllers": {k: controller_metrics(r, twins.get(k)) for k, r in runs.items()}}
 
 
-def format_table(metrics: dict) -> str:
-    """A short human table of the metrics."""
-    lines = [f"scenario {metrics['scenario']}  seed {metrics['seed']}"]
-    ctrls = metrics["controllers"]
-    lines.append(f"{'':28s}" + "".join(f"{k:>12s}" for k in ctrls))
-    def row(label, get):
-        vals = []
-        for c in ctrls.values():
-            v = get(c)
-            vals.append(f"{'-':>12s}" if v is None else (f"{v:>12.4f}" if isinstance(v, float) else f"{str(v):>12s}"))
-        lines.append(f"{label:28s}" + "".join(vals))
-    for a in ("x", "y", "z", "psi_rad"):
-        row(f"rms error {a}", lambda c, a=a: c["rms_error_m"][a])
-    row("crashed", lambda c: c["crashed"])
-    row("false alarm max", lambda c: c["false_alarm_max"])
-    first = next(iter(ctrls.values()))
+# ------------------------------------------------------------------ several seeds
+def summarize_leaf(values: list) -> dict:
+    """One leaf over the seeds.
+
+    Boolean (``crashed``): {count: seeds where true, any, n: seeds with a value}.
+    Numeric: {mean, std, worst, n, nulls}: mean and sample standard deviation (ddof 1; null
+    unless n >= 2) over the n seeds that have a value; ``nulls`` = seeds where it is null (or
+    missing). Every numeric figure is an error, a delay, an overshoot or a count, so worst = the
+    maximum, and worst is null as soon as one seed is null: a null delay means "never detected"
+    (or never within 0.05), which no finite value may hide. ``nulls`` > 0 with n > 0 flags that.
+    """
+    if any(isinstance(v, bool) for v in values):
+        vals = [bool(v) for v in values if v is not None]
+        return {"count": int(sum(vals)), "any": bool(any(vals)), "n": len(vals)}
+    vals = [v for v in values if v is not None and math.isfinite(float(v))]
+    nulls = len(values) - len(vals)
+    arr = np.array(vals, dtype=float)
+    worst = None
+    if arr.size and nulls == 0:
+        worst = max(vals) if all(isinstance(v, int) for v in vals) else float(arr.max())
+    return {
+        "mean": float(arr.mean()) if arr.size else None,
+        "std": float(arr.std(ddof=1)) if arr.size >= 2 else None,
+        "worst": worst,
+        "n": int(arr.size),
+        "nulls": int(nulls),
+    }
+
+
+def _summarize(values: list):
+    present = [v for v in values if v is not None]
+    if present and all(isinstance(v, dict) for v in present):
+        keys = list(dict.fromkeys(k for v in present for k in v))
+        out = {}
+        for k in keys:
+            col = [v.get(k) if isinstance(v, dict) else None for v in values]
+            if k in FAULT_ID_KEYS:
+                out[k] = next(c for c in col if c is not None)     # identity, not a figure
+            else:
+                out[k] = _summarize(col)
+        return out
+    if present and all(isinstance(v, list) for v in present):
+        n = max(len(v) for v in present)
+        return [_summarize([v[i] if isinstance(v, list) and i < len(v) else None for v in values])
+                for i in range(n)]
+    return summarize_leaf(values)
+
+
+def seed_summary(per_seed: list[dict]) -> dict:
+    """Per controller, the tree of ``controller_metrics`` with each leaf summarised over the
+    seeds (``summarize_leaf``); a fault is matched by its index in the scenario's fault list,
+    its t_s / motor / loe are taken from the first seed."""
+    kinds = list(dict.fromkeys(k for m in per_seed for k in m["controllers"]))
+    return {k: _summarize([m["controllers"].get(k) for m in per_seed]) for k in kinds}
+
+
+def seeds_metrics(name: str, per_seed: list[dict]) -> dict:
+    return {"scenario": name, "seeds": [int(m["seed"]) for m in per_seed],
+            "per_seed": per_seed, "summary": seed_summary(per_seed)}
+
+
+# ------------------------------------------------------------------ tables
+def _fault_tag(f: dict) -> str:
+    return f"m{f['motor']} {f['loe']:.2f} @{f['t_s']:.1f}s"
+
+
+def _rows(first: dict) -> list[tuple[str, tuple]]:
+    """(label, key path) of every figure in a controller's metrics, in table order."""
+    rows = [(f"rms error {a}", ("rms_error_m", a)) for a in ("x", "y", "z", "psi_rad")]
+    rows += [("crashed", ("crashed",)), ("false alarm max", ("false_alarm_max",)),
+             ("false detections", ("false_detections",))]
+    rows += [(f"max overshoot {a}", ("max_overshoot_m", a)) for a in AXES]
     for i, f in enumerate(first["faults"]):
-        tag = f"fault m{f['motor']} {f['loe']:.2f} @{f['t_s']:.1f}s"
-        row(f"{tag} err 2s", lambda c, i=i: c["faults"][i]["estimate_abs_error"]["after_2s"])
-        row(f"{tag} err 5s", lambda c, i=i: c["faults"][i]["estimate_abs_error"]["after_5s"])
-        for a in ("x", "y", "z"):
-            row(f"{tag} peak dev {a}", lambda c, i=i, a=a: c["faults"][i]["peak_deviation_m"][a])
+        tag = _fault_tag(f)
+        rows += [(f"{tag} err 2s", ("faults", i, "estimate_abs_error", "after_2s")),
+                 (f"{tag} err 5s", ("faults", i, "estimate_abs_error", "after_5s")),
+                 (f"{tag} err max>2s", ("faults", i, "estimate_abs_error", "max_after_2s")),
+                 (f"{tag} time to within 0.05", ("faults", i, "time_to_within_0p05_s")),
+                 (f"{tag} detect delay s", ("faults", i, "detection_delay_s"))]
+        rows += [(f"{tag} peak dev {a}", ("faults", i, "peak_deviation_m", a)) for a in AXES]
+    return rows
+
+
+def _get(tree, path):
+    for p in path:
+        if isinstance(p, int):
+            if not isinstance(tree, list) or p >= len(tree):
+                return None
+        elif not isinstance(tree, dict) or p not in tree:
+            return None
+        tree = tree[p]
+    return tree
+
+
+def _cell(v, width: int) -> str:
+    if v is None:
+        return f"{'-':>{width}s}"
+    if isinstance(v, bool) or isinstance(v, str):
+        return f"{str(v):>{width}s}"
+    if isinstance(v, int):
+        return f"{v:>{width}d}"
+    return f"{v:>{width}.4f}"
+
+
+def format_table(metrics: dict) -> str:
+    """A short human table of the metrics (one seed), or of the summary over seeds."""
+    if "summary" in metrics:
+        return format_summary_table(metrics)
+    ctrls = metrics["controllers"]
+    lines = [f"scenario {metrics['scenario']}  seed {metrics['seed']}"]
+    if not ctrls:
+        return lines[0]
+    w = max(12, *(len(k) + 2 for k in ctrls))
+    first = next(iter(ctrls.values()))
+    rows = _rows(first)
+    lw = max(len(label) for label, _ in rows) + 2
+    lines.append(f"{'':{lw}s}" + "".join(f"{k:>{w}s}" for k in ctrls))
+    for label, path in rows:
+        lines.append(f"{label:{lw}s}" + "".join(_cell(_get(c, path), w) for c in ctrls.values()))
+    return "\n".join(lines)
+
+
+def _summary_cells(s, w: int) -> str:
+    if not isinstance(s, dict):
+        return _cell(None, w) * 3
+    if "count" in s:                                   # boolean leaf: crashed seeds / seeds
+        crashed = f"{s['count']}/{s['n']}"
+        return _cell(None, w) * 2 + f"{crashed:>{w}s}"
+    if s["worst"] is None and s["nulls"] and s["n"]:  # some seed has no value: flag it
+        worst = f"{s['nulls']} null"
+        return _cell(s["mean"], w) + _cell(s["std"], w) + f"{worst:>{w}s}"
+    return _cell(s["mean"], w) + _cell(s["std"], w) + _cell(s["worst"], w)
+
+
+def format_summary_table(metrics: dict) -> str:
+    """mean / std / worst per controller; a worst shown as "k null" means k seeds had no value
+    (for a delay: never detected), crashed shows crashed seeds / seeds."""
+    summ = metrics["summary"]
+    seeds = metrics["seeds"]
+    lines = [f"scenario {metrics['scenario']}  seeds {seeds[0]}..{seeds[-1]} ({len(seeds)})"]
+    if not summ:
+        return lines[0]
+    w = 10
+    first = next(iter(summ.values()))
+    rows = _rows(first)
+    lw = max(len(label) for label, _ in rows) + 2
+    lines.append(f"{'':{lw}s}" + "".join(f"{k:>{3 * w}s}" for k in summ))
+    lines.append(f"{'':{lw}s}" + f"{'mean':>{w}s}{'std':>{w}s}{'worst':>{w}s}" * len(summ))
+    for label, path in rows:
+        lines.append(f"{label:{lw}s}" + "".join(_summary_cells(_get(c, path), w)
+                                                for c in summ.values()))
     return "\n".join(lines)

@@ -1,13 +1,19 @@
-"""Write a run's artefacts (DESIGN section 4): metrics.json, timeseries.csv, plots/*.png."""
+"""Write a run's artefacts (DESIGN section 4): metrics.json, timeseries.csv, plots/*.png; with
+several seeds, each seed's artefacts in DIR/seed-<seed>/ and the summary in DIR/metrics.json."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from .metrics import scenario_metrics
+from .metrics import scenario_metrics, seeds_metrics
 from .plots import write_plots
 from .timeseries import write_timeseries
+
+
+def write_metrics(path: Path, metrics: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(metrics, indent=2) + "\n")
 
 
 def write_artefacts(out_dir: Path, scenario_name: str, seed: int, runs: dict, twins: dict,
@@ -16,7 +22,21 @@ def write_artefacts(out_dir: Path, scenario_name: str, seed: int, runs: dict, tw
     metrics = scenario_metrics(scenario_name, seed, runs, twins)
     if extra:
         metrics.update(extra)
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_metrics(out_dir / "metrics.json", metrics)
     write_timeseries(runs, out_dir / "timeseries.csv")
     write_plots(runs, out_dir / "plots", scenario_name)
+    return metrics
+
+
+def seed_dir(out_dir: Path, seed: int) -> Path:
+    return out_dir / f"seed-{seed}"
+
+
+def write_seeds_summary(out_dir: Path, scenario_name: str, per_seed: list[dict],
+                        extra: dict | None = None) -> dict:
+    """DIR/metrics.json of a --seeds N run: the per-seed metrics and their summary."""
+    metrics = seeds_metrics(scenario_name, per_seed)
+    if extra:
+        metrics.update(extra)
+    write_metrics(out_dir / "metrics.json", metrics)
     return metrics

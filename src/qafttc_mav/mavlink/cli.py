@@ -8,8 +8,14 @@ import sys
 import time
 from pathlib import Path
 
+from ..cli import LazyChoices, add_seed_options, controller_set_choices, controller_sets
+
 log = logging.getLogger(__name__)
-KINDS = {"afttcs": ("afttcs",), "mrac": ("mrac",), "both": ("afttcs", "mrac")}
+
+
+def _controller_kinds() -> tuple[str, ...]:
+    from ..afttcs.controller import CONTROLLER_KINDS
+    return tuple(CONTROLLER_KINDS)
 
 
 def _addr(text: str):
@@ -25,35 +31,25 @@ def _raise_interrupt(*_):
     raise KeyboardInterrupt
 
 
-def cmd_run(args) -> int:
-    from ..analysis.metrics import format_table
+def _fly_seed(sc, path, kinds, args, out: Path, seed: int, mode: str,
+              tag: str = "") -> tuple[dict, int]:
+    """Fly every controller (and its fault-free twin) with one seed; write its artefacts in out."""
     from ..analysis.report import write_artefacts
-    from ..scenario import load_scenario, resolve_scenario_path
     from .driver import fly
     from .link import TlogWriter
 
-    # Ctrl-C and SIGTERM stop the run and its processes, even where SIGINT was inherited as
-    # ignored (a background job of a non-interactive shell)
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    path = resolve_scenario_path(args.scenario)
-    from ..warmup import warm_up
-    warm_up()     # fill numba's cache once here, so the two processes load it instead of compiling
-    sc = load_scenario(path)
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     (out / "logs").mkdir(parents=True, exist_ok=True)
     tlog = TlogWriter(out / "telemetry.tlog")
     runs, twins = {}, {}
-    t0 = time.perf_counter()
-    mode = "real time" if args.realtime else "lockstep"
     try:
-        for kind in KINDS[args.controller]:
+        for kind in kinds:
             flights = [(True, runs)] + ([(False, twins)] if sc.faults else [])
             for with_faults, store in flights:
                 what = "" if with_faults else " (fault-free twin)"
-                print(f"  .. {sc.name}: {kind}{what} over MAVLink, {mode}", file=sys.stderr, flush=True)
+                print(f"  .. {tag}{sc.name}: {kind}{what} over MAVLink, {mode}", file=sys.stderr,
+                      flush=True)
                 tf = time.perf_counter()
-                store[kind] = fly(sc, path, kind, seed=args.seed, with_faults=with_faults,
+                store[kind] = fly(sc, path, kind, seed=seed, with_faults=with_faults,
                                   realtime=args.realtime, speed=args.speed, tlog=tlog,
                                   log_dir=out / "logs", vehicle_config=args.vehicle_config,
                                   controller_config=args.controller_config)
@@ -63,10 +59,38 @@ def cmd_run(args) -> int:
                       file=sys.stderr, flush=True)
     finally:
         tlog.close()
-    metrics = write_artefacts(out, sc.name, args.seed, runs, twins,
+    metrics = write_artefacts(out, sc.name, seed, runs, twins,
                               extra={"transport": "mavlink", "mode": mode})
+    return metrics, len(runs) + len(twins)
+
+
+def cmd_run(args) -> int:
+    from ..analysis.metrics import format_table
+    from ..analysis.report import seed_dir, write_seeds_summary
+    from ..scenario import load_scenario, resolve_scenario_path
+
+    # Ctrl-C and SIGTERM stop the run and its processes, even where SIGINT was inherited as
+    # ignored (a background job of a non-interactive shell)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    path = resolve_scenario_path(args.scenario)
+    from ..warmup import warm_up
+    warm_up()     # fill numba's cache once here, so the two processes load it instead of compiling
+    sc = load_scenario(path)
+    kinds = controller_sets()[args.controller]
+    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    t0 = time.perf_counter()
+    mode = "real time" if args.realtime else "lockstep"
+    if args.seeds == 1:
+        metrics, n = _fly_seed(sc, path, kinds, args, out, args.seed, mode)
+    else:
+        results = [_fly_seed(sc, path, kinds, args, seed_dir(out, s), s, mode, f"seed {s}: ")
+                   for s in range(args.seed, args.seed + args.seeds)]
+        metrics = write_seeds_summary(out, sc.name, [m for m, _ in results],
+                                      extra={"transport": "mavlink", "mode": mode})
+        n = sum(k for _, k in results)
     print(format_table(metrics))
-    print(f"{len(runs) + len(twins)} flights over MAVLink in {time.perf_counter() - t0:.1f} s wall; "
+    print(f"{n} flights over MAVLink in {time.perf_counter() - t0:.1f} s wall; "
           f"artefacts in {out}")
     return 0
 
@@ -120,9 +144,11 @@ def add_commands(sub) -> None:
     r = sub.add_parser("run", help="SITL + companion as processes, fly a scenario over MAVLink")
     r.add_argument("scenario", nargs="?", default="scenario2",
                    help="scenario YAML or name in configs/scenarios (default: scenario2)")
-    r.add_argument("--controller", choices=tuple(KINDS), default="both")
+    r.add_argument("--controller", choices=controller_set_choices(), default="both",
+                   metavar="KIND", help="%(choices)s: one controller kind, both (afttcs and "
+                   "mrac) or ablation (every kind); default %(default)s")
     r.add_argument("--out", help="output directory (default runs/<scenario>-<timestamp>)")
-    r.add_argument("--seed", type=int, default=0)
+    add_seed_options(r)
     r.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
     r.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
     r.add_argument("--vehicle-config")
@@ -150,7 +176,8 @@ def add_commands(sub) -> None:
     c.add_argument("--config", help="vehicle (nominal model) YAML")
     c.add_argument("--controller-config")
     c.add_argument("--instance", type=int, default=0)
-    c.add_argument("--controller", choices=("afttcs", "mrac"), default="afttcs")
+    c.add_argument("--controller", choices=LazyChoices(_controller_kinds), default="afttcs",
+                   metavar="KIND", help="%(choices)s (default %(default)s)")
     c.add_argument("--bind", type=_addr, help="listen address (default 127.0.0.1:14540+i)")
     c.add_argument("--remote", type=_addr, help="SITL address (default: learnt)")
     c.add_argument("--max-idle", type=float, help="exit after this many s without a state")

@@ -22,12 +22,17 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from ..afttcs.controller import ControllerConfig, TrackingController, design
 from ..params import VehicleConfig
+from ..afttcs.heading import wrap_angle
 from .frames import ned_to_model, reference_from_ned
 from .link import UdpLink, write_stats
 
 log = logging.getLogger(__name__)
 M = mavlink2
 COMPID = 191
+JUMP_US = 1_000_000          # a state this far after the last one is a time jump (see _accept_jump)
+JUMP_CONFIRM = 3             # consecutive consistent states that confirm a jump
+JUMP_WALL_S = 0.5            # or this long without any state
+MAX_GAP_PERIODS = 50         # lost states bridged by prediction (longer gaps: 50 periods)
 # SET_POSITION_TARGET type_mask bits that must be clear for a position (and yaw) set-point
 POS_IGNORE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE |
               M.POSITION_TARGET_TYPEMASK_Z_IGNORE)
@@ -70,6 +75,8 @@ class Companion:
         self.steps = 0
         self.step_times: list[float] | None = [] if opts.stats_path else None   # --stats only
         self._hb = 0.0
+        self._applied = None          # the last ACTUATOR_OUTPUT_STATUS: (time_usec, active, values)
+        self._jump = None             # (time_usec, count) of states far ahead of the last one
         self._last_state_wall = time.monotonic()
 
     def run(self) -> int:
@@ -119,6 +126,8 @@ class Companion:
             return
         if mtype == "ODOMETRY":
             self._on_state(msg)
+        elif mtype == "ACTUATOR_OUTPUT_STATUS":
+            self._applied = (int(msg.time_usec), int(msg.active), list(msg.actuator))
         elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
             if msg.target_component in (0, COMPID):
                 self._on_target(msg)
@@ -126,6 +135,50 @@ class Companion:
             self.link.send(self.link.tx.command_ack_encode(msg.command, M.MAV_RESULT_UNSUPPORTED,
                                                            0, 0, msg.get_srcSystem(),
                                                            msg.get_srcComponent()))
+
+    def _accept_jump(self, t_us: int) -> bool:
+        """A state more than JUMP_US after the last accepted one. A single such state (a
+        hostile or corrupted time_usec) is rejected and counted, and later states on the old
+        time line go on as before. The vehicle's clock really moved on (a SITL restarted with
+        another start time, a link outage) when the jump repeats: JUMP_CONFIRM states in a row,
+        each at most JUMP_US after the one before, or any after JUMP_WALL_S of silence. Then
+        the controller starts over at the new state (the reference is kept)."""
+        cand = self._jump
+        if cand is not None and 0 < t_us - cand[0] <= JUMP_US:
+            self._jump = (t_us, cand[1] + 1)
+        else:
+            self._jump = (t_us, 1)
+        silent = time.monotonic() - self._last_state_wall > JUMP_WALL_S
+        if self._jump[1] < JUMP_CONFIRM and not silent:
+            self.link.counters.count("rejected", "state time jump")
+            log.warning("rejected ODOMETRY %.3f s after the last state", (t_us - self.last_state_us) * 1e-6)
+            return False
+        log.warning("companion: vehicle time jumped to %.3f s, restarting the controller", t_us * 1e-6)
+        self._jump = None
+        self.ctrl = None
+        return True
+
+    def _periods(self, t_us: int):
+        """The inputs the vehicle applied in each period since the previous state, oldest
+        first, from the ACTUATOR_OUTPUT_STATUS sent with this state (None where unknown); None
+        when there is no report and no gap (the controller then assumes its own command)."""
+        dt_us = self.p.dt_s * 1e6
+        n = 1 if self.last_state_us is None else max(1, int(round((t_us - self.last_state_us) / dt_us)))
+        n = min(n, MAX_GAP_PERIODS)
+        rep = self._applied if self._applied is not None and self._applied[0] == t_us else None
+        if rep is None:
+            return None if n == 1 else [None] * n
+        _, active, vals = rep
+        out = []
+        umax = self.p.pwm_input_max
+        for j in range(n):                       # j = 0: the period just before this state
+            bits = (active >> (4 * j)) & 0xF
+            u = vals[4 * j:4 * j + 4] if 4 * j + 4 <= len(vals) else None
+            if bits == 0xF and u is not None and all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in u):
+                out.append(np.array(u, dtype=float) * umax)
+            else:
+                out.append(None)
+        return out[::-1]
 
     def _on_target(self, msg) -> None:
         if msg.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
@@ -137,16 +190,26 @@ class Companion:
         ned = reference_from_ned(msg.x, msg.y, msg.z, msg.yaw)
         if not msg.type_mask & POS_IGNORE:
             new[:3] = ned[:3]
+            if not (np.all(np.isfinite(new[:3])) and self.ccfg.envelope.contains(new)):
+                self.link.counters.count("rejected", "set-point outside the envelope")
+                log.warning("rejected set-point %s: outside the flight envelope", new[:3])
+                return
         if not msg.type_mask & YAW_IGNORE:
-            new[3] = ned[3]
-        if not np.all(np.isfinite(new)) or np.any(np.abs(new[:3]) > 1000.0):
-            self.link.counters.count("rejected", "set-point non-finite or out of range")
-            log.warning("rejected set-point %s", new)
-            return
+            if not (math.isfinite(msg.yaw) and abs(msg.yaw) <= 2.0 * math.pi):
+                self.link.counters.count("rejected", "set-point yaw not finite or beyond 2 pi")
+                log.warning("rejected set-point yaw %r", msg.yaw)
+                return
+            new[3] = wrap_angle(ned[3])
         self.reference = new
 
     def _on_state(self, msg) -> None:
         t_us = int(msg.time_usec)
+        vals = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed,
+                msg.yawspeed, *msg.q]
+        if not all(math.isfinite(v) for v in vals):
+            self.link.counters.count("rejected", "non-finite state")
+            log.warning("rejected ODOMETRY with non-finite fields")
+            return
         if self.last_state_us is not None and t_us == self.last_state_us and self.last_answer is not None:
             self.link.send(self.last_answer)           # the SITL resent the state
             return
@@ -157,12 +220,9 @@ class Companion:
             else:
                 self.link.counters.count("rejected", "stale state")
                 return
-        vals = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed,
-                msg.yawspeed, *msg.q]
-        if not all(math.isfinite(v) for v in vals):
-            self.link.counters.count("rejected", "non-finite state")
-            log.warning("rejected ODOMETRY with non-finite fields")
-            return
+        if self.last_state_us is not None and t_us - self.last_state_us > JUMP_US:
+            if not self._accept_jump(t_us):
+                return
         y = ned_to_model((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.q,
                          (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
         self._last_state_wall = time.monotonic()
@@ -173,7 +233,7 @@ class Companion:
                 self.ctrl.timing = {}
             if self.reference is None:
                 self.reference = np.array([y[0], y[2], y[4], 0.0])
-        info = self.ctrl.step(y, self.reference)
+        info = self.ctrl.step(y, self.reference, self._periods(t_us))
         controls = [float(v) for v in info.u / self.p.pwm_input_max] + [0.0] * 12
         self.last_answer = self.link.tx.hil_actuator_controls_encode(
             t_us, controls, M.MAV_MODE_FLAG_SAFETY_ARMED, 1 if self.opts.lockstep_flag else 0)

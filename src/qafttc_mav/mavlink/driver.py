@@ -115,6 +115,8 @@ class FlightPorts:
 class Recorder:
     """Rebuilds per-step arrays from the telemetry stream."""
 
+    STEP_TIME_RE = re.compile(r" t=([0-9.]+)\s*$")     # the step time ending an FDD event text
+
     def __init__(self, n_steps: int, dt: float, u_max: float):
         self.n, self.dt, self.u_max = n_steps, dt, u_max
         self.x = np.full((n_steps, NA), np.nan)
@@ -123,6 +125,8 @@ class Recorder:
         self.onsets: list[tuple[float, int, float]] = []
         self.crash: tuple[float, str] | None = None
         self.statustexts: list[str] = []
+        # FDD events of the companion ("FDD: motor 1 LOE 0.25 t=25.060"): (t, motor, kind)
+        self.detections: list[tuple[float, int, str]] = []
         self.actuator_msgs = 0
         self.last_boot_ms = -1
 
@@ -165,6 +169,20 @@ class Recorder:
             m = CRASH_RE.match(text)
             if m and self.crash is None:
                 self.crash = (float(m.group(2)), m.group(1))
+            self._add_detection(text)
+
+    def _add_detection(self, text: str) -> None:
+        """An FDD event with the step time the companion appended; its time is put on the step
+        grid (k dt, the same float as ``simulate``'s t). A repeated frame is kept once."""
+        from ..sim.runlog import parse_detection
+        ev = parse_detection(text)
+        m = self.STEP_TIME_RE.search(text)
+        if ev is None or m is None:
+            return
+        k = int(round(float(m.group(1)) / self.dt))
+        det = (k * self.dt, ev[0], ev[1])
+        if det not in self.detections:
+            self.detections.append(det)
 
     def runlog(self, scenario: Scenario, controller: str) -> RunLog:
         t = np.arange(self.n) * self.dt
@@ -174,12 +192,13 @@ class Recorder:
             gamma[t >= t0 - 1e-9, motor - 1] = loe
         x = _ffill(self.x)
         u = _ffill(self.u)
-        gh = self.gh if controller == "afttcs" else np.full_like(self.gh, np.nan)
-        gh = _ffill(gh) if controller == "afttcs" else gh
+        # estimates whenever the companion sent any LOEi (mrac sends none: all NaN)
+        gh = _ffill(self.gh) if not np.all(np.isnan(self.gh)) else self.gh.copy()
         crashed = self.crash is not None
         return RunLog(controller, t, r, x, u, gamma, gh, crashed,
                       self.crash[0] if crashed else None, self.crash[1] if crashed else "",
-                      sorted(self.onsets), self.u_max)
+                      sorted(self.onsets), self.u_max,
+                      detections=sorted(self.detections, key=lambda d: d[0]))
 
 
 def _ffill(a: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections import deque
 import math
 import select
 import signal
@@ -126,6 +127,7 @@ class Sitl:
         self.started = False
         self._ned, self._ned_k = None, -1
         self._state_buf, self._state_k = b"", -1
+        self._applied: deque = deque(maxlen=8)      # inputs of the last periods (ACTUATOR_OUTPUT_STATUS)
         self._systems = {"gcs": set(), "offboard": set()}   # system ids heard on each link
         self._last_routed_hil = -1
         # timing statistics, kept only with --stats (a long real-time session must not grow):
@@ -295,11 +297,33 @@ class Sitl:
                 if self.next_send[mid] <= t + 1e-9:
                     self.next_send[mid] = t + interval
 
+    def _applied_inputs(self):
+        """ACTUATOR_OUTPUT_STATUS sent with (before) the ODOMETRY of step k: the inputs the
+        plant applied in the periods before it, so that the companion's estimator uses what the
+        vehicle really did (a lost or late command makes the vehicle hold its last one).
+        ``actuator[4 j + i]`` is motor i+1's input over [t_k - (j+1) dt, t_k - j dt] on the
+        HIL_ACTUATOR_CONTROLS scale (0..1), j = 0..7 (newest first); ``active`` has a bit per
+        filled entry (none before the first step)."""
+        umax = self.plant.params.pwm_input_max
+        vals = [math.nan] * 32
+        active = 0
+        for j, u in enumerate(reversed(self._applied)):
+            for i in range(4):
+                vals[4 * j + i] = float(u[i]) / umax
+                active |= 1 << (4 * j + i)
+        return self.off.tx.actuator_output_status_encode(self.k * self.dt_us, active, vals)
+
+    def _advance(self, u) -> None:
+        """One control period of the plant with input ``u``; remember what it applied."""
+        self.plant.step(u)
+        self._applied.append(self.plant.u_applied.copy())
+
     def _send_state(self) -> None:
         """ODOMETRY of step k. A resend repeats the same frame: drawing a new noisy measurement
         would shift the noise sequence (and make the run differ from ``simulate``)."""
         if self._state_k != self.k:
-            self._state_buf = self.off.pack(self._msg(M.MAVLINK_MSG_ID_ODOMETRY))
+            self._state_buf = (self.off.pack(self._applied_inputs()) +
+                               self.off.pack(self._msg(M.MAVLINK_MSG_ID_ODOMETRY)))
             self._state_k = self.k
         self.off.send_raw(self._state_buf)      # after anything queued for the companion
 
@@ -594,7 +618,7 @@ class Sitl:
             self._stat("wait_s", time.perf_counter() - t_wait)
             self.started = True
             t0 = time.perf_counter()
-            self.plant.step(self.command)
+            self._advance(self.command)
             self._stat("physics_s", time.perf_counter() - t0)
             self.k += 1
             self._check_crash()
@@ -638,7 +662,7 @@ class Sitl:
             self.gcs.flush()
             self.off.flush()
             t0 = time.perf_counter()
-            self.plant.step(u)
+            self._advance(u)
             self._stat("physics_s", time.perf_counter() - t0)
             self.k += 1
             self._check_crash()

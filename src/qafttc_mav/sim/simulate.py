@@ -46,7 +46,7 @@ def simulate_run(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig
         if ctrl is None:
             ctrl = TrackingController(p, ccfg, kind, y, d=d)
         r = scenario.reference_at(t)
-        info = ctrl.step(y, r)
+        info = ctrl.step(y, r, [plant.u_applied] if k else None)  # the input it applied
         for text in info.events:
             ev = parse_detection(text)
             if ev is not None:
