@@ -19,6 +19,7 @@ def warm_up(vcfg=None, ccfg=None, kinds=("afttcs", "mrac")) -> None:
     y = plant.measure()
     for kind in kinds:
         ctrl = TrackingController(vcfg.vehicle, ccfg, kind, y)
-        for _ in range(2):   # the second step runs the ATSKF
-            u = ctrl.step(y, np.array([0.0, 0.0, 1.0, 0.0])).u
+        # the second step runs the ATSKF, the third bridges a lost state (a prediction first)
+        for applied in (None, None, [None, None]):
+            u = ctrl.step(y, np.array([0.0, 0.0, 1.0, 0.0]), applied).u
             plant.step(u)

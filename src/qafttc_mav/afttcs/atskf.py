@@ -191,13 +191,13 @@ class ATSKF:
             Pg_pred = Pg_kk + self.Qg
         W = A @ self.V + E                                                  # eq. 24
         WPg = W @ Pg_kk
-        V_pred = np.linalg.solve(Pg_pred.T, WPg.T).T                        # eq. 25
+        V_pred = np.ascontiguousarray(np.linalg.solve(Pg_pred.T, WPg.T).T)  # eq. 25
         WmV = W - V_pred
         self.x_bar = A @ self.x_bar + self.B @ u + WmV @ self.gamma         # eq. 19
         Px = A @ self.Px @ A.T + Q + WmV @ WPg.T                            # eq. 20
         self.Px = 0.5 * (Px + Px.T)
         self.Pg = 0.5 * (Pg_pred + Pg_pred.T)
-        self.V = V_pred
+        self.V = V_pred                 # C-ordered, as the compiled step expects
 
     def _reference_step(self, u, y_next, E, A, Q, sel) -> None:
         """The numpy reference of :meth:`step` (any C, any Q^gamma)."""
