@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from .metrics import scenario_metrics, seeds_metrics
-from .plots import write_plots
+from .plots import plot_ablation, write_plots
 from .timeseries import write_timeseries
 
 
@@ -39,4 +39,26 @@ def write_seeds_summary(out_dir: Path, scenario_name: str, per_seed: list[dict],
     if extra:
         metrics.update(extra)
     write_metrics(out_dir / "metrics.json", metrics)
+    if len(metrics["summary"]) > 1:           # several controllers: the ablation bar chart
+        (out_dir / "plots").mkdir(parents=True, exist_ok=True)
+        plot_ablation({scenario_name: ablation_figures(metrics)}, out_dir / "plots" / "ablation.png",
+                      title=f"{scenario_name}: {len(metrics['seeds'])} seeds, mean and std")
     return metrics
+
+
+def ablation_figures(metrics: dict) -> dict:
+    """controller -> figure -> (mean, std) from a --seeds summary: RMS per axis and, per fault,
+    the peak deviation on the axis the baseline (mrac, else the first controller) deviates most."""
+    summary = metrics["summary"]
+    base = summary.get("mrac") or next(iter(summary.values()))
+    out: dict = {}
+    for kind, s in summary.items():
+        figs = {f"RMS {a}": (s["rms_error_m"][a]["mean"], s["rms_error_m"][a]["std"])
+                for a in ("x", "y", "z", "psi_rad")}
+        for i, f in enumerate(s["faults"]):
+            bp = base["faults"][i]["peak_deviation_m"]
+            ax = max("xyz", key=lambda a: bp[a]["mean"] or 0.0)
+            leaf = f["peak_deviation_m"][ax]
+            figs[f"peak m{f['motor']}@{f['t_s']:g}s ({ax})"] = (leaf["mean"], leaf["std"])
+        out[kind] = figs
+    return out
