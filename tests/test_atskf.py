@@ -45,6 +45,7 @@ def test_atskf_equals_augmented_kalman_filter(p, ccfg, model):
     gamma = np.zeros(4)
     worst = dict(x=0.0, gamma=0.0, P=0.0, cross=0.0, Pg=0.0)
     n_steps = 600
+    lost = set(range(150, 600, 7)) | {400, 401, 402}     # states that never arrived
     for k in range(n_steps):
         if k == 100:
             gamma[0] = 0.25
@@ -55,9 +56,12 @@ def test_atskf_equals_augmented_kalman_filter(p, ccfg, model):
         E = fault_input_matrix(B, p.hover_input + u_dev)
         x = A @ x + B @ u_dev + E @ gamma + rng.multivariate_normal(np.zeros(NA), Q)
         y = C @ x + rng.multivariate_normal(np.zeros(NP), R)
-        f.step(u_dev, y, E)
         kf.F = np.block([[A, E], [np.zeros((4, NA)), np.eye(4)]])
         kf.predict(u=u_dev)
+        if k in lost:                  # a lost packet: prediction only (eq. 14-15, 19-20, 24-25)
+            f.predict(u_dev, E)
+            continue
+        f.step(u_dev, y, E)
         kf.update(y)
         worst["x"] = max(worst["x"], np.abs(f.x - kf.x[:NA]).max())
         worst["gamma"] = max(worst["gamma"], np.abs(f.gamma - kf.x[NA:]).max())

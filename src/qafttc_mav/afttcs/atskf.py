@@ -184,24 +184,14 @@ class ATSKF:
         The next :meth:`step` corrects both."""
         A = self.A if A is None else A
         Q = self.Q if Q is None else Q
-        Pg_kk = self.Pg
-        if self.cfg.adaptive:
-            Pg_pred = adapt_covariance(Pg_kk, self.cfg.alpha_min, self.cfg.alpha_max) + self.Qg
-        else:
-            Pg_pred = Pg_kk + self.Qg
-        W = A @ self.V + E                                                  # eq. 24
-        WPg = W @ Pg_kk
-        V_pred = np.ascontiguousarray(np.linalg.solve(Pg_pred.T, WPg.T).T)  # eq. 25
-        WmV = W - V_pred
-        self.x_bar = A @ self.x_bar + self.B @ u + WmV @ self.gamma         # eq. 19
-        Px = A @ self.Px @ A.T + Q + WmV @ WPg.T                            # eq. 20
-        self.Px = 0.5 * (Px + Px.T)
+        Pg_pred, V_pred, self.x_bar, Px_pred = self._prediction(u, E, A, Q)
+        self.Px = 0.5 * (Px_pred + Px_pred.T)
         self.Pg = 0.5 * (Pg_pred + Pg_pred.T)
-        self.V = V_pred                 # C-ordered, as the compiled step expects
+        self.V = np.ascontiguousarray(V_pred)   # C-ordered, as the compiled step expects
 
-    def _reference_step(self, u, y_next, E, A, Q, sel) -> None:
-        """The numpy reference of :meth:`step` (any C, any Q^gamma)."""
-        C = self.C
+    def _prediction(self, u, E, A, Q):
+        """Eq. 14-15, 19-20, 24-25: (P^gamma_{k+1|k}, V_{k+1|k}, x-bar_{k+1|k}, P^x_{k+1|k})."""
+        self._selection()                       # caches whether Q^gamma is q I
         Pg_kk = self.Pg
         # fault filter prediction, eq. 14-15
         if self.cfg.adaptive and self._qg_scalar is not None:
@@ -216,16 +206,23 @@ class ATSKF:
             else:
                 Pg_pred = Pg_kk + self.Qg
             Pg_pred_inv = np.linalg.inv(Pg_pred)
-        # coupling, eq. 24-26
+        # coupling, eq. 24-25
         W = A @ self.V + E
         WPg = W @ Pg_kk
         V_pred = WPg @ Pg_pred_inv
-        H = V_pred[sel] if sel is not None else C @ V_pred
-        # fault-free state filter, eq. 19-23
+        # fault-free state filter prediction, eq. 19-20
         WmV = W - V_pred
         x_pred = A @ self.x_bar + self.B @ u + WmV @ self.gamma
         # eq. 20: W P W^T - V P_pred V^T = (W - V) (W P)^T, since V P_pred = W P (eq. 25)
         Px_pred = A @ self.Px @ A.T + Q + WmV @ WPg.T
+        return Pg_pred, V_pred, x_pred, Px_pred
+
+    def _reference_step(self, u, y_next, E, A, Q, sel) -> None:
+        """The numpy reference of :meth:`step` (any C, any Q^gamma)."""
+        C = self.C
+        Pg_pred, V_pred, x_pred, Px_pred = self._prediction(u, E, A, Q)
+        H = V_pred[sel] if sel is not None else C @ V_pred                 # eq. 26
+        # fault-free state filter correction, eq. 21-23
         CP = Px_pred[sel] if sel is not None else C @ Px_pred              # C P (m x n)
         S_bar = (CP[:, sel] if sel is not None else CP @ C.T) + self.R
         S_bar_inv = np.linalg.inv(S_bar)

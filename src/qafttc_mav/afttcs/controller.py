@@ -331,7 +331,7 @@ class TrackingController:
         x0 = np.zeros(NA)
         x0[:NP] = y0
         self.filter = ATSKF(self.d.Ad, self.d.Bd, self.d.Cy, cfg.atskf, x0=x0)
-        self.Q0 = np.diag(cfg.atskf.q_state)
+        self._q0 = np.array(cfg.atskf.q_state)     # diag Q^x before FDDConfig's raises
         self.e1 = np.zeros(NY)                     # eq. 30's integral, world frame
         self.xm = np.zeros(self.n)                 # reference model, error coordinates, world
         self.u_prev: np.ndarray | None = None
@@ -420,7 +420,7 @@ class TrackingController:
                    (drive < f.rate_margin * p.thrust_rate_min_nps))
         self.unmodelled = np.where(limited, f.unmodelled_hold_steps + 1,
                                    np.maximum(self.unmodelled - 1, 0))
-        q = np.diag(self.Q0).copy()
+        q = self._q0.copy()
         dt, k = self.dt, f.uncertainty
         if k > 0:
             L, ky = p.arm_length_m, p.yaw_moment_coeff_m
