@@ -12,8 +12,8 @@ lqr:
 adaptation:                       # eq. 41 (K-hat_2 = -K-hat_1 S is tied, see afttcs/mrac.py)
   rate_k1: 1.0e-4
   dead_zone: 0.05                 # on sqrt(e^T P e)
-  bound_rel: 0.5                  # projection: |K-hat - K| <= 0.5 |K| + 0.002
-  bound_abs: 0.002
+  bound_rel: 0.5                  # projection: |K-hat - K| <= 0.5 |K| + 0.01
+  bound_abs: 0.01                 # 0.002 bound the zero-nominal entries (mrac, scenarios 2-3)
   lyapunov_q: 1.0                 # eq. 44: Q = I
 atskf:                            # eq. 12-29
   # diag Q^x (x_a ordering). The thrust and angular-rate states carry the model mismatch: with
