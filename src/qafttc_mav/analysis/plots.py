@@ -349,19 +349,20 @@ def plot_fault_estimates(run: RunLog, path: Path, title: str, kind: str | None =
     faults = sorted(run.fault_onsets, key=lambda f: (f[0], f[1]))
     fig, main, zoom = _layout(4, len(faults), main_height=1.6)
     n = _until_crash(run)
+    def draw(ax, motor: int) -> None:        # truth, estimate and FDD events of one motor
+        ax.plot(run.t, run.gamma[:, motor - 1], label="true LOE", **_TRUE_STYLE)
+        ax.plot(run.t[:n], run.gamma_hat[:n, motor - 1], label="ATSKF estimate", **est_style)
+        _detections(ax, run, motor)
+
     for i, ax in enumerate(main):
-        ax.plot(run.t, run.gamma[:, i], label="true LOE", **_TRUE_STYLE)
-        ax.plot(run.t[:n], run.gamma_hat[:n, i], label="ATSKF estimate", **est_style)
-        _detections(ax, run, i + 1)
+        draw(ax, i + 1)
         ax.set_ylabel(rf"motor {i + 1} LOE $\gamma_{i + 1}$")
         ax.set_ylim(*_gamma_ylim(run))
     main[0].set_xlim(run.t[0], run.t[-1])
     for ax, (t0, motor, loe) in zip(zoom, faults):
         m = motor - 1
         lo, hi = _zoom_window(t0, run.t)
-        ax.plot(run.t, run.gamma[:, m], label="true LOE", **_TRUE_STYLE)
-        ax.plot(run.t[:n], run.gamma_hat[:n, m], label="ATSKF estimate", **est_style)
-        _detections(ax, run, motor)
+        draw(ax, motor)
         ax.set_xlim(lo, hi)
         _fit_y(ax, [(run.t, run.gamma[:, m]), (run.t[:n], run.gamma_hat[:n, m])], lo, hi, 0.1)
         ax.set_ylabel(rf"$\gamma_{motor}$")
