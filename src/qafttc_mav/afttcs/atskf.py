@@ -94,6 +94,7 @@ class ATSKF:
         self.K_gamma = np.zeros((p, self.C.shape[0]))
         self._I_n = np.eye(n)
         self._I_p = np.eye(p)
+        self._no_forcing = np.zeros(n)
         self.use_kernel = True
 
     @classmethod
@@ -114,6 +115,7 @@ class ATSKF:
         f.r, f.S = np.zeros(m), np.zeros((m, m))
         f.K_x, f.K_gamma = np.zeros((n, m)), np.zeros((p, m))
         f._I_n, f._I_p = np.eye(n), np.eye(p)
+        f._no_forcing = np.zeros(n)
         f.use_kernel = True
         return f
 
@@ -151,19 +153,22 @@ class ATSKF:
         return sel
 
     def step(self, u: np.ndarray, y_next: np.ndarray, E: np.ndarray, A: np.ndarray | None = None,
-             Q: np.ndarray | None = None) -> None:
+             Q: np.ndarray | None = None, f: np.ndarray | None = None) -> None:
         """One cycle: predict with the input ``u`` applied over [k, k+1] and its fault matrix
         ``E`` = E_k (eq. 10, -B U_k), then correct with the measurement ``y_next`` = y_{k+1}.
 
         ``A`` and ``Q`` replace A_k and Q^x_k for this step only (eq. 12 allows both to vary with
         k: the controller schedules A_k on the heading and raises Q^x_k where it knows its input
-        model is wrong).
+        model is wrong). ``f`` is a known forcing added to the state prediction of eq. 19 (the
+        controller's remainder of eq. 1 beyond its linearisation); the covariances are those of
+        the linear model, as in an extended Kalman filter.
 
         When C selects state entries (the measurement is part of the state, as here), products
         with C are row/column selections: the same equations with fewer operations."""
         sel = self._selection()
         A = self.A if A is None else A
         Q = self.Q if Q is None else Q
+        f = self._no_forcing if f is None else np.asarray(f, dtype=float)
         if (self.use_kernel and isinstance(sel, slice) and sel.start == 0
                 and self._qg_scalar is not None):
             AT = self._AT if A is self.A else np.ascontiguousarray(A.T)
@@ -172,24 +177,26 @@ class ATSKF:
                                         self._qg_scalar, self.cfg.adaptive, self.cfg.alpha_min,
                                         self.cfg.alpha_max, self.x_bar, self.gamma, self.Px,
                                         self.Pg, self.V, np.asarray(u, dtype=float),
-                                        np.asarray(y_next, dtype=float), np.asarray(E, dtype=float))
+                                        np.asarray(y_next, dtype=float), np.asarray(E, dtype=float),
+                                        f)
             return
-        self._reference_step(u, y_next, E, A, Q, sel)
+        self._reference_step(u, y_next, E, A, Q, f, sel)
 
     def predict(self, u: np.ndarray, E: np.ndarray, A: np.ndarray | None = None,
-                Q: np.ndarray | None = None) -> None:
+                Q: np.ndarray | None = None, f: np.ndarray | None = None) -> None:
         """Eq. 14-15, 19-20, 24-25 without a measurement: a control period whose state never
         arrived (a lost packet). The fault estimate keeps its value (eq. 14), its covariance
         grows (eq. 15), and the state estimate is propagated with the input the vehicle applied.
         The next :meth:`step` corrects both."""
         A = self.A if A is None else A
         Q = self.Q if Q is None else Q
-        Pg_pred, V_pred, self.x_bar, Px_pred = self._prediction(u, E, A, Q)
+        f = self._no_forcing if f is None else np.asarray(f, dtype=float)
+        Pg_pred, V_pred, self.x_bar, Px_pred = self._prediction(u, E, A, Q, f)
         self.Px = 0.5 * (Px_pred + Px_pred.T)
         self.Pg = 0.5 * (Pg_pred + Pg_pred.T)
         self.V = np.ascontiguousarray(V_pred)   # C-ordered, as the compiled step expects
 
-    def _prediction(self, u, E, A, Q):
+    def _prediction(self, u, E, A, Q, f):
         """Eq. 14-15, 19-20, 24-25: (P^gamma_{k+1|k}, V_{k+1|k}, x-bar_{k+1|k}, P^x_{k+1|k})."""
         self._selection()                       # caches whether Q^gamma is q I
         Pg_kk = self.Pg
@@ -212,15 +219,15 @@ class ATSKF:
         V_pred = WPg @ Pg_pred_inv
         # fault-free state filter prediction, eq. 19-20
         WmV = W - V_pred
-        x_pred = A @ self.x_bar + self.B @ u + WmV @ self.gamma
+        x_pred = A @ self.x_bar + self.B @ u + f + WmV @ self.gamma
         # eq. 20: W P W^T - V P_pred V^T = (W - V) (W P)^T, since V P_pred = W P (eq. 25)
         Px_pred = A @ self.Px @ A.T + Q + WmV @ WPg.T
         return Pg_pred, V_pred, x_pred, Px_pred
 
-    def _reference_step(self, u, y_next, E, A, Q, sel) -> None:
+    def _reference_step(self, u, y_next, E, A, Q, f, sel) -> None:
         """The numpy reference of :meth:`step` (any C, any Q^gamma)."""
         C = self.C
-        Pg_pred, V_pred, x_pred, Px_pred = self._prediction(u, E, A, Q)
+        Pg_pred, V_pred, x_pred, Px_pred = self._prediction(u, E, A, Q, f)
         H = V_pred[sel] if sel is not None else C @ V_pred                 # eq. 26
         # fault-free state filter correction, eq. 21-23
         CP = Px_pred[sel] if sel is not None else C @ Px_pred              # C P (m x n)

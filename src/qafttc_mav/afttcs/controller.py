@@ -33,9 +33,10 @@ from scipy.signal import cont2discrete
 
 from ..config import REPO_CONFIGS, from_mapping, load_yaml
 from ..model.linear import actuator_model, discretize, fault_input_matrix, tracking_model
+from ..model.rigid_body import rigid_body_accel
 from ..params import VehicleParams
-from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IXD, IYD, NA, NP, NY,
-                        OUTPUT_INDEX)
+from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IX, IXD, IY, IYD, IZ, IZD, NA,
+                        NP, NY, OUTPUT_INDEX)
 from .atskf import ATSKF, ATSKFConfig
 from .compensation import CompensationConfig, compensate
 from .heading import PAIRS_X, rotate, scheduled, to_heading, wrap_angle
@@ -44,6 +45,8 @@ from .mrac import AdaptationConfig, AdaptiveGains, lqr_gain, lyapunov_P, referen
 from .rbfnn import RBFNN, RBFNNConfig
 
 DEFAULT_CONTROLLER_CONFIG = REPO_CONFIGS / "afttcs.yaml"
+_ACC = (IXD, IYD, IZD, IPHID, ITHD, IPSID)     # the rows eq. 1 gives accelerations for
+_POS = (IX, IY, IZ, IPHI, ITH, IPSI)
 
 
 @dataclass(frozen=True)
@@ -181,6 +184,7 @@ class Design:
     P: np.ndarray
     Amd: np.ndarray     # ZOH of the reference model (eq. 32)
     Bmd_mod: np.ndarray  # ZOH input matrix of the RBFNN term (eq. 37)
+    Ac: np.ndarray      # eq. 7 (continuous), at psi = 0
     Ad: np.ndarray      # ZOH of eq. 7 for the ATSKF (eq. 12), at psi = 0
     Bd: np.ndarray
     Cy: np.ndarray      # measurement matrix of the ATSKF (x_p measured)
@@ -223,7 +227,7 @@ def design(p: VehicleParams, cfg: ControllerConfig, kind: str) -> Design:
     Cy[:, :NP] = np.eye(NP)
     c = np.ascontiguousarray       # the compiled kernels want C-ordered arrays
     return Design(kind, feats, c(A0), c(B), c(Br), c(K1), c(K2), c(Am), c(Bm), c(P), c(Amd),
-                  c(Bmd_mod), c(Ad), c(Bd), c(Cy))
+                  c(Bmd_mod), c(act.A), c(Ad), c(Bd), c(Cy))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -255,14 +259,14 @@ def _rbfnn_kernel(nn: RBFNN, x, e, P, learn, dt):
     return term
 
 
-def _atskf_numpy(f: ATSKF, u, y, E, A, Q):
-    f.use_kernel = False
-    f.step(u, y, E, A, Q)
+def _atskf_numpy(flt: ATSKF, u, y, E, A, Q, f):
+    flt.use_kernel = False
+    flt.step(u, y, E, A, Q, f)
 
 
-def _atskf_kernel(f: ATSKF, u, y, E, A, Q):
-    f.use_kernel = True
-    f.step(u, y, E, A, Q)
+def _atskf_kernel(flt: ATSKF, u, y, E, A, Q, f):
+    flt.use_kernel = True
+    flt.step(u, y, E, A, Q, f)
 
 
 @dataclass(frozen=True)
@@ -270,7 +274,7 @@ class Path:
     """One implementation of the per-step numerics."""
 
     name: str
-    atskf: Callable        # (filter, u, y, E, A, Q) -> None           eq. 14-29
+    atskf: Callable        # (filter, u, y, E, A, Q, f) -> None        eq. 14-29
     mrac: Callable         # (gains, e, x, dt, u0) -> u                 eq. 41, 34
     rbfnn: Callable        # (nn, x, e, P, learn, dt) -> term           eq. 37-40, 43
 
@@ -394,8 +398,8 @@ class TrackingController:
         if self.u_prev is None:
             return                                       # the first state initialised the filter
         periods = list(applied) if applied is not None and len(applied) else [self.u_prev]
-        psi = self.filter.x[IPSI]
-        A = scheduled(self.d.Ad, math.cos(psi), math.sin(psi))
+        c, s = math.cos(self.filter.x[IPSI]), math.sin(self.filter.x[IPSI])
+        A, Ac = scheduled(self.d.Ad, c, s), scheduled(self.d.Ac, c, s)
         guess = self.u_prev
         for j, u in enumerate(periods):
             known = u is not None
@@ -403,10 +407,28 @@ class TrackingController:
             guess = u                                           # the last command it had
             Q = self._process_noise(u, known)
             E = fault_input_matrix(self.d.Bd, u)                    # eq. 10
+            f = self._nonlinear_remainder(Ac)
             if j < len(periods) - 1:
-                self.filter.predict(u - self.u0, E, A, Q)
+                self.filter.predict(u - self.u0, E, A, Q, f)
             else:
-                self.path.atskf(self.filter, u - self.u0, y, E, A, Q)
+                self.path.atskf(self.filter, u - self.u0, y, E, A, Q, f)
+
+    def _nonlinear_remainder(self, Ac: np.ndarray) -> np.ndarray:
+        """What eq. 1 (nominal parameters) adds over one period to the linear model of eq. 3-4
+        at the current estimate: the thrust's tilt loss (U1 cos phi cos theta), the bilinear
+        tilt-times-excess-thrust terms of the horizontal accelerations, drag. Held over the
+        period: dt^2/2 on the positions, dt on the velocities. Without it a 3 m/s manoeuvre's
+        tilt read as LOE on all four motors at once (false detections)."""
+        xa = self.filter.x
+        x_abs = xa.copy()
+        x_abs[IF] += self.F0
+        a_lin = Ac @ xa
+        acc = np.array(rigid_body_accel(x_abs, self.p)) - a_lin[list(_ACC)]
+        f = np.zeros(NA)
+        dt = self.dt
+        f[list(_ACC)] = dt * acc
+        f[list(_POS)] = 0.5 * dt * dt * acc
+        return f
 
     def _process_noise(self, u: np.ndarray, known: bool) -> np.ndarray:
         """Q^x_k for one period with input ``u`` (see FDDConfig)."""

@@ -10,8 +10,9 @@ from numba import njit
 
 @njit(cache=True)
 def atskf_step(A, AT, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
-               x_bar, gamma, Px, Pg, V, u, y, E):
-    """One ATSKF cycle; returns (x_bar, gamma, Px, Pg, V, r, S, K_x, K_g)."""
+               x_bar, gamma, Px, Pg, V, u, y, E, f):
+    """One ATSKF cycle (``f``: known forcing added to eq. 19's prediction); returns
+    (x_bar, gamma, Px, Pg, V, r, S, K_x, K_g)."""
     m = y.shape[0]
     p = gamma.shape[0]
     # eq. 15 (eigenvalue floor) and the inverse of P^gamma_{k+1|k}
@@ -32,7 +33,7 @@ def atskf_step(A, AT, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
     H = V_pred[:m].copy()
     # eq. 19-20
     WmV = W - V_pred
-    x_pred = A @ x_bar + B @ u + WmV @ gamma
+    x_pred = A @ x_bar + B @ u + f + WmV @ gamma
     Px_pred = A @ Px @ AT + Q + WmV @ np.ascontiguousarray(WPg.T)
     CP = Px_pred[:m].copy()
     S_bar = CP[:, :m] + R
