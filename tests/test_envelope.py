@@ -5,6 +5,8 @@ and delta A down to -40 %, without a crash, and settle. In process (``simulate``
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -115,3 +117,39 @@ def test_yaw_set_point_turns_the_short_way(vcfg, ccfg):
     # from 3 rad to -3 rad the short way is +0.28 rad through pi, not -6 rad back through 0
     assert psi.max() > math.pi and psi[run.t > 9.0].min() > 2.5
     assert _end_error(run)[3] < 0.05
+
+
+def test_fast_manoeuvres_do_not_read_as_faults(vcfg, ccfg):
+    """At 3 m/s (x, y) and 2 m/s (z) the tilt costs thrust (U1 cos phi cos theta) and the
+    excess thrust tilts the horizontal acceleration: eq. 1's remainder over the linear model.
+    The ATSKF predicts with it, so these manoeuvres are not read as LOE faults (without it: 5
+    false detections on all four motors, false_alarm_max 0.128)."""
+    fast = replace(ccfg, reference_rate_limit=(3.0, 3.0, 2.0, 2.0))
+    sc = load_scenario("large_setpoints")
+    runs, twins = simulate_with_twins(sc, vcfg, fast, ("afttcs",), seed=0)
+    m = scenario_metrics(sc.name, 0, runs, twins)["controllers"]["afttcs"]
+    assert not m["crashed"]
+    assert m["false_detections"] == 0
+    assert m["false_alarm_max"] < 0.05
+
+
+def test_a_rate_limited_motor_raises_its_thrust_noise(p, ccfg):
+    """Eq. 6's rate limit is outside the ATSKF's linear motor model: a motor commanded to jump
+    gets Q^x = q_thrust_unmodelled on its thrust, for unmodelled_hold_steps periods after."""
+    from qafttc_mav.afttcs.controller import TrackingController
+    y = np.zeros(12)
+    y[IZ] = 1.0
+    ctrl = TrackingController(p, ccfg, "afttcs", y)
+    ctrl.step(y, np.array([0.0, 0.0, 1.0, 0.0]))
+    hover = np.full(4, p.hover_input)
+    q = np.diag(ctrl._process_noise(hover, True))
+    assert np.all(q[12:] < ccfg.fdd.q_thrust_unmodelled)
+    jump = hover.copy()
+    jump[1] = p.pwm_input_max                     # K omega du = 1800 * 0.031 = 56 N/s > 40
+    q = np.diag(ctrl._process_noise(jump, True))
+    assert q[13] == ccfg.fdd.q_thrust_unmodelled and np.all(q[[12, 14, 15]] < q[13])
+    for _ in range(ccfg.fdd.unmodelled_hold_steps):
+        q = np.diag(ctrl._process_noise(hover, True))
+        assert q[13] == ccfg.fdd.q_thrust_unmodelled
+    q = np.diag(ctrl._process_noise(hover, True))
+    assert q[13] < ccfg.fdd.q_thrust_unmodelled
