@@ -142,14 +142,17 @@ def test_a_rate_limited_motor_raises_its_thrust_noise(p, ccfg):
     ctrl = TrackingController(p, ccfg, "afttcs", y)
     ctrl.step(y, np.array([0.0, 0.0, 1.0, 0.0]))
     hover = np.full(4, p.hover_input)
-    q = np.diag(ctrl._process_noise(hover, True))
+
+    def noise(u):
+        return np.diag(ctrl._model_terms(ctrl.filter.x, u, True, 1.0, 0.0)[0])
+    q = noise(hover)
     assert np.all(q[12:] < ccfg.fdd.q_thrust_unmodelled)
     jump = hover.copy()
     jump[1] = p.pwm_input_max                     # K omega du = 1800 * 0.031 = 56 N/s > 40
-    q = np.diag(ctrl._process_noise(jump, True))
+    q = noise(jump)
     assert q[13] == ccfg.fdd.q_thrust_unmodelled and np.all(q[[12, 14, 15]] < q[13])
     for _ in range(ccfg.fdd.unmodelled_hold_steps):
-        q = np.diag(ctrl._process_noise(hover, True))
+        q = noise(hover)
         assert q[13] == ccfg.fdd.q_thrust_unmodelled
-    q = np.diag(ctrl._process_noise(hover, True))
+    q = noise(hover)
     assert q[13] < ccfg.fdd.q_thrust_unmodelled

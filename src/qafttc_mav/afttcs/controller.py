@@ -39,8 +39,8 @@ from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IX, IXD, IY, IY
                         NP, NY, OUTPUT_INDEX)
 from .atskf import ATSKF, ATSKFConfig
 from .compensation import CompensationConfig, compensate
-from .heading import PAIRS_X, rotate, scheduled, to_heading, wrap_angle
-from .kernels import mrac_step, rbfnn_step
+from .heading import PAIRS_X, rotate, to_heading, wrap_angle
+from .kernels import heading_model, mrac_step, rbfnn_step
 from .mrac import AdaptationConfig, AdaptiveGains, lqr_gain, lyapunov_P, reference_model
 from .rbfnn import RBFNN, RBFNNConfig
 
@@ -184,7 +184,6 @@ class Design:
     P: np.ndarray
     Amd: np.ndarray     # ZOH of the reference model (eq. 32)
     Bmd_mod: np.ndarray  # ZOH input matrix of the RBFNN term (eq. 37)
-    Ac: np.ndarray      # eq. 7 (continuous), at psi = 0
     Ad: np.ndarray      # ZOH of eq. 7 for the ATSKF (eq. 12), at psi = 0
     Bd: np.ndarray
     Cy: np.ndarray      # measurement matrix of the ATSKF (x_p measured)
@@ -227,7 +226,7 @@ def design(p: VehicleParams, cfg: ControllerConfig, kind: str) -> Design:
     Cy[:, :NP] = np.eye(NP)
     c = np.ascontiguousarray       # the compiled kernels want C-ordered arrays
     return Design(kind, feats, c(A0), c(B), c(Br), c(K1), c(K2), c(Am), c(Bm), c(P), c(Amd),
-                  c(Bmd_mod), c(act.A), c(Ad), c(Bd), c(Cy))
+                  c(Bmd_mod), c(Ad), c(Bd), c(Cy))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -393,71 +392,84 @@ class TrackingController:
     def _estimate(self, y: np.ndarray, applied) -> None:
         """The ATSKF over the periods since the last state: a prediction for each period whose
         state was lost, then a full step with this state (eq. 12-29), each with the input the
-        vehicle applied in that period, A_k at the current heading and Q^x_k raised where the
-        input model is known to be wrong (FDDConfig)."""
+        vehicle applied in that period, A_k at the current heading, Q^x_k raised where the
+        input model is known to be wrong and eq. 1's remainder as a known forcing
+        (:meth:`_model_terms`)."""
         if self.u_prev is None:
             return                                       # the first state initialised the filter
         periods = list(applied) if applied is not None and len(applied) else [self.u_prev]
-        c, s = math.cos(self.filter.x[IPSI]), math.sin(self.filter.x[IPSI])
-        A, Ac = scheduled(self.d.Ad, c, s), scheduled(self.d.Ac, c, s)
+        xa = self.filter.x
+        c, s = math.cos(xa[IPSI]), math.sin(xa[IPSI])
+        A = heading_model(self.d.Ad, c, s)               # heading.scheduled, compiled
         guess = self.u_prev
         for j, u in enumerate(periods):
             known = u is not None
             u = np.asarray(u, dtype=float) if known else guess   # unknown: the vehicle holds
             guess = u                                           # the last command it had
-            Q = self._process_noise(u, known)
+            if j:
+                xa = self.filter.x
+            Q, f = self._model_terms(xa, u, known, c, s)
             E = fault_input_matrix(self.d.Bd, u)                    # eq. 10
-            f = self._nonlinear_remainder(Ac)
             if j < len(periods) - 1:
                 self.filter.predict(u - self.u0, E, A, Q, f)
             else:
                 self.path.atskf(self.filter, u - self.u0, y, E, A, Q, f)
 
-    def _nonlinear_remainder(self, Ac: np.ndarray) -> np.ndarray:
-        """What eq. 1 (nominal parameters) adds over one period to the linear model of eq. 3-4
-        at the current estimate: the thrust's tilt loss (U1 cos phi cos theta), the bilinear
-        tilt-times-excess-thrust terms of the horizontal accelerations, drag. Held over the
-        period: dt^2/2 on the positions, dt on the velocities. Without it a 3 m/s manoeuvre's
-        tilt read as LOE on all four motors at once (false detections)."""
-        xa = self.filter.x
+    def _model_terms(self, xa: np.ndarray, u: np.ndarray, known: bool, c: float, s: float):
+        """Q^x_k and the known forcing f_k for one period with input ``u`` at the estimate
+        ``xa`` (deviation thrusts, world frame; c, s of its heading).
+
+        Q^x_k (FDDConfig): the base diagonal; plus (uncertainty * |term| * dt)^2 on the rates
+        driven by the entries delta A scales; a rate-limited motor's thrust raised to
+        q_thrust_unmodelled for the hold time; every thrust to q_thrust_missing when the input
+        is not known.
+
+        f_k: what eq. 1 (nominal parameters) adds over one period to the linear model at the
+        estimate: the thrust's tilt loss (U1 cos phi cos theta), the tilt-times-excess-thrust
+        terms of the horizontal accelerations, drag; held over the period (dt^2/2 on the
+        positions, dt on the velocities). Without it a 3 m/s manoeuvre's tilt read as LOE on
+        all four motors at once."""
+        p, fc = self.p, self.cfg.fdd
+        dt, k = self.dt, fc.uncertainty
+        F = [float(v) + self.F0 for v in xa[IF]]
+        gam = self.filter.gamma
+        w, Kw = p.motor_bandwidth_radps, p.thrust_gain_n * p.motor_bandwidth_radps
+        lo, hi = p.thrust_rate_min_nps, p.thrust_rate_max_nps
+        q = self._q0.copy()
+        for i in range(4):                          # eq. 6 before its limits
+            drive = Kw * (1.0 - min(max(float(gam[i]), 0.0), 1.0)) * float(u[i]) - w * F[i]
+            if drive > fc.rate_margin * hi or drive < fc.rate_margin * lo:
+                self.unmodelled[i] = fc.unmodelled_hold_steps + 1
+            elif self.unmodelled[i] > 0:
+                self.unmodelled[i] -= 1
+            qi = q[12 + i] + (k * abs(min(max(drive, lo), hi)) * dt) ** 2
+            if self.unmodelled[i] > 0:
+                qi = max(qi, fc.q_thrust_unmodelled)
+            if not known:
+                qi = max(qi, fc.q_thrust_missing)
+            q[12 + i] = qi
+        phi, th = float(xa[IPHI]), float(xa[ITH])
+        L, ky, g = p.arm_length_m, p.yaw_moment_coeff_m, p.gravity_mps2
+        q[IPHID] += (k * L * (F[2] - F[3]) / p.ixx_kgm2 * dt) ** 2
+        q[ITHD] += (k * L * (F[0] - F[1]) / p.iyy_kgm2 * dt) ** 2
+        q[IPSID] += (k * ky * (F[0] + F[1] - F[2] - F[3]) / p.izz_kgm2 * dt) ** 2
+        tilt = (k * g * max(abs(th), abs(phi)) * dt) ** 2
+        q[IXD] += tilt
+        q[IYD] += tilt
+        # eq. 1 minus its linearisation (eq. 3-4 at the heading), at the estimate
         x_abs = xa.copy()
         x_abs[IF] += self.F0
-        a_lin = Ac @ xa
-        acc = np.array(rigid_body_accel(x_abs, self.p)) - a_lin[list(_ACC)]
+        a_nl = rigid_body_accel(x_abs, p)
+        ax_h, ay_h = g * th, -g * phi                  # eq. 3 in the heading frame
+        dU = (F[0] + F[1] + F[2] + F[3] - 4.0 * self.F0) / p.mass_kg
+        a_lin = (c * ax_h - s * ay_h, s * ax_h + c * ay_h, dU,
+                 L * (F[2] - F[3]) / p.ixx_kgm2, L * (F[0] - F[1]) / p.iyy_kgm2,
+                 ky * (F[0] + F[1] - F[2] - F[3]) / p.izz_kgm2)
         f = np.zeros(NA)
-        dt = self.dt
-        f[list(_ACC)] = dt * acc
-        f[list(_POS)] = 0.5 * dt * dt * acc
-        return f
-
-    def _process_noise(self, u: np.ndarray, known: bool) -> np.ndarray:
-        """Q^x_k for one period with input ``u`` (see FDDConfig)."""
-        p, f = self.p, self.cfg.fdd
-        xa = self.filter.x
-        F = xa[IF] + self.F0
-        w = p.motor_bandwidth_radps
-        g_hat = np.clip(self.filter.gamma, 0.0, 1.0)
-        drive = p.thrust_gain_n * w * (1.0 - g_hat) * u - w * F        # eq. 6 before its limits
-        limited = ((drive > f.rate_margin * p.thrust_rate_max_nps) |
-                   (drive < f.rate_margin * p.thrust_rate_min_nps))
-        self.unmodelled = np.where(limited, f.unmodelled_hold_steps + 1,
-                                   np.maximum(self.unmodelled - 1, 0))
-        q = self._q0.copy()
-        dt, k = self.dt, f.uncertainty
-        if k > 0:
-            L, ky = p.arm_length_m, p.yaw_moment_coeff_m
-            q[IPHID] += (k * L * (F[2] - F[3]) / p.ixx_kgm2 * dt) ** 2
-            q[ITHD] += (k * L * (F[0] - F[1]) / p.iyy_kgm2 * dt) ** 2
-            q[IPSID] += (k * ky * (F[0] + F[1] - F[2] - F[3]) / p.izz_kgm2 * dt) ** 2
-            g = p.gravity_mps2
-            q[IXD] += (k * g * max(abs(xa[ITH]), abs(xa[IPHI])) * dt) ** 2
-            q[IYD] += (k * g * max(abs(xa[ITH]), abs(xa[IPHI])) * dt) ** 2
-            q[IF] += (k * np.abs(np.clip(drive, p.thrust_rate_min_nps, p.thrust_rate_max_nps))
-                      * dt) ** 2
-        q[IF] = np.where(self.unmodelled > 0, np.maximum(q[IF], f.q_thrust_unmodelled), q[IF])
-        if not known:
-            q[IF] = np.maximum(q[IF], f.q_thrust_missing)
-        return np.diag(q)
+        for row, pos, an, al in zip(_ACC, _POS, a_nl, a_lin):
+            f[row] = dt * (an - al)
+            f[pos] = 0.5 * dt * dt * (an - al)
+        return np.diag(q), f
 
     def _tracking_error(self, xa: np.ndarray, r: np.ndarray, c: float, s: float) -> np.ndarray:
         """x-tilde = T(psi)^T (x - S r): the tracking state (x_a, and e1 with integral action)
@@ -476,15 +488,17 @@ class TrackingController:
         clamped. The reference model's own integral states (eq. 32) get the same gate and clamp,
         so the model error e carries no wind-up. Without the gate a 6 m move wound e1 up to its
         clamp and the vehicle settled 0.65 m off the set-point (issue 7)."""
-        err = r - xa[self._out]
-        err[3] = wrap_angle(err[3])
-        lim = self.cfg.integral_limit
-        # xm is in error coordinates: its output entries are y_m - r
-        gate = self.cfg.integral_gate
-        hold = self._ramping | (np.abs(xm[self._out]) > gate) | (np.abs(err) > gate)
-        self.e1 = np.where(hold, self.e1, np.clip(self.e1 + self.dt * err, -lim, lim))
-        e1m = slice(NA, NA + NY)
-        xm_next[e1m] = np.where(hold, xm[e1m], np.clip(xm_next[e1m], -lim, lim))
+        lim, gate, dt = self.cfg.integral_limit, self.cfg.integral_gate, self.dt
+        for i, idx in enumerate(self._out):
+            err = float(r[i] - xa[idx])
+            if i == 3:
+                err = wrap_angle(err)
+            # xm is in error coordinates: its output entries are y_m - r
+            if self._ramping[i] or abs(xm[idx]) > gate or abs(err) > gate:
+                xm_next[NA + i] = xm[NA + i]                     # hold both integrals
+            else:
+                self.e1[i] = min(max(self.e1[i] + dt * err, -lim), lim)
+                xm_next[NA + i] = min(max(xm_next[NA + i], -lim), lim)
 
     def _unwrap_heading(self, y: np.ndarray) -> np.ndarray:
         """A measured yaw in (-pi, pi] made continuous with the estimate (the models need psi

@@ -61,6 +61,7 @@ def rotation_matrix(n: int, c: float, s: float, pairs=PAIRS_XA) -> np.ndarray:
 
 
 def scheduled(A: np.ndarray, c: float, s: float, pairs=PAIRS_XA) -> np.ndarray:
-    """T A T^T: the model at heading psi from the model at psi = 0."""
+    """T A T^T: the model at heading psi from the model at psi = 0 (the reference of
+    kernels.heading_model)."""
     T = rotation_matrix(A.shape[0], c, s, pairs)
     return np.ascontiguousarray(T @ A @ T.T)

@@ -105,3 +105,22 @@ def rbfnn_step(x, e, P, centers, cc, in_idx, in_scale, out_idx, W, inv2b2, tau, 
         if norm > w_max:
             W *= w_max / norm
     return term, applied
+
+
+@njit(cache=True)
+def heading_model(A, c, s):
+    """T A T^T, T rotating the pairs (x, y) = (0, 2) and
+    (x', y') = (1, 3) by the heading (c = cos psi, s = sin psi): heading.scheduled, compiled."""
+    M = A.copy()
+    n = M.shape[0]
+    for i, j in ((0, 2), (1, 3)):
+        for k in range(n):                       # T M: rows
+            a, b = M[i, k], M[j, k]
+            M[i, k] = c * a - s * b
+            M[j, k] = s * a + c * b
+    for i, j in ((0, 2), (1, 3)):
+        for k in range(n):                       # (T M) T^T: columns
+            a, b = M[k, i], M[k, j]
+            M[k, i] = c * a - s * b
+            M[k, j] = s * a + c * b
+    return M
