@@ -26,6 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+# the controller's timed parts (afttcs/controller.py Path): the FDD's model terms (Q^x_k, eq. 1's
+# remainder), the ATSKF (eq. 12-29), the control law (MRAC, RBFNN, compensation, reference model)
+PARTS = ("model", "atskf", "law")
+PART_LABEL = {"model": "FDD model terms", "atskf": "ATSKF", "law": "control law"}
+
 
 def _pct(xs, q) -> float | None:
     return float(np.percentile(np.asarray(xs) * 1e6, q)) if len(xs) else None
@@ -61,7 +66,7 @@ def bench_lockstep(scenario, path, tmp: Path) -> tuple[dict, dict, dict]:
         s = json.loads(ss.read_text())
         comp[kind] = {"step": _stats_us(c["companion_step_s"]),
                       **{part: _stats_us(c.get(f"controller_{part}_s", []))
-                         for part in ("atskf", "mrac", "rbfnn")}}
+                         for part in PARTS}}
         phys[kind] = _stats_us(s["physics_s"])
     return out, comp, phys
 
@@ -141,8 +146,9 @@ def format_bench(r: dict) -> str:
              f"{f(r['inprocess']['afttcs']['rtf']):>12s}{f(r['inprocess']['mrac']['rtf']):>12s}")
     L.append(f"{'lockstep over UDP scenario2 100 s, real-time factor':52s}"
              f"{f(r['lockstep']['afttcs']['rtf']):>12s}{f(r['lockstep']['mrac']['rtf']):>12s}")
-    for part in ("step", "atskf", "mrac", "rbfnn"):
-        label = "companion step (state in -> command out)" if part == "step" else f"  of which {part.upper()}"
+    for part in ("step",) + PARTS:
+        label = ("companion step (state in -> command out)" if part == "step"
+                 else f"  of which {PART_LABEL[part]}")
         for q in ("median_us", "p99_us"):
             a, m = r["companion"]["afttcs"][part][q], r["companion"]["mrac"][part][q]
             L.append(f"{label + ' ' + q.replace('_us', '') + ' (us)':52s}{f(a, 1):>12s}{f(m, 1):>12s}")

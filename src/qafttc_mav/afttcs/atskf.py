@@ -147,7 +147,6 @@ class ATSKF:
             else:
                 sel = np.array(rows) if rows is not None else None
             self._sel = sel
-            self._AT = np.ascontiguousarray(self.A.T)
             q = self.Qg[0, 0]
             self._qg_scalar = float(q) if np.array_equal(self.Qg, q * np.eye(self.p)) else None
         return sel
@@ -171,9 +170,8 @@ class ATSKF:
         f = self._no_forcing if f is None else np.asarray(f, dtype=float)
         if (self.use_kernel and isinstance(sel, slice) and sel.start == 0
                 and self._qg_scalar is not None):
-            AT = self._AT if A is self.A else np.ascontiguousarray(A.T)
             (self.x_bar, self.gamma, self.Px, self.Pg, self.V, self.r, self.S, self.K_x,
-             self.K_gamma) = atskf_step(np.ascontiguousarray(A), AT, self.B, Q, self.R,
+             self.K_gamma) = atskf_step(np.ascontiguousarray(A), self.B, Q, self.R,
                                         self._qg_scalar, self.cfg.adaptive, self.cfg.alpha_min,
                                         self.cfg.alpha_max, self.x_bar, self.gamma, self.Px,
                                         self.Pg, self.V, np.asarray(u, dtype=float),

@@ -40,7 +40,7 @@ from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IX, IXD, IY, IY
 from .atskf import ATSKF, ATSKFConfig
 from .compensation import CompensationConfig, compensate
 from .heading import PAIRS_X, rotate, to_heading, wrap_angle
-from .kernels import heading_model, mrac_step, rbfnn_step
+from .kernels import control_law, heading_model, model_terms
 from .mrac import AdaptationConfig, AdaptiveGains, lqr_gain, lyapunov_P, reference_model
 from .rbfnn import RBFNN, RBFNNConfig
 
@@ -232,30 +232,25 @@ def design(p: VehicleParams, cfg: ControllerConfig, kind: str) -> Design:
 # ---------------------------------------------------------------------------------------------
 # The numeric steps, in two interchangeable paths with one signature each.
 
-def _mrac_numpy(g: AdaptiveGains, e, x, dt, u0):
-    g.update(e, x, dt)                                   # eq. 41
-    return g.control(x, u0)                              # eq. 34
+def _law_numpy(ctrl, xa, r, gamma_hat):
+    return ctrl._law(xa, r, gamma_hat)
 
 
-def _mrac_kernel(g: AdaptiveGains, e, x, dt, u0):
-    u, g.active, clipped = mrac_step(e, x, g.P, g.BtP, g.K1, g.lo, g.hi, g.cfg.rate_k1,
-                                     g.cfg.dead_zone, dt, u0, g.n_adapt)
+def _law_kernel(ctrl, xa, r, gamma_hat):
+    g, nn, d, cc = ctrl.gains, ctrl._nn_args, ctrl.d, ctrl.cfg.compensation
+    f = ctrl.features
+    u, ctrl.xm, g.active, clipped, applied, e_norm = control_law(
+        xa, r, ctrl.r_shaped, ctrl._r_step, ctrl.xm, ctrl.e1, ctrl._ramping, ctrl.steps == 0,
+        gamma_hat, f.integral,
+        ctrl.rbfnn is not None, f.compensation, g.K1, g.lo, g.hi, g.P, g.BtP, g.cfg.rate_k1,
+        g.cfg.dead_zone, ctrl.dt, ctrl.u0, g.n_adapt, nn.centers, nn._cc, nn.in_idx,
+        nn.in_scale, nn.out_idx, nn.W, nn._inv2b2, nn.cfg.tau, nn.cfg.w_max, nn.cfg.threshold,
+        d.Amd, d.Bmd_mod, cc.gamma_max, cc.deadband, ctrl.p.pwm_input_max,
+        ctrl.cfg.integral_limit, ctrl.cfg.integral_gate)
     g.bound_hits += int(clipped)
-    return u
-
-
-def _rbfnn_numpy(nn: RBFNN, x, e, P, learn, dt):
-    term = nn.modification(x)                            # eq. 37-40
-    if learn:
-        nn.update(e, P, dt)                              # eq. 43
-    return term
-
-
-def _rbfnn_kernel(nn: RBFNN, x, e, P, learn, dt):
-    term, nn.applied = rbfnn_step(x, e, P, nn.centers, nn._cc, nn.in_idx, nn.in_scale,
-                                  nn.out_idx, nn.W, nn._inv2b2, nn.cfg.tau, nn.cfg.w_max,
-                                  nn.cfg.threshold, nn.n_state, learn, dt)
-    return term
+    if ctrl.rbfnn is not None:
+        ctrl.rbfnn.applied = applied
+    return u, e_norm
 
 
 def _atskf_numpy(flt: ATSKF, u, y, E, A, Q, f):
@@ -268,18 +263,27 @@ def _atskf_kernel(flt: ATSKF, u, y, E, A, Q, f):
     flt.step(u, y, E, A, Q, f)
 
 
+def _model_numpy(ctrl, xa, u, known, c, s):
+    return ctrl._model_terms(xa, u, known, c, s)
+
+
+def _model_kernel(ctrl, xa, u, known, c, s):
+    return model_terms(xa, ctrl.filter.gamma, u, ctrl.unmodelled, known, c, s, ctrl._q0,
+                       ctrl._fdd_params)
+
+
 @dataclass(frozen=True)
 class Path:
     """One implementation of the per-step numerics."""
 
     name: str
+    model: Callable        # (controller, xa, u, known, c, s) -> (Q, f) the FDD's model terms
     atskf: Callable        # (filter, u, y, E, A, Q, f) -> None        eq. 14-29
-    mrac: Callable         # (gains, e, x, dt, u0) -> u                 eq. 41, 34
-    rbfnn: Callable        # (nn, x, e, P, learn, dt) -> term           eq. 37-40, 43
+    law: Callable          # (controller, xa, r, gamma-hat) -> (u, |e|) eq. 30-44, 37-40, 51
 
 
-NUMPY = Path("numpy", _atskf_numpy, _mrac_numpy, _rbfnn_numpy)
-KERNEL = Path("kernel", _atskf_kernel, _mrac_kernel, _rbfnn_kernel)
+NUMPY = Path("numpy", _model_numpy, _atskf_numpy, _law_numpy)
+KERNEL = Path("kernel", _model_kernel, _atskf_kernel, _law_kernel)
 
 
 class TimedPath:
@@ -288,7 +292,7 @@ class TimedPath:
     def __init__(self, path: Path, timing: dict[str, list[float]]):
         self.name = path.name
         self.timing = timing
-        for step in ("atskf", "mrac", "rbfnn"):
+        for step in ("model", "atskf", "law"):
             setattr(self, step, self._timed(step, getattr(path, step)))
 
     def _timed(self, name: str, fn: Callable) -> Callable:
@@ -331,10 +335,12 @@ class TrackingController:
         self.n = self.d.Am.shape[0]
         self.pairs = PAIRS_X if self.features.integral else PAIRS_X[:2]
         self.rbfnn = RBFNN(cfg.rbfnn, self.n) if self.features.rbfnn else None
+        self._nn_args = self.rbfnn or RBFNN(cfg.rbfnn, self.n)   # the kernel's arguments
         x0 = np.zeros(NA)
         x0[:NP] = y0
         self.filter = ATSKF(self.d.Ad, self.d.Bd, self.d.Cy, cfg.atskf, x0=x0)
         self._q0 = np.array(cfg.atskf.q_state)     # diag Q^x before FDDConfig's raises
+        self._fdd_params = self._pack_fdd_params()
         self.e1 = np.zeros(NY)                     # eq. 30's integral, world frame
         self.xm = np.zeros(self.n)                 # reference model, error coordinates, world
         self.u_prev: np.ndarray | None = None
@@ -356,20 +362,44 @@ class TrackingController:
         [x, y, z, psi]. ``applied``: the PWM inputs the vehicle applied in each period since the
         previous state, oldest first (more than one when states were lost; an entry None where
         that period's input is not known); None means the controller's own last command, once."""
-        r = self._shape(np.asarray(r, dtype=float))
+        r = np.asarray(r, dtype=float)
+        if self.r_shaped is None:
+            self.r_shaped = r.copy()
         y = self._unwrap_heading(np.asarray(y, dtype=float))
         self._estimate(y, applied)                                   # eq. 12-29
         xa = self.filter.x                                           # eq. 28
+        gamma_hat = self.filter.gamma.copy()
+        u, e_norm = self.path.law(self, xa, r, gamma_hat)            # eq. 30-44, 37-40, 51
+        self.u_prev = u
+        self.steps += 1
+        x_abs = xa.copy()
+        x_abs[IF] += self.F0
+        if self.kind == "mrac":          # the normal controller has no FDD: no estimates out
+            return StepInfo(u, None, x_abs, e_norm, False, ())
+        return StepInfo(u, gamma_hat, x_abs, e_norm,
+                        bool(self.rbfnn is not None and self.rbfnn.applied),
+                        self._detections(gamma_hat))
+
+    # -- its parts ---------------------------------------------------------------------------
+    def _law(self, xa: np.ndarray, r: np.ndarray, gamma_hat: np.ndarray):
+        """The control law at the estimate ``xa`` and the shaped reference ``r``: MRAC with
+        integral action on the heading-frame tracking error (eq. 30-34, 41-44), the RBFNN's
+        reference-model term (eq. 37-40, 43), the compensation (eq. 51), the input limits, and
+        one period of the reference model (eq. 32 / 37) and of the integral (eq. 30).
+        Returns (u, |e|). kernels.control_law is the same computation, compiled."""
+        r = self._shape(r)
         c, s = math.cos(xa[IPSI]), math.sin(xa[IPSI])
         x = self._tracking_error(xa, r, c, s)                        # heading frame
         # the reference model starts where the vehicle is
         xm = to_heading(self.xm, c, s, self.pairs) if self.steps else x.copy()
         e = xm - x                                                   # model tracking error
-        u = self.path.mrac(self.gains, e, x, self.dt, self.u0)       # eq. 41, 34
+        self.gains.update(e, x, self.dt)                             # eq. 41
+        u = self.gains.control(x, self.u0)                           # eq. 34
         term = np.zeros(self.n)
         if self.rbfnn is not None:                                   # eq. 37-40, 43
-            term = self.path.rbfnn(self.rbfnn, x, e, self.d.P, self.gains.active, self.dt)
-        gamma_hat = self.filter.gamma.copy()
+            term = self.rbfnn.modification(x)
+            if self.gains.active:                                    # same dead zone as eq. 41
+                self.rbfnn.update(e, self.d.P, self.dt)
         if self.features.compensation:
             u = compensate(u, gamma_hat, self.cfg.compensation)      # eq. 51
         u = np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
@@ -378,17 +408,8 @@ class TrackingController:
         if self.features.integral:                                   # eq. 30: e1' = r - y
             self._integrate(xm, xm_next, xa, r)
         self.xm = rotate(xm_next, c, s, self.pairs)
-        self.u_prev = u
-        self.steps += 1
-        x_abs = xa.copy()
-        x_abs[IF] += self.F0
-        if self.kind == "mrac":          # the normal controller has no FDD: no estimates out
-            return StepInfo(u, None, x_abs, float(np.sqrt(e @ e)), False, ())
-        return StepInfo(u, gamma_hat, x_abs, float(np.sqrt(e @ e)),
-                        bool(self.rbfnn is not None and self.rbfnn.applied),
-                        self._detections(gamma_hat))
+        return u, float(np.sqrt(e @ e))
 
-    # -- its parts ---------------------------------------------------------------------------
     def _estimate(self, y: np.ndarray, applied) -> None:
         """The ATSKF over the periods since the last state: a prediction for each period whose
         state was lost, then a full step with this state (eq. 12-29), each with the input the
@@ -408,12 +429,26 @@ class TrackingController:
             guess = u                                           # the last command it had
             if j:
                 xa = self.filter.x
-            Q, f = self._model_terms(xa, u, known, c, s)
+            Q, f = self.path.model(self, xa, u, known, c, s)
             E = fault_input_matrix(self.d.Bd, u)                    # eq. 10
             if j < len(periods) - 1:
                 self.filter.predict(u - self.u0, E, A, Q, f)
             else:
                 self.path.atskf(self.filter, u - self.u0, y, E, A, Q, f)
+
+    def _pack_fdd_params(self) -> np.ndarray:
+        """The nominal parameters of :meth:`_model_terms` in kernels.model_terms' layout."""
+        p, fc = self.p, self.cfg.fdd
+        k1, k2, k3 = p.drag_translational_nspm
+        k4, k5, k6 = p.drag_rotational
+        m, L = p.mass_kg, p.arm_length_m
+        return np.array([
+            m, p.gravity_mps2, L, p.yaw_moment_coeff_m, p.ixx_kgm2, p.iyy_kgm2, p.izz_kgm2,
+            k1 / m, k2 / m, k3 / m, L * k4 / p.ixx_kgm2, L * k5 / p.iyy_kgm2, k6 / p.izz_kgm2,
+            p.motor_bandwidth_radps, p.thrust_gain_n * p.motor_bandwidth_radps,
+            p.thrust_rate_min_nps, p.thrust_rate_max_nps, self.F0, self.dt, fc.uncertainty,
+            fc.rate_margin, float(fc.unmodelled_hold_steps), fc.q_thrust_unmodelled,
+            fc.q_thrust_missing])
 
     def _model_terms(self, xa: np.ndarray, u: np.ndarray, known: bool, c: float, s: float):
         """Q^x_k and the known forcing f_k for one period with input ``u`` at the estimate
@@ -516,16 +551,17 @@ class TrackingController:
         set-point), so a square wave does not turn into a bang-bang input. Yaw turns the short
         way. Same for every controller. The reference model, kept relative to the shaped
         reference, moves back by the same amount."""
-        if self.r_shaped is None:
-            self.r_shaped = r.copy()
-            return r.copy()
-        want = r - self.r_shaped
-        want[3] = wrap_angle(want[3])
-        d = np.minimum(np.maximum(want, -self._r_step), self._r_step)
-        self._ramping = np.abs(want - d) > 1e-12      # still on the way after this period
-        self.r_shaped = self.r_shaped + d
-        self.xm[self._out] -= d
-        return self.r_shaped.copy()
+        rs, xm = self.r_shaped, self.xm
+        for i, idx in enumerate(self._out):
+            want = float(r[i] - rs[i])
+            if i == 3:
+                want = wrap_angle(want)
+            step = self._r_step[i]
+            d = min(max(want, -step), step)
+            self._ramping[i] = abs(want - d) > 1e-12     # still on the way after this period
+            rs[i] += d
+            xm[idx] -= d
+        return rs.copy()
 
     def _detections(self, g: np.ndarray) -> tuple[str, ...]:
         """A detection when gamma-hat crosses ``detect_threshold``; a new detection when a

@@ -76,6 +76,7 @@ class Companion:
         self.step_times: list[float] | None = [] if opts.stats_path else None   # --stats only
         self._hb = 0.0
         self._applied = None          # the last ACTUATOR_OUTPUT_STATUS: (time_usec, active, values)
+        self._timing: dict[str, list[float]] = {}   # the controller's step timing (--stats)
         self._jump = None             # (time_usec, count) of states far ahead of the last one
         self._last_state_wall = time.monotonic()
 
@@ -111,8 +112,7 @@ class Companion:
             if self.opts.stats_path:
                 write_stats(self.opts.stats_path, {
                     "companion_step_s": self.step_times,
-                    **({f"controller_{k}_s": v for k, v in self.ctrl.timing.items()}
-                       if self.ctrl is not None and self.ctrl.timing else {})})
+                    **{f"controller_{k}_s": v for k, v in self._timing.items()}})
         return 0
 
     def _on_signal(self, *_):
@@ -230,7 +230,7 @@ class Companion:
         if self.ctrl is None:
             self.ctrl = TrackingController(self.p, self.ccfg, self.opts.controller, y, d=self.design)
             if self.opts.stats_path:
-                self.ctrl.timing = {}
+                self._timing = self.ctrl.time_steps()
             if self.reference is None:
                 self.reference = np.array([y[0], y[2], y[4], 0.0])
         info = self.ctrl.step(y, self.reference, self._periods(t_us))
