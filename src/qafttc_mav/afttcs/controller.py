@@ -339,6 +339,7 @@ class TrackingController:
         x0 = np.zeros(NA)
         x0[:NP] = y0
         self.filter = ATSKF(self.d.Ad, self.d.Bd, self.d.Cy, cfg.atskf, x0=x0)
+        self._xa = self.filter.x                   # the filter's estimate after the last step
         self._q0 = np.array(cfg.atskf.q_state)     # diag Q^x before FDDConfig's raises
         self._fdd_params = self._pack_fdd_params()
         self.e1 = np.zeros(NY)                     # eq. 30's integral, world frame
@@ -367,7 +368,7 @@ class TrackingController:
             self.r_shaped = r.copy()
         y = self._unwrap_heading(np.asarray(y, dtype=float))
         self._estimate(y, applied)                                   # eq. 12-29
-        xa = self.filter.x                                           # eq. 28
+        xa = self._xa = self.filter.x                                # eq. 28
         gamma_hat = self.filter.gamma.copy()
         u, e_norm = self.path.law(self, xa, r, gamma_hat)            # eq. 30-44, 37-40, 51
         self.u_prev = u
@@ -419,7 +420,7 @@ class TrackingController:
         if self.u_prev is None:
             return                                       # the first state initialised the filter
         periods = list(applied) if applied is not None and len(applied) else [self.u_prev]
-        xa = self.filter.x
+        xa = self._xa                                    # the last estimate
         c, s = math.cos(xa[IPSI]), math.sin(xa[IPSI])
         A = heading_model(self.d.Ad, c, s)               # heading.scheduled, compiled
         guess = self.u_prev
@@ -541,7 +542,7 @@ class TrackingController:
         if self.u_prev is None:
             return y
         y = y.copy()
-        ref = self.filter.x[IPSI]
+        ref = self._xa[IPSI]                             # the last estimate
         y[IPSI] = ref + wrap_angle(y[IPSI] - ref)
         return y
 
