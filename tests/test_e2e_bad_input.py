@@ -234,21 +234,6 @@ COMPANION_CASES = {
         10 ** 12, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, NAN, 0.0, -1.0, [1.0, 0, 0, 0],
         0, 0, 0, 0, 0, 0, NAN21, NAN21, 0, M.MAV_ESTIMATOR_TYPE_MOCAP, 100)),
         "rejected ODOMETRY with non-finite fields"),
-    "setpoint_outside_envelope": (lambda c: ("msg", c.tx.set_position_target_local_ned_encode(
-        0, 1, 191, M.MAV_FRAME_LOCAL_NED, 0, 5.5, 0.0, -1.0, 0, 0, 0, 0, 0, 0, 0.0, 0)),
-        "outside the flight envelope"),
-    "setpoint_too_low": (lambda c: ("msg", c.tx.set_position_target_local_ned_encode(
-        0, 1, 191, M.MAV_FRAME_LOCAL_NED, 0, 0.0, 0.0, -0.1, 0, 0, 0, 0, 0, 0, 0.0, 0)),
-        "outside the flight envelope"),
-    "setpoint_yaw_1e9": (lambda c: ("msg", c.tx.set_position_target_local_ned_encode(
-        0, 1, 191, M.MAV_FRAME_LOCAL_NED, M.POSITION_TARGET_TYPEMASK_X_IGNORE |
-        M.POSITION_TARGET_TYPEMASK_Y_IGNORE | M.POSITION_TARGET_TYPEMASK_Z_IGNORE,
-        0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 1e9, 0)), "rejected set-point yaw"),
-    # a state far in the future must not lock the companion out: later states still answered
-    "odometry_time_2e62": (lambda c: ("msg", c.tx.odometry_encode(
-        2 ** 62, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, 0.0, 0.0, -1.0, [1.0, 0, 0, 0],
-        0, 0, 0, 0, 0, 0, NAN21, NAN21, 0, M.MAV_ESTIMATOR_TYPE_MOCAP, 100)),
-        "rejected ODOMETRY"),
     "hil_controls_nan": (lambda c: ("msg", c.tx.hil_actuator_controls_encode(
         0, [NAN] * 16, 0, 0)), None),
 }

@@ -286,6 +286,20 @@ def plot_tracking(runs: dict, path: Path, title: str) -> Figure:
     return _finish(fig, main, zoom, path, title)
 
 
+def _zoom_on_motors(zoom, main, faults, t, draw, series, ylabel, pad: float) -> None:
+    """One zoom panel per fault (t0, motor, loe): ``draw(ax, motor)`` in onset - 1 s .. onset +
+    6 s, the y range fitted to ``series(motor)`` in that window, and the window shaded on the
+    motor's main panel."""
+    for ax, (t0, motor, loe) in zip(zoom, faults):
+        lo, hi = _zoom_window(t0, t)
+        draw(ax, motor)
+        ax.set_xlim(lo, hi)
+        _fit_y(ax, series(motor), lo, hi, pad)
+        ax.set_ylabel(ylabel(motor))
+        ax.set_title(f"zoom at t = {t0:g} s: motor {motor} (LOE {loe:.2f})", fontsize=9)
+        _shade(main[motor - 1], lo, hi)
+
+
 def plot_inputs(runs: dict, path: Path, title: str) -> Figure:
     """Figs. 3, 5, 8: the PWM inputs of the four motors in microseconds (1000-2000 us); a zoom on
     the faulted motor's input around each fault onset."""
@@ -294,21 +308,17 @@ def plot_inputs(runs: dict, path: Path, title: str) -> Figure:
     faults = sorted(first.fault_onsets, key=lambda f: (f[0], f[1]))
     fig, main, zoom = _layout(4, len(faults))
     pwm = {kind: run.pwm_us for kind, run in runs.items()}
-    for i, ax in enumerate(main):
+    def draw(ax, motor: int) -> None:
         for kind, run in runs.items():
-            _plot_run(ax, run, pwm[kind][:, i], kind)
+            _plot_run(ax, run, pwm[kind][:, motor - 1], kind)
+
+    for i, ax in enumerate(main):
+        draw(ax, i + 1)
         ax.set_ylabel(f"motor {i + 1}\nPWM (µs)")
     main[0].set_xlim(first.t[0], first.t[-1])
-    for ax, (t0, motor, loe) in zip(zoom, faults):
-        m = motor - 1
-        lo, hi = _zoom_window(t0, first.t)
-        for kind, run in runs.items():
-            _plot_run(ax, run, pwm[kind][:, m], kind)
-        ax.set_xlim(lo, hi)
-        _fit_y(ax, [_flown(r, pwm[k][:, m]) for k, r in runs.items()], lo, hi, 10.0)
-        ax.set_ylabel(f"motor {motor} PWM (µs)")
-        ax.set_title(f"zoom at t = {t0:g} s: motor {motor} (LOE {loe:.2f})", fontsize=9)
-        _shade(main[m], lo, hi)
+    _zoom_on_motors(zoom, main, faults, first.t, draw,
+                    lambda m: [_flown(r, pwm[k][:, m - 1]) for k, r in runs.items()],
+                    lambda m: f"motor {m} PWM (µs)", 10.0)
     for ax in main + zoom:
         _mark_onsets(ax, onsets)
     return _finish(fig, main, zoom, path, title)
@@ -359,15 +369,9 @@ def plot_fault_estimates(run: RunLog, path: Path, title: str, kind: str | None =
         ax.set_ylabel(rf"motor {i + 1} LOE $\gamma_{i + 1}$")
         ax.set_ylim(*_gamma_ylim(run))
     main[0].set_xlim(run.t[0], run.t[-1])
-    for ax, (t0, motor, loe) in zip(zoom, faults):
-        m = motor - 1
-        lo, hi = _zoom_window(t0, run.t)
-        draw(ax, motor)
-        ax.set_xlim(lo, hi)
-        _fit_y(ax, [(run.t, run.gamma[:, m]), (run.t[:n], run.gamma_hat[:n, m])], lo, hi, 0.1)
-        ax.set_ylabel(rf"$\gamma_{motor}$")
-        ax.set_title(f"zoom at t = {t0:g} s: motor {motor} (LOE {loe:.2f})", fontsize=9)
-        _shade(main[m], lo, hi)
+    _zoom_on_motors(zoom, main, faults, run.t, draw,
+                    lambda m: [(run.t, run.gamma[:, m - 1]), (run.t[:n], run.gamma_hat[:n, m - 1])],
+                    lambda m: rf"$\gamma_{m}$", 0.1)
     for ax in main + zoom:
         _mark_onsets(ax, onsets)
     return _finish(fig, main, zoom, path, title)
