@@ -15,9 +15,10 @@ Both work in deviations from the nominal hover trim u0 = m g / (4 K) and on the 
 tracking error x-tilde = T(psi)^T (x - S r) (heading.py, mrac.py): u = u0 + K-hat_1 x-tilde
 (eq. 34 with K-hat_2 = -K-hat_1 S), clipped to [0, u_max].
 
-The algorithm reads once, in :meth:`TrackingController.step`. Its numeric steps go through a
-:class:`Path`: ``NUMPY`` (the reference) or ``KERNEL`` (compiled, the same algebra, tested equal);
-timing wraps a path from outside (:class:`TimedPath`).
+The algorithm reads once, in :meth:`TrackingController.step` (estimation) and
+:meth:`TrackingController._law` (the control law). Its numeric steps go through a :class:`Path`:
+``NUMPY`` (these methods, the reference) or ``KERNEL`` (kernels.py, compiled, the same algebra,
+tested equal); timing wraps a path from outside (:class:`TimedPath`).
 """
 
 from __future__ import annotations
