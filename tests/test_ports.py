@@ -1,0 +1,49 @@
+"""Ports of instance i as in PX4 SITL (DESIGN section 1, issue #8 item 5): exhaustively over the
+valid instances 0..99, no port is shared except the GCS's 14550."""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+
+import pytest
+
+from qafttc_mav.mavlink.ports import InstancePorts, instance_ports
+
+INSTANCES = range(100)
+OWN = ("gcs_local", "offboard_local", "companion")      # every port but the shared gcs_remote
+
+
+def test_px4_ports_of_the_first_instances():
+    assert instance_ports(0) == InstancePorts(0, 14550, 18570, 14580, 14540)
+    p = instance_ports(9)
+    assert (p.gcs_remote, p.gcs_local, p.offboard_local, p.companion) == (14550, 18579, 14589, 14549)
+    assert p.sysid == 10
+    p = instance_ports(10)
+    assert (p.gcs_local, p.offboard_local, p.companion) == (18580, 14590, 14680)
+    assert instance_ports(99).companion == 14769
+
+
+def test_every_instance_shares_only_the_gcs_remote():
+    assert {instance_ports(i).gcs_remote for i in INSTANCES} == {14550}
+    owners = collections.defaultdict(list)
+    for i in INSTANCES:
+        p = instance_ports(i)
+        for name in OWN:
+            owners[getattr(p, name)].append((i, name))
+    shared = {port: who for port, who in owners.items() if len(who) > 1}
+    assert not shared, f"ports used twice: {shared}"
+    assert 14550 not in owners, f"14550 used as {owners.get(14550)}"
+    assert len(owners) == len(OWN) * len(INSTANCES)
+    assert all(0 < port < 65536 for port in owners)
+
+
+def test_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        instance_ports(0).companion = 1
+
+
+@pytest.mark.parametrize("bad", [-1, 100, 1000, 1.5, "3", True, None])
+def test_invalid_instance_is_a_clear_error(bad):
+    with pytest.raises(ValueError, match=r"instance must be an integer in 0\.\.99"):
+        instance_ports(bad)
