@@ -38,3 +38,14 @@ home:                           # Concordia University, Montreal
   lat_deg: 45.4972
   lon_deg: -73.5789
   alt_m: 30.0
+battery:                        # telemetry only (BATTERY_STATUS, SYS_STATUS); model in model/battery.py
+  capacity_mah: 2500.0          # a 3S 2500 mAh LiPo, as the QBall-X4 flies
+  cells: 3
+  v_full_per_cell: 4.2
+  v_empty_per_cell: 3.5
+  internal_resistance_ohm: 0.03
+  rotor_disc_area_m2: 0.0507    # chosen: 10-inch propellers
+  air_density_kgpm3: 1.225
+  propulsion_efficiency: 0.5    # chosen: figure of merit x motor/ESC efficiency; hover ~140 W, ~12 min
+  avionics_w: 5.0
+  low_remaining: 0.2            # pre-arm: arming refused below 20 %

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .config import REPO_CONFIGS, from_mapping, load_yaml, require_positive
+from .model.battery import BatteryParams
 
 DEFAULT_VEHICLE_CONFIG = REPO_CONFIGS / "qballx4.yaml"
 
@@ -107,6 +108,7 @@ class VehicleConfig:
     vehicle: VehicleParams
     noise: NoiseParams
     home: HomeParams = field(default_factory=lambda: HomeParams(45.4972, -73.5789, 30.0))
+    battery: BatteryParams = field(default_factory=BatteryParams)
 
 
 def load_vehicle_config(path: str | Path = DEFAULT_VEHICLE_CONFIG) -> VehicleConfig:
