@@ -201,7 +201,10 @@ class Companion:
 
 def start_sitl(procs: ProcessGroup, gcs_remote_port: int, *,
                offboard_remote_port: int | None = None, args: tuple = (),
-               log_path: Path | None = None, name: str = "sitl") -> Sitl:
+               log_path: Path | None = None, name: str = "sitl",
+               start: str | None = "hover") -> Sitl:
+    """``start``: a scenario whose start the vehicle takes (armed, hovering, GUIDED; ``hover``
+    is 1 m above home); None: landed and disarmed at home, as for a ground tool."""
     gcs, off = free_udp_port(), free_udp_port()
     while off == gcs:
         off = free_udp_port()
@@ -210,6 +213,8 @@ def start_sitl(procs: ProcessGroup, gcs_remote_port: int, *,
     argv = PY + ["sitl", "--gcs-bind", f"{LOCAL}:{gcs}",
                  "--gcs-remote", f"{LOCAL}:{gcs_remote_port}", "--offboard-bind", f"{LOCAL}:{off}",
                  "--offboard-remote", f"{LOCAL}:{offboard_remote_port}", *map(str, args)]
+    if start is not None:
+        argv += ["--scenario", start]
     proc = procs.start(name, argv, log_path)
     return Sitl(proc, (LOCAL, gcs), (LOCAL, off), log_path)
 

@@ -113,3 +113,21 @@ def test_runtime_import_of_controller_loads_no_truth_model():
             "assert not bad, bad\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
+
+
+@pytest.mark.parametrize("path", _files("autopilot"), ids=lambda p: p.name)
+def test_autopilot_logic_imports_neither_mavlink_nor_the_truth_model(path):
+    """The navigator decides on the vehicle's estimate alone, apart from the wire format: it is
+    tested without sockets (tests/test_navigator.py) and could run on a real autopilot."""
+    bad = _hits(_imports_of(path), [f"{PKG}.vehicle", f"{PKG}.mavlink", "pymavlink"])
+    assert not bad, f"{path}: {bad}"
+
+
+def test_vehicle_mavlink_face_is_split_into_services():
+    """Issue 8 item 7: one concern per module, each readable on its own page."""
+    services = ["router", "params_service", "commands", "missions", "streams", "clock"]
+    for name in services:
+        path = SRC / "mavlink" / f"{name}.py"
+        assert path.exists(), path
+        assert len(path.read_text().splitlines()) <= 320, f"{path} is longer than a page or two"
+    assert len((SRC / "autopilot" / "navigator.py").read_text().splitlines()) <= 480

@@ -12,6 +12,7 @@ from e2e_helpers import (M, MavClient, ProcessGroup, free_udp_port, pid_str, sta
                          start_sitl, wait_sitl_heartbeat)
 
 STREAMS = ["SYS_STATUS", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+           "EXTENDED_SYS_STATE", "GPS_RAW_INT", "VFR_HUD",
            "SERVO_OUTPUT_RAW"]
 
 
@@ -85,9 +86,13 @@ def test_companion_loe_estimates_reach_the_gcs(sample):
     for i in range(1, 5):
         rate = _rate(sample, lambda m, i=i: m.get_type() == "NAMED_VALUE_FLOAT" and
                      pid_str(m.name) == f"LOE{i}")
-        assert rate >= 10.0, f"NAMED_VALUE_FLOAT LOE{i} at {rate:.1f} Hz"
+        # 10 Hz by default: enough for a GCS, a fifth of the link load of every step
+        assert 8.0 <= rate <= 10.5, f"NAMED_VALUE_FLOAT LOE{i} at {rate:.1f} Hz"
     vals = [m.value for _, m in sample if m.get_type() == "NAMED_VALUE_FLOAT"]
     assert max(abs(v) for v in vals) < 0.1, "no fault, yet gamma-hat is large"
+    # the diagnosis as one number (no motor diagnosed faulty), on change and at 1 Hz
+    fdd = [m for _, m in sample if m.get_type() == "NAMED_VALUE_INT" and pid_str(m.name) == "FDD"]
+    assert fdd and all(m.value == 0 for m in fdd)
 
 
 @pytest.mark.parametrize("mtype", STREAMS)
@@ -174,7 +179,7 @@ def test_mission_request_list_is_empty(gcs):
     assert mc.target_system == 255 and mc.target_component == 190
 
 
-@pytest.mark.parametrize("cmd", [M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_DO_SET_MODE, 31999])
+@pytest.mark.parametrize("cmd", [M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 31999])
 def test_unknown_command_long_is_unsupported(gcs, cmd):
     ack = gcs.command(cmd, 1.0)
     assert ack.result == M.MAV_RESULT_UNSUPPORTED
@@ -185,10 +190,14 @@ def test_user_1_hold_is_denied_in_real_time(gcs):
     assert gcs.command(M.MAV_CMD_USER_1, 5.0).result == M.MAV_RESULT_DENIED
 
 
-def test_command_int_is_acked(gcs):
+def test_command_int_is_handled_and_acked(gcs):
     gcs.send(gcs.tx.command_int_encode(1, 1, M.MAV_FRAME_GLOBAL, M.MAV_CMD_DO_REPOSITION, 0, 0,
                                        0, 0, 0, 0, 0, 0, 0))
     ack = gcs.wait_type("COMMAND_ACK", 3.0, lambda m: m.command == M.MAV_CMD_DO_REPOSITION)
+    assert ack.result == M.MAV_RESULT_DENIED          # lat/lon 0/0: far outside the geofence
+    gcs.send(gcs.tx.command_int_encode(1, 1, M.MAV_FRAME_GLOBAL, 31999, 0, 0,
+                                       0, 0, 0, 0, 0, 0, 0))
+    ack = gcs.wait_type("COMMAND_ACK", 3.0, lambda m: m.command == 31999)
     assert ack.result == M.MAV_RESULT_UNSUPPORTED
 
 

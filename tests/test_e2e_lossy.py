@@ -342,7 +342,11 @@ def test_e2e_lossy_40pct_each_way_5ms_jitter_30s_hover_no_crash_within_025m_no_d
         assert abs(c["dropped"] / c["received"] - 0.4) < 0.1, c
     brief = _summary(fig)
     assert not fig["crash"], f"crashed: {fig['crash_text']} ({brief})"
-    assert min(fig["proxy"][d]["received"] for d in ("a_to_b", "b_to_a")) > 1000, brief
+    # a real flow both ways: the vehicle's states at 50 Hz, and the companion answering (about)
+    # every state that reached it
+    pc = fig["proxy"]
+    assert pc["a_to_b"]["received"] > 0.9 * 50 * FLIGHT_S, brief
+    assert pc["b_to_a"]["received"] >= 0.95 * pc["a_to_b"]["forwarded"], brief
     assert fig["position_samples"] >= 0.8 * (FLIGHT_S - SETTLE_S) * 10, brief
     assert fig["max_deviation_m"] <= LIMIT_M, brief
     assert fig["fdd_detections"] == 0 and fig["fdd_statustext_at_gcs"] == 0 and \

@@ -143,9 +143,12 @@ def test_inject_failure_off_and_ok(gcs):
     assert gcs.param_read("SIM_MOT2_LOE").param_value == pytest.approx(1.0)
     for other in ("SIM_MOT1_LOE", "SIM_MOT3_LOE", "SIM_MOT4_LOE"):
         assert gcs.param_read(other).param_value == 0.0
-    # a fault is a system status (CRITICAL while active)
+    # health reports what the vehicle *knows*: with no companion nothing diagnoses the fault,
+    # so the status is not CRITICAL (EMERGENCY if the motor-out vehicle has crashed meanwhile)
+    # and the motor-outputs health bit stays set unless it crashed (diagnosed faults clear it:
+    # tests/test_e2e_mavsdk_flight.py, tests/test_e2e_mavproxy.py)
     hb = gcs.wait_type("HEARTBEAT", 3.0, lambda m: m.get_srcComponent() == 1)
-    assert hb.system_status in (M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY)
+    assert hb.system_status in (M.MAV_STATE_ACTIVE, M.MAV_STATE_EMERGENCY)
     ack = _inject(gcs, M.FAILURE_TYPE_OK, 2)
     assert ack.result == M.MAV_RESULT_ACCEPTED
     assert gcs.param_read("SIM_MOT2_LOE").param_value == 0.0

@@ -2,7 +2,11 @@
 
 - :mod:`.frames`    -- the one place that converts the paper's z-up frame to MAVLink's NED/FRD
 - :mod:`.link`      -- UDP endpoints: pymavlink framing, robust parsing, drop counters, tlog
-- :mod:`.sitl`      -- ``qafttc-mav sitl``: the vehicle (truth model + an autopilot's MAVLink face)
+- :mod:`.ports`     -- the UDP ports of instance i (PX4's scheme)
+- :mod:`.sitl`      -- ``qafttc-mav sitl``: the vehicle (truth model + an autopilot's MAVLink
+  face), composed of the services :mod:`.router`, :mod:`.params_service`, :mod:`.commands`,
+  :mod:`.missions`, :mod:`.streams` and :mod:`.clock` around the navigator
+  (:mod:`qafttc_mav.autopilot.navigator`, no MAVLink in it)
 - :mod:`.companion` -- ``qafttc-mav companion``: the AFTTCS as an offboard computer
 - :mod:`.driver`    -- ``qafttc-mav run`` / ``inject``: scenario driver and process supervision
 """

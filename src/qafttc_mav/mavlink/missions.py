@@ -1,0 +1,277 @@
+"""The MISSION_INT protocol (mission type MISSION only): upload, download, clear, set current.
+
+Upload: MISSION_COUNT -> MISSION_REQUEST_INT 0..n-1 (re-requested after 0.5 s, 5 times) ->
+MISSION_ITEM_INT (or the legacy MISSION_ITEM) -> MISSION_ACK. Every item is checked before the
+mission replaces the old one; the first bad item ends the transfer with the MISSION_ACK that
+names the problem (UNSUPPORTED command, UNSUPPORTED_FRAME, INVALID_PARAM5_X/6_Y/7 for a target
+outside the geofence) and a STATUSTEXT, and the old mission stays.
+Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT / MISSION_REQUEST n ->
+MISSION_ITEM_INT / MISSION_ITEM n, as uploaded. Fence and rally types: count 0, uploads refused.
+
+Items flown: NAV_WAYPOINT (param1 hold s, param2 acceptance radius m, param4 yaw deg),
+NAV_TAKEOFF (altitude), NAV_LAND (lat/lon, 0 = where it is), NAV_RETURN_TO_LAUNCH,
+NAV_LOITER_TIME (param1 s). Frames GLOBAL(_INT) (altitude AMSL), GLOBAL_RELATIVE_ALT(_INT),
+LOCAL_NED, MISSION (no position). Item 0 as a NAV_WAYPOINT in an absolute GLOBAL frame is the
+home position in ArduPilot's convention (QGC WPL files, MAVProxy's ``wp load``): it is stored
+and read back but not flown. Progress: MISSION_CURRENT (seq, total, mission_state) at 1 Hz and
+on change, MISSION_ITEM_REACHED for every item reached.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as M
+
+from ..autopilot.navigator import ItemKind, NavItem, Refused
+from .streams import global_to_ned
+
+log = logging.getLogger(__name__)
+MAX_ITEMS = 200
+RETRY_S, RETRIES = 0.5, 5
+KINDS = {M.MAV_CMD_NAV_WAYPOINT: ItemKind.WAYPOINT, M.MAV_CMD_NAV_TAKEOFF: ItemKind.TAKEOFF,
+         M.MAV_CMD_NAV_LAND: ItemKind.LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH: ItemKind.RTL,
+         M.MAV_CMD_NAV_LOITER_TIME: ItemKind.LOITER_TIME}
+ABS = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
+REL = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+
+
+@dataclass(frozen=True)
+class RawItem:
+    """An item as uploaded (MISSION_ITEM_INT fields; x, y are lat/lon 1e7 or local 1e4 m)."""
+
+    seq: int
+    frame: int
+    command: int
+    current: int
+    autocontinue: int
+    params: tuple[float, float, float, float]
+    x: int
+    y: int
+    z: float
+
+
+class BadItem(Exception):
+    def __init__(self, result: int, text: str):
+        super().__init__(text)
+        self.result, self.text = result, text
+
+
+def to_nav_item(it: RawItem, home, check) -> NavItem | None:
+    """RawItem -> NavItem (None for the ArduPilot home item); raises BadItem."""
+    kind = KINDS.get(it.command)
+    if kind is None:
+        raise BadItem(M.MAV_MISSION_UNSUPPORTED, f"mission item {it.seq}: command {it.command} not supported")
+    if it.seq == 0 and kind == ItemKind.WAYPOINT and it.frame in ABS:
+        return None
+    p1, p2, _p3, p4 = it.params
+    north = east = alt = None
+    if it.frame in ABS or it.frame in REL:
+        if it.x != 0 or it.y != 0:
+            north, east = global_to_ned(home, it.x * 1e-7, it.y * 1e-7)
+        if math.isfinite(it.z):
+            alt = it.z - home.alt_m if it.frame in ABS else it.z
+    elif it.frame == M.MAV_FRAME_LOCAL_NED:
+        north, east = it.x * 1e-4, it.y * 1e-4
+        alt = -it.z
+    elif it.frame != M.MAV_FRAME_MISSION:
+        raise BadItem(M.MAV_MISSION_UNSUPPORTED_FRAME, f"mission item {it.seq}: frame {it.frame} not supported")
+    if kind in (ItemKind.TAKEOFF, ItemKind.RTL):
+        north = east = None
+    if kind in (ItemKind.LAND, ItemKind.RTL):
+        alt = None
+    if kind in (ItemKind.WAYPOINT, ItemKind.LOITER_TIME) and alt is None:
+        raise BadItem(M.MAV_MISSION_INVALID_PARAM7, f"mission item {it.seq}: no altitude")
+    try:
+        if north is not None or alt is not None:
+            check(0.0 if north is None else north, 0.0 if east is None else east,
+                  alt if alt is not None else 1.0)
+    except Refused as exc:
+        code = M.MAV_MISSION_INVALID_PARAM7 if "altitude" in str(exc) else M.MAV_MISSION_INVALID_PARAM5_X
+        raise BadItem(code, f"mission item {it.seq}: {exc}") from exc
+    hold = p1 if kind in (ItemKind.WAYPOINT, ItemKind.LOITER_TIME) and math.isfinite(p1) else 0.0
+    if hold < 0:
+        raise BadItem(M.MAV_MISSION_INVALID_PARAM1, f"mission item {it.seq}: negative hold time")
+    radius = p2 if kind == ItemKind.WAYPOINT and math.isfinite(p2) and p2 > 0 else 0.0
+    yaw = math.radians(p4) if kind == ItemKind.WAYPOINT and math.isfinite(p4) else None
+    return NavItem(it.seq, kind, north, east, alt, hold, radius,
+                   None if yaw is None else math.atan2(math.sin(yaw), math.cos(yaw)))
+
+
+class MissionService:
+    def __init__(self, vehicle):
+        self.v = vehicle
+        self.items: list[RawItem] = []
+        self.started = False
+        self._up = None       # upload in progress: dict(link, sys, comp, count, got, next, sent, tries)
+        self._last_current = None
+
+    # ------------------------------------------------------------------ dispatch
+    def handle(self, link, msg) -> bool:
+        t = msg.get_type()
+        mtype = getattr(msg, "mission_type", 0)
+        if t == "MISSION_COUNT":
+            self._on_count(link, msg, mtype)
+        elif t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            self._on_item(link, msg)
+        elif t == "MISSION_REQUEST_LIST":
+            n = len(self.items) if mtype == M.MAV_MISSION_TYPE_MISSION else 0
+            link.send(link.tx.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), n, mtype))
+        elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            self._on_request(link, msg, t == "MISSION_REQUEST_INT", mtype)
+        elif t == "MISSION_CLEAR_ALL":
+            if mtype in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
+                self._replace([])
+                self._ack(link, msg, M.MAV_MISSION_ACCEPTED, mtype)
+            else:
+                self._ack(link, msg, M.MAV_MISSION_ACCEPTED, mtype)   # nothing stored
+        elif t == "MISSION_SET_CURRENT":
+            self.set_current(int(msg.seq))
+        elif t == "MISSION_ACK":
+            pass                                   # the end of a download
+        else:
+            return False
+        return True
+
+    def _ack(self, link, msg, result, mtype=0) -> None:
+        link.send(link.tx.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result, mtype))
+
+    # ------------------------------------------------------------------ upload
+    def _on_count(self, link, msg, mtype) -> None:
+        if mtype != M.MAV_MISSION_TYPE_MISSION:
+            self._ack(link, msg, M.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        n = int(msg.count)
+        if n > MAX_ITEMS:
+            self._ack(link, msg, M.MAV_MISSION_NO_SPACE, mtype)
+            return
+        if n == 0:
+            self._replace([])
+            self._ack(link, msg, M.MAV_MISSION_ACCEPTED, mtype)
+            return
+        self._up = dict(link=link, sys=msg.get_srcSystem(), comp=msg.get_srcComponent(), count=n,
+                        got=[], sent=0.0, tries=0)
+        self._request_next()
+
+    def _request_next(self) -> None:
+        up = self._up
+        up["sent"] = time.monotonic()
+        up["link"].send(up["link"].tx.mission_request_int_encode(up["sys"], up["comp"], len(up["got"]),
+                                                                 M.MAV_MISSION_TYPE_MISSION))
+
+    def _on_item(self, link, msg) -> None:
+        up = self._up
+        if up is None or msg.get_srcSystem() != up["sys"] or msg.get_srcComponent() != up["comp"]:
+            link.counters.count("rejected", "mission item outside an upload")
+            return
+        if getattr(msg, "mission_type", 0) != M.MAV_MISSION_TYPE_MISSION:
+            return
+        if msg.seq != len(up["got"]):
+            return                      # a duplicate or out of order: the request is repeated
+        if msg.get_type() == "MISSION_ITEM":   # float lat/lon (deg) or local metres
+            scale = 1e4 if msg.frame == M.MAV_FRAME_LOCAL_NED else 1e7
+            x, y = int(round(msg.x * scale)), int(round(msg.y * scale))
+        else:
+            x, y = int(msg.x), int(msg.y)
+        raw = RawItem(int(msg.seq), int(msg.frame), int(msg.command), int(msg.current),
+                      int(msg.autocontinue), (msg.param1, msg.param2, msg.param3, msg.param4),
+                      x, y, float(msg.z))
+        try:
+            to_nav_item(raw, self.v.vcfg.home, self.v.nav.check_target)
+        except BadItem as exc:
+            self._up = None
+            log.warning("mission upload refused: %s", exc.text)
+            self.v.say(exc.text[:50], M.MAV_SEVERITY_WARNING)
+            self._ack(link, msg, exc.result)
+            return
+        up["got"].append(raw)
+        up["tries"] = 0
+        if len(up["got"]) < up["count"]:
+            self._request_next()
+            return
+        self._up = None
+        self._replace(up["got"])
+        self._ack(link, msg, M.MAV_MISSION_ACCEPTED)
+        self.v.say(f"Mission of {len(self.items)} items accepted", M.MAV_SEVERITY_INFO)
+
+    def tick(self) -> None:
+        """Re-request an item that did not come (wall clock), give up after RETRIES."""
+        up = self._up
+        if up is None or time.monotonic() - up["sent"] < RETRY_S:
+            return
+        up["tries"] += 1
+        if up["tries"] > RETRIES:
+            log.warning("mission upload from %d/%d timed out", up["sys"], up["comp"])
+            up["link"].send(up["link"].tx.mission_ack_encode(up["sys"], up["comp"],
+                                                             M.MAV_MISSION_OPERATION_CANCELLED, 0))
+            self._up = None
+            return
+        self._request_next()
+
+    def _replace(self, items: list[RawItem]) -> None:
+        self.items = list(items)
+        nav = [to_nav_item(it, self.v.vcfg.home, self.v.nav.check_target) for it in self.items]
+        self.v.nav.set_mission([n for n in nav if n is not None])
+        self.started = False
+        self.send_current()
+
+    # ------------------------------------------------------------------ download
+    def _on_request(self, link, msg, as_int: bool, mtype) -> None:
+        if mtype != M.MAV_MISSION_TYPE_MISSION or not 0 <= msg.seq < len(self.items):
+            self._ack(link, msg, M.MAV_MISSION_INVALID_SEQUENCE, mtype)
+            return
+        it = self.items[msg.seq]
+        cur = 1 if it.seq == self.v.nav.mission_current else 0
+        if as_int:
+            out = link.tx.mission_item_int_encode(msg.get_srcSystem(), msg.get_srcComponent(), it.seq,
+                                                  it.frame, it.command, cur, it.autocontinue,
+                                                  *it.params, it.x, it.y, it.z, mtype)
+        else:
+            scale = 1e-4 if it.frame == M.MAV_FRAME_LOCAL_NED else 1e-7
+            out = link.tx.mission_item_encode(msg.get_srcSystem(), msg.get_srcComponent(), it.seq,
+                                              it.frame, it.command, cur, it.autocontinue,
+                                              *it.params, it.x * scale, it.y * scale, it.z, mtype)
+        link.send(out)
+
+    # ------------------------------------------------------------------ progress
+    def set_current(self, seq: int) -> bool:
+        try:
+            self.v.nav.set_current(seq)
+        except Refused as exc:
+            self.v.say(str(exc)[:50], M.MAV_SEVERITY_WARNING)
+            return False
+        self.send_current()
+        return True
+
+    def state(self) -> int:
+        nav = self.v.nav
+        if not nav.mission:
+            return M.MISSION_STATE_NO_MISSION
+        if nav.mission_complete:
+            return M.MISSION_STATE_COMPLETE
+        if nav.mode.value == "MISSION":
+            self.started = True
+            return M.MISSION_STATE_ACTIVE
+        return M.MISSION_STATE_PAUSED if self.started else M.MISSION_STATE_NOT_STARTED
+
+    def current_message(self, tx):
+        return tx.mission_current_encode(self.v.nav.mission_current, len(self.items), self.state(), 0)
+
+    def send_current(self) -> None:
+        msg = self.current_message(self.v.gcs.tx)
+        self._last_current = (msg.seq, msg.total, msg.mission_state)
+        self.v.gcs.queue(msg)
+
+    def step(self) -> None:
+        """After the navigator's step: MISSION_ITEM_REACHED, and MISSION_CURRENT on change."""
+        nav = self.v.nav
+        for seq in nav.reached:
+            self.v.gcs.queue(self.v.gcs.tx.mission_item_reached_encode(seq))
+        nav.reached.clear()
+        now = (nav.mission_current, len(self.items), self.state())
+        if now != self._last_current:
+            self.send_current()
+        self.tick()

@@ -1,0 +1,213 @@
+"""The vehicle's telemetry: what each message says, and the streams at their intervals.
+
+Everything is stamped with simulated time (time_boot_ms = k dt). ``MESSAGES`` are the messages
+the vehicle can send; ``DEFAULT_INTERVALS_S`` those it streams unasked (changeable with
+MAV_CMD_SET_MESSAGE_INTERVAL; 0 restores the default, -1 stops a stream).
+
+Health (SYS_STATUS): gyro, accelerometer, magnetometer and GPS are simulated and always healthy;
+the geofence (the navigator refuses targets outside it) is present, enabled and never breached;
+the motor-outputs bit is cleared while the companion's FDD reports a motor fault (its FDD_MASK,
+see companion.py) or the vehicle has crashed; MAV_SYS_STATUS_PREARM_CHECK is healthy when the
+pre-arm checks pass (sitl/README.md lists them).
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import common as M
+
+from ..autopilot.modes import px4_custom_mode
+from ..autopilot.navigator import Landed
+from .frames import model_to_ned
+
+EARTH_RADIUS_M = 6378137.0
+DEFAULT_INTERVALS_S = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 0.2,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
+    M.MAVLINK_MSG_ID_ATTITUDE: 0.05,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.2,
+    M.MAVLINK_MSG_ID_VFR_HUD: 0.2,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 0.1,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
+}
+SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
+           M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_GPS |
+           M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_SENSOR_BATTERY |
+           M.MAV_SYS_STATUS_GEOFENCE | M.MAV_SYS_STATUS_PREARM_CHECK)
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT |
+                M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT |
+                M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED |
+                M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+
+
+def ned_to_global(home, north: float, east: float, down: float):
+    """Flat-earth NED around home -> (lat deg, lon deg, alt AMSL m)."""
+    lat = home.lat_deg + math.degrees(north / EARTH_RADIUS_M)
+    lon = home.lon_deg + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))))
+    return lat, lon, home.alt_m - down
+
+
+def global_to_ned(home, lat_deg: float, lon_deg: float):
+    """(lat, lon) -> (north, east) m around home (the inverse of ned_to_global)."""
+    north = math.radians(lat_deg - home.lat_deg) * EARTH_RADIUS_M
+    east = math.radians(lon_deg - home.lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))
+    return north, east
+
+
+def _i16(v: float) -> int:
+    return int(round(max(-32767, min(32767, v))))
+
+
+class Streams:
+    """``v`` is the vehicle (sitl.Sitl): its plant, clock, navigator, battery and links."""
+
+    def __init__(self, vehicle, dt: float):
+        self.v = vehicle
+        self.dt = dt
+        self.intervals = dict(DEFAULT_INTERVALS_S)
+        self.next_send = {mid: 0.0 for mid in self.intervals}
+        self._ned, self._ned_k = None, -1
+
+    # ------------------------------------------------------------------ intervals
+    def set_interval(self, mid: int, us: float) -> bool:
+        if mid not in DEFAULT_INTERVALS_S:
+            return False
+        if us == 0:
+            self.intervals[mid] = DEFAULT_INTERVALS_S[mid]
+        elif us < 0:
+            self.intervals[mid] = None
+        else:
+            self.intervals[mid] = max(us * 1e-6, self.dt)
+        self.next_send[mid] = self.v.k * self.dt
+        return True
+
+    def due(self):
+        """Messages due at this step (their next time moved on)."""
+        t = self.v.k * self.dt
+        out = []
+        for mid, interval in self.intervals.items():
+            if interval is None or interval <= 0:
+                continue
+            if t + 1e-9 >= self.next_send[mid]:
+                out.append(mid)
+                self.next_send[mid] += interval
+                if self.next_send[mid] <= t + 1e-9:
+                    self.next_send[mid] = t + interval
+        return out
+
+    # ------------------------------------------------------------------ messages
+    def ned(self):
+        v = self.v
+        if self._ned_k != v.k:
+            self._ned, self._ned_k = model_to_ned(v.plant.x), v.k
+        return self._ned
+
+    def system_status(self) -> int:
+        v = self.v
+        if v.plant.crashed:
+            return M.MAV_STATE_EMERGENCY
+        if v.fdd_mask or v.failsafe:
+            return M.MAV_STATE_CRITICAL
+        return M.MAV_STATE_ACTIVE if v.nav.armed else M.MAV_STATE_STANDBY
+
+    def base_mode(self) -> int:
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED | \
+            M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.v.nav.armed:
+            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        return base
+
+    def heartbeat(self, tx):
+        return tx.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, self.base_mode(),
+                                   px4_custom_mode(self.v.nav.mode), self.system_status())
+
+    def extended_sys_state(self, tx):
+        return tx.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, int(self.v.landed_state()))
+
+    def health(self) -> int:
+        v = self.v
+        h = SENSORS
+        if v.fdd_mask or v.plant.crashed:
+            h &= ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        if v.prearm_failures():
+            h &= ~M.MAV_SYS_STATUS_PREARM_CHECK
+        if v.battery.remaining(v.battery_params) < v.battery_params.low_remaining:
+            h &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY
+        return h
+
+    def message(self, mid: int, tx):
+        """The message ``mid`` now, or None if the vehicle does not produce it."""
+        v = self.v
+        tb = int(round(v.k * self.dt * 1000))
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return self.heartbeat(tx)
+        if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return self.extended_sys_state(tx)
+        if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
+            c = [v.gcs.counters, v.off.counters]
+            recv = sum(x.datagrams for x in c)
+            dropped = sum(x.dropped for x in c)
+            drop_rate = int(min(10000, 10000 * dropped / recv)) if recv else 0
+            b, bp = v.battery, v.battery_params
+            return tx.sys_status_encode(
+                SENSORS, SENSORS, self.health(), 0, int(round(b.voltage_v * 1000)),
+                int(round(b.current_a * 100)), int(round(100 * b.remaining(bp))), drop_rate,
+                min(65535, dropped), min(65535, sum(x.bad_data for x in c)),
+                min(65535, sum(x.truncated for x in c)), min(65535, sum(x.wrong_target for x in c)),
+                min(65535, sum(x.rejected for x in c)))
+        ned = self.ned()
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE:
+            return tx.attitude_encode(tb, *ned.euler, *ned.rates)
+        if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return tx.local_position_ned_encode(tb, *ned.pos, *ned.vel)
+        if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = ned_to_global(v.vcfg.home, *ned.pos)
+            hdg = int(round(math.degrees(ned.euler[2]) % 360 * 100)) % 36000
+            return tx.global_position_int_encode(
+                tb, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                int(round(-ned.pos[2] * 1000)), *(_i16(x * 100) for x in ned.vel), hdg)
+        if mid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
+            lat, lon, alt = ned_to_global(v.vcfg.home, *ned.pos)
+            gs = math.hypot(ned.vel[0], ned.vel[1])
+            cog = int(round(math.degrees(math.atan2(ned.vel[1], ned.vel[0])) % 360 * 100)) % 36000
+            return tx.gps_raw_int_encode(v.k * v.dt_us, M.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)),
+                                         int(round(lon * 1e7)), int(round(alt * 1000)), 50, 80,
+                                         int(round(gs * 100)), cog if gs > 0.05 else 65535, 14)
+        if mid == M.MAVLINK_MSG_ID_VFR_HUD:
+            hdg = int(round(math.degrees(ned.euler[2]))) % 360
+            u = v.plant.u_applied
+            thr = int(round(100 * min(max(sum(u) / (4 * v.plant.params.pwm_input_max), 0.0), 1.0)))
+            gs = math.hypot(ned.vel[0], ned.vel[1])
+            return tx.vfr_hud_encode(gs, gs, hdg, thr, v.vcfg.home.alt_m - ned.pos[2], -ned.vel[2])
+        if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            b, bp = v.battery, v.battery_params
+            cell_mv = int(round(1000 * b.voltage_v / bp.cells))
+            cells = [cell_mv] * bp.cells + [65535] * (10 - bp.cells)
+            return tx.battery_status_encode(
+                0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, cells,
+                int(round(b.current_a * 100)), int(round(b.consumed_mah)), -1,
+                int(round(100 * b.remaining(bp))))
+        if mid == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
+            pmax = v.plant.params.pwm_input_max
+            pwm = [int(round(1000 + 1000 * min(max(x / pmax, 0.0), 1.0))) for x in v.plant.u_applied]
+            return tx.servo_output_raw_encode((v.k * v.dt_us) & 0xFFFFFFFF, 0, *pwm, 0, 0, 0, 0)
+        if mid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return v.missions.current_message(tx)
+        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return tx.autopilot_version_encode(CAPABILITIES, 0x00020000, 0, 0, 0, [0] * 8, [0] * 8,
+                                               [0] * 8, 0, 0, 0x51BA11 + v.opts.instance)
+        if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            h = v.vcfg.home
+            return tx.home_position_encode(int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)),
+                                           int(round(h.alt_m * 1000)), 0.0, 0.0, 0.0,
+                                           [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, v.k * v.dt_us)
+        return None
+
+
+__all__ = ["Streams", "DEFAULT_INTERVALS_S", "ned_to_global", "global_to_ned", "Landed"]

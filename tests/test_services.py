@@ -1,0 +1,207 @@
+"""The vehicle's MAVLink services one at a time, without processes or sockets.
+
+A ``Recorder`` link stands where a UdpLink would be: it encodes with pymavlink exactly as the
+link does and keeps what was sent. The end-to-end tests (tests/test_e2e_*.py) run the same
+services in the real process over real UDP; these check each service's own rules.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from qafttc_mav.autopilot.navigator import ItemKind, Navigator, VehicleView
+from qafttc_mav.mavlink.commands import CommandService
+from qafttc_mav.mavlink.link import LinkCounters
+from qafttc_mav.mavlink.missions import MissionService, RawItem, to_nav_item, BadItem
+from qafttc_mav.mavlink.params_service import Param, ParamService
+from qafttc_mav.params import HomeParams
+
+HOME = HomeParams(45.4972, -73.5789, 30.0)
+
+
+class Recorder:
+    """A link that keeps what is sent (decoded back, as a receiver would see it)."""
+
+    name = "gcs"
+
+    def __init__(self):
+        self.tx = M.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.rx = M.MAVLink(None)
+        self.counters = LinkCounters()
+        self.sent = []
+
+    def send(self, msg):
+        self.sent += self.rx.parse_buffer(msg.pack(self.tx)) or []
+
+    queue = send
+
+    def flush(self):
+        pass
+
+    def of(self, mtype):
+        return [m for m in self.sent if m.get_type() == mtype]
+
+
+def ground_msg(mtype, **fields):
+    """A message as it arrives from a GCS (sysid 255, compid 190)."""
+    tx = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    enc = getattr(tx, f"{mtype.lower()}_encode")
+    msg = enc(**fields)
+    return M.MAVLink(None).parse_buffer(msg.pack(tx))[0]
+
+
+# ------------------------------------------------------------------ parameters
+@pytest.fixture
+def params():
+    said, applied = [], []
+    svc = ParamService([Param("A_B", 0.5, 0.0, 1.0, "a"), Param("C_D", 2.0, 1.0, 3.0, "c")],
+                       lambda n, v: applied.append((n, v)), lambda t, s: said.append(t),
+                       lambda: (link,), clock=lambda: 0.0)
+    link = Recorder()
+    return svc, link, said, applied
+
+
+def test_param_list_read_and_set(params):
+    svc, link, said, applied = params
+    svc.handle(link, ground_msg("PARAM_REQUEST_LIST", target_system=1, target_component=1))
+    assert [(m.param_id, m.param_index, m.param_count) for m in link.of("PARAM_VALUE")] == \
+        [("A_B", 0, 2), ("C_D", 1, 2)]
+    svc.handle(link, ground_msg("PARAM_SET", target_system=1, target_component=1, param_id=b"A_B",
+                                param_value=0.25, param_type=M.MAV_PARAM_TYPE_REAL32))
+    assert applied == [("A_B", 0.25)] and svc.value("A_B") == 0.25
+    assert link.of("PARAM_VALUE")[-1].param_value == 0.25
+
+
+def test_rejected_param_set_answers_unchanged_value_and_logs_once(params, caplog):
+    svc, link, said, applied = params
+    for _ in range(6):                      # MAVSDK retries five times
+        svc.handle(link, ground_msg("PARAM_SET", target_system=1, target_component=1,
+                                    param_id=b"A_B", param_value=7.0,
+                                    param_type=M.MAV_PARAM_TYPE_REAL32))
+    assert [m.param_value for m in link.of("PARAM_VALUE")] == [0.5] * 6
+    assert [m.error for m in link.of("PARAM_ERROR")] == [M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE] * 6
+    assert len(said) == 1 and "out of" in said[0]
+    assert svc.rejections == 6 and link.counters.rejected == 6 and applied == []
+
+
+def test_unknown_param_gets_param_error(params):
+    svc, link, said, applied = params
+    svc.handle(link, ground_msg("PARAM_SET", target_system=1, target_component=1, param_id=b"NOPE",
+                                param_value=1.0, param_type=M.MAV_PARAM_TYPE_REAL32))
+    assert link.of("PARAM_VALUE") == []
+    (err,) = link.of("PARAM_ERROR")
+    assert err.error == M.MAV_PARAM_ERROR_DOES_NOT_EXIST and err.target_system == 255
+
+
+def test_param_not_applicable_is_restored(params):
+    svc, link, said, _ = params
+    svc.on_set = lambda n, v: (_ for _ in ()).throw(ValueError("no"))
+    svc.handle(link, ground_msg("PARAM_SET", target_system=1, target_component=1, param_id=b"C_D",
+                                param_value=2.5, param_type=M.MAV_PARAM_TYPE_REAL32))
+    assert svc.value("C_D") == 2.0 and link.of("PARAM_VALUE")[-1].param_value == 2.0
+
+
+# ------------------------------------------------------------------ missions
+def fake_vehicle():
+    nav = Navigator()
+    nav.start_landed(VehicleView(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True))
+    gcs = Recorder()
+    said = []
+    v = SimpleNamespace(nav=nav, vcfg=SimpleNamespace(home=HOME), gcs=gcs,
+                        say=lambda t, s=0: said.append(t), said=said)
+    v.missions = MissionService(v)
+    return v
+
+
+def item_int(seq, command, frame, x=0, y=0, z=1.5, p=(0, 0, 0, math.nan)):
+    return ground_msg("MISSION_ITEM_INT", target_system=1, target_component=1, seq=seq, frame=frame,
+                      command=command, current=int(seq == 0), autocontinue=1, param1=p[0],
+                      param2=p[1], param3=p[2], param4=p[3], x=x, y=y, z=z, mission_type=0)
+
+
+def test_mission_upload_download_clear():
+    v = fake_vehicle()
+    link = v.gcs
+    ms = v.missions
+    rel = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    lat, lon = int(HOME.lat_deg * 1e7) + 90, int(HOME.lon_deg * 1e7)      # ~1 m north
+    ms.handle(link, ground_msg("MISSION_COUNT", target_system=1, target_component=1, count=2,
+                               mission_type=0))
+    assert link.of("MISSION_REQUEST_INT")[-1].seq == 0
+    ms.handle(link, item_int(0, M.MAV_CMD_NAV_TAKEOFF, rel))
+    assert link.of("MISSION_REQUEST_INT")[-1].seq == 1
+    ms.handle(link, item_int(1, M.MAV_CMD_NAV_WAYPOINT, rel, lat, lon, 1.5, (0.5, 0.3, 0, 90.0)))
+    assert link.of("MISSION_ACK")[-1].type == M.MAV_MISSION_ACCEPTED
+    nav = v.nav.mission
+    assert [i.kind for i in nav] == [ItemKind.TAKEOFF, ItemKind.WAYPOINT]
+    assert nav[1].north == pytest.approx(1.0, abs=0.01) and nav[1].east == pytest.approx(0, abs=1e-6)
+    assert nav[1].hold_s == 0.5 and nav[1].radius_m == pytest.approx(0.3)
+    assert nav[1].yaw == pytest.approx(math.pi / 2)
+    # download reads back what was uploaded
+    ms.handle(link, ground_msg("MISSION_REQUEST_LIST", target_system=1, target_component=1,
+                               mission_type=0))
+    assert link.of("MISSION_COUNT")[-1].count == 2
+    ms.handle(link, ground_msg("MISSION_REQUEST_INT", target_system=1, target_component=1, seq=1,
+                               mission_type=0))
+    back = link.of("MISSION_ITEM_INT")[-1]
+    assert (back.seq, back.command, back.x, back.y, back.z) == (1, 16, lat, lon, 1.5)
+    ms.handle(link, ground_msg("MISSION_CLEAR_ALL", target_system=1, target_component=1,
+                               mission_type=0))
+    assert link.of("MISSION_ACK")[-1].type == M.MAV_MISSION_ACCEPTED and v.nav.mission == []
+
+
+def test_bad_mission_item_is_refused_and_the_old_mission_kept():
+    v = fake_vehicle()
+    link, ms = v.gcs, v.missions
+    ms.handle(link, ground_msg("MISSION_COUNT", target_system=1, target_component=1, count=1,
+                               mission_type=0))
+    ms.handle(link, item_int(0, M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                             int(HOME.lat_deg * 1e7), int(HOME.lon_deg * 1e7), 9.0))
+    assert link.of("MISSION_ACK")[-1].type == M.MAV_MISSION_INVALID_PARAM7
+    assert v.said and "altitude" in v.said[-1] and v.nav.mission == []
+    ms.handle(link, ground_msg("MISSION_COUNT", target_system=1, target_component=1, count=1,
+                               mission_type=0))
+    ms.handle(link, item_int(0, M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_FRAME_MISSION))
+    assert link.of("MISSION_ACK")[-1].type == M.MAV_MISSION_UNSUPPORTED
+
+
+def test_ardupilot_home_item_is_kept_but_not_flown():
+    home = RawItem(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 1, 1, (0, 0, 0, 0),
+                   int(HOME.lat_deg * 1e7), int(HOME.lon_deg * 1e7), HOME.alt_m)
+    nav = Navigator()
+    assert to_nav_item(home, HOME, nav.check_target) is None
+    with pytest.raises(BadItem):
+        to_nav_item(RawItem(1, 99, M.MAV_CMD_NAV_WAYPOINT, 0, 1, (0, 0, 0, 0), 0, 0, 1.0), HOME,
+                    nav.check_target)
+
+
+# ------------------------------------------------------------------ commands
+def test_commands_ack_truthfully():
+    v = fake_vehicle()
+    v.prearm_failures = lambda: ["no AFTTCS companion"]
+    v.streams = SimpleNamespace(message=lambda mid, tx: None, set_interval=lambda mid, us: False)
+    cs = CommandService(v)
+    link = v.gcs
+
+    def cmd(c, *p):
+        p = list(p) + [math.nan] * (7 - len(p))
+        cs.handle(link, ground_msg("COMMAND_LONG", target_system=1, target_component=1, command=c,
+                                   confirmation=0, param1=p[0], param2=p[1], param3=p[2],
+                                   param4=p[3], param5=p[4], param6=p[5], param7=p[6]))
+        return link.of("COMMAND_ACK")[-1].result
+
+    assert cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_DENIED
+    assert "Arming denied: no AFTTCS companion" in v.said[-1]
+    v.prearm_failures = lambda: []
+    assert cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED and v.nav.armed
+    assert cmd(M.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, 9.0) == M.MAV_RESULT_DENIED
+    assert cmd(M.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, 1.5) == M.MAV_RESULT_ACCEPTED
+    assert v.nav.target[2] == pytest.approx(-1.5)
+    assert cmd(M.MAV_CMD_DO_SET_MODE, 1, 0, 0) == M.MAV_RESULT_DENIED       # STABILIZE
+    assert cmd(M.MAV_CMD_DO_SET_MODE, math.nan, 4) == M.MAV_RESULT_DENIED   # NaN base mode
+    assert cmd(M.MAV_CMD_DO_CHANGE_SPEED, 1, 2) == M.MAV_RESULT_UNSUPPORTED
+    assert cmd(M.MAV_CMD_REQUEST_MESSAGE, 9999) == M.MAV_RESULT_UNSUPPORTED
