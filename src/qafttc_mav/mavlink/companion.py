@@ -4,8 +4,19 @@ It knows only what arrives over MAVLink and its own nominal model (configs). For
 (the state of control step k) it runs the ATSKF and the adaptive law and answers with exactly one
 HIL_ACTUATOR_CONTROLS echoing ``time_usec``; a repeated state gets the same answer again (the
 controller is not stepped twice). References come as SET_POSITION_TARGET_LOCAL_NED (position and
-yaw, NED). It publishes gamma-hat as NAMED_VALUE_FLOAT LOE1..LOE4 and a STATUSTEXT on each
-detection and clearing, and a 1 Hz HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER (compid 191).
+yaw, NED); the vehicle's navigator sends them, so every flight mode only sets this reference.
+It publishes gamma-hat as NAMED_VALUE_FLOAT LOE1..LOE4 (10 Hz by default, ``--loe-interval``;
+scripted runs ask for every step), a STATUSTEXT on each detection and clearing, NAMED_VALUE_INT
+``FDD`` (bit i-1 set while motor i is diagnosed faulty; on change and at 1 Hz) and a 1 Hz
+HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER (compid 191).
+
+The vehicle's HEARTBEAT (armed flag) and EXTENDED_SYS_STATE (landed state) say when to fly:
+while the vehicle is disarmed or on the ground the controller is held at its start (nothing
+adapts or integrates against the ground) and the answer is zero thrust; it starts afresh at the
+state where the vehicle takes off. While the vehicle reports LANDING, set-points down to
+LAND_FLOOR_M below the ground are accepted (the envelope's floor otherwise), and below
+TOUCHDOWN_QUIET_M the FDD's events are not announced (the ground's reaction is not a fault). A
+companion that never heard the vehicle's status flies every state, as before.
 """
 
 from __future__ import annotations
@@ -32,6 +43,8 @@ COMPID = 191
 JUMP_US = 1_000_000          # a state this far after the last one is a time jump (see _accept_jump)
 JUMP_CONFIRM = 3             # consecutive consistent states that confirm a jump
 JUMP_WALL_S = 0.5            # or this long without any state
+TOUCHDOWN_QUIET_M = 0.15     # landing below this height: FDD events are not announced
+LAND_FLOOR_M = 0.5           # while landing, set-points may go this far below the ground
 MAX_GAP_PERIODS = 50         # lost states bridged by prediction (longer gaps: 50 periods)
 # SET_POSITION_TARGET type_mask bits that must be clear for a position (and yaw) set-point
 POS_IGNORE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE |
@@ -45,7 +58,7 @@ class CompanionOptions:
     controller: str = "afttcs"
     bind: tuple[str, int] | None = None
     remote: tuple[str, int] | None = None     # default: learnt from the first packet
-    loe_interval_s: float = 0.02              # NAMED_VALUE_FLOAT every control step (50 Hz)
+    loe_interval_s: float = 0.1               # NAMED_VALUE_FLOAT LOE1..4 at 10 Hz
     lockstep_flag: bool = True
     max_idle_s: float | None = None           # exit after this long without any state
     stats_path: str | None = None             # write step timing statistics here on exit
@@ -63,7 +76,8 @@ class Companion:
         self.opts = opts
         from ..warmup import warm_up
         warm_up(vcfg, ccfg, (opts.controller,))   # kernels ready before the first state arrives
-        self.link = UdpLink("companion", opts.bind or ("127.0.0.1", 14540 + opts.instance),
+        from .ports import instance_ports
+        self.link = UdpLink("companion", opts.bind or ("127.0.0.1", instance_ports(opts.instance).companion),
                             opts.remote, opts.sysid, COMPID)
         self.design = design(self.p, ccfg, opts.controller)
         self.ctrl: TrackingController | None = None
@@ -79,6 +93,9 @@ class Companion:
         self._timing: dict[str, list[float]] = {}   # the controller's step timing (--stats)
         self._jump = None             # (time_usec, count) of states far ahead of the last one
         self._last_state_wall = time.monotonic()
+        self.vehicle_armed: bool | None = None   # from the vehicle's HEARTBEAT (None: not heard)
+        self.landed_state: int | None = None     # from its EXTENDED_SYS_STATE
+        self._fdd_mask, self._fdd_sent = 0, -1e9
 
     def run(self) -> int:
         signal.signal(signal.SIGTERM, self._on_signal)
@@ -126,6 +143,10 @@ class Companion:
             return
         if mtype == "ODOMETRY":
             self._on_state(msg)
+        elif mtype == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.get_srcSystem() == self.opts.sysid:
+            self.vehicle_armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif mtype == "EXTENDED_SYS_STATE" and msg.get_srcComponent() == 1:
+            self.landed_state = int(msg.landed_state)
         elif mtype == "ACTUATOR_OUTPUT_STATUS":
             self._applied = (int(msg.time_usec), int(msg.active), list(msg.actuator))
         elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
@@ -190,7 +211,11 @@ class Companion:
         ned = reference_from_ned(msg.x, msg.y, msg.z, msg.yaw)
         if not msg.type_mask & POS_IGNORE:
             new[:3] = ned[:3]
-            if not (np.all(np.isfinite(new[:3])) and self.ccfg.envelope.contains(new)):
+            env = self.ccfg.envelope
+            landing = self.landed_state == M.MAV_LANDED_STATE_LANDING
+            inside = env.contains(new) or (landing and env.contains((new[0], new[1], env.z_min_m))
+                                           and -LAND_FLOOR_M <= new[2] <= env.z_min_m)
+            if not (np.all(np.isfinite(new[:3])) and inside):
                 self.link.counters.count("rejected", "set-point outside the envelope")
                 log.warning("rejected set-point %s: outside the flight envelope", new[:3])
                 return
@@ -226,6 +251,9 @@ class Companion:
         y = ned_to_model((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.q,
                          (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
         self._last_state_wall = time.monotonic()
+        if self._grounded():
+            self._idle(t_us)
+            return
         t0 = time.perf_counter()
         if self.ctrl is None:
             self.ctrl = TrackingController(self.p, self.ccfg, self.opts.controller, y, d=self.design)
@@ -248,9 +276,43 @@ class Companion:
             self.next_loe_s = t_s + self.opts.loe_interval_s - 1e-6
             for i, g in enumerate(info.gamma_hat):
                 self.link.queue(self.link.tx.named_value_float_encode(tb, f"LOE{i + 1}".encode(), float(g)))
+        if self.landed_state == M.MAV_LANDED_STATE_LANDING and y[4] < TOUCHDOWN_QUIET_M:
+            # touching down: the ground's reaction looks like a change of thrust to the ATSKF;
+            # the diagnosis is kept as it was and nothing is announced
+            for text in info.events:
+                log.info("not announced (touch-down): %s t=%.3f", text, t_s)
+            return
         for text in info.events:
             text = f"{text} t={t_s:.3f}"            # the step's time: runs rebuild events from it
             log.info("%s", text)
             self.link.queue(self.link.tx.statustext_encode(M.MAV_SEVERITY_WARNING, text[:50].encode()))
+        self._publish_fdd()
         # LOE and STATUSTEXT leave with the next answer (one datagram, one wake-up of the SITL),
         # or when the link goes idle
+
+    def _grounded(self) -> bool:
+        """The vehicle says it is disarmed or on the ground (unknown: fly)."""
+        return self.vehicle_armed is False or self.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+
+    def _idle(self, t_us: int) -> None:
+        """Answer a state of a vehicle on the ground: zero thrust, the controller held at its
+        start (it starts afresh from the state of the take-off)."""
+        self.ctrl = None
+        self.last_state_us = t_us
+        self.last_answer = self.link.tx.hil_actuator_controls_encode(
+            t_us, [0.0] * 16, 0, 1 if self.opts.lockstep_flag else 0)
+        self.link.send(self.last_answer)
+        self.steps += 1
+        self._publish_fdd()
+
+    def _publish_fdd(self) -> None:
+        """NAMED_VALUE_INT FDD: the motors diagnosed faulty (bit i-1: motor i), on change and 1 Hz."""
+        mask = 0
+        if self.ctrl is not None:
+            for i, d in enumerate(self.ctrl.detected):
+                mask |= int(bool(d)) << i
+        now = time.monotonic()
+        if mask != self._fdd_mask or now - self._fdd_sent >= 1.0:
+            self._fdd_mask, self._fdd_sent = mask, now
+            tb = int(round((self.last_state_us or 0) * 1e-3))
+            self.link.queue(self.link.tx.named_value_int_encode(tb, b"FDD", mask))
