@@ -225,7 +225,8 @@ def test_run_cli_artefacts_match_simulate(tmp_path):
     r = run_cli(["run", path, "--controller", "afttcs", "--out", out, "--seed", 2], timeout=150)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "Traceback" not in r.stderr
-    for name in ("telemetry.tlog", "metrics.json", "timeseries.csv"):
+    for name in ("telemetry-afttcs.tlog", "telemetry-afttcs-twin.tlog", "metrics.json",
+                 "timeseries.csv"):
         assert (out / name).stat().st_size > 0, name
     assert list((out / "plots").glob("*.png"))
     got = json.loads((out / "metrics.json").read_text())
@@ -243,15 +244,17 @@ def test_run_cli_artefacts_match_simulate(tmp_path):
     assert f_mav["estimate_abs_error"]["after_2s"] == pytest.approx(
         f_ref["estimate_abs_error"]["after_2s"], abs=0.005)
     assert f_mav["peak_deviation_m"]["z"] is not None     # the fault-free twin was flown
-    # the tlog is pymavlink-readable and holds exactly one command per step of each flight
-    msgs = read_tlog(out / "telemetry.tlog")
-    flights = _flights(msgs)
-    assert len(flights) == 2, "expected the flight and its fault-free twin"
-    for fl in flights:
-        _assert_one_command_per_step(fl, 300)
+    # one tlog per flight (the flight and its fault-free twin), pymavlink-readable, each with
+    # exactly one command per step
+    for name in ("telemetry-afttcs.tlog", "telemetry-afttcs-twin.tlog"):
+        flights = _flights(read_tlog(out / name))
+        assert len(flights) == 1, name
+        _assert_one_command_per_step(flights[0], 300)
+    assert not (out / "telemetry.tlog").exists()
+    msgs = read_tlog(out / "telemetry-afttcs.tlog")
     # frames end to end: model x north, y west, z up -> NED x north, y east, z down
     lp = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"]
-    end = [m for m in lp if m.time_boot_ms == 5900][0]            # first flight: last samples
+    end = [m for m in lp if m.time_boot_ms == 5900][0]            # the flight's last samples
     assert end.x > 0.15 and end.y < -0.1 and end.z < -1.3, (end.x, end.y, end.z)
     counts = collections.Counter(m.get_type() for m in msgs)
     for mtype in ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "NAMED_VALUE_FLOAT", "STATUSTEXT"):

@@ -18,6 +18,17 @@ def _controller_kinds() -> tuple[str, ...]:
     return tuple(CONTROLLER_KINDS)
 
 
+def _instance(text: str) -> int:
+    """--instance: an integer 0..99 (the PX4 port scheme, see ports.py)."""
+    import argparse
+    from .ports import check_instance
+    try:
+        return check_instance(int(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc) if "instance" in str(exc) else
+                                         f"instance must be an integer in 0..99, got {text!r}") from exc
+
+
 def _addr(text: str):
     from .link import parse_address
     try:
@@ -39,36 +50,54 @@ def _fly_seed(sc, path, kinds, args, out: Path, seed: int, mode: str,
     from .link import TlogWriter
 
     (out / "logs").mkdir(parents=True, exist_ok=True)
-    tlog = TlogWriter(out / "telemetry.tlog")
     runs, twins = {}, {}
-    try:
-        for kind in kinds:
-            flights = [(True, runs)] + ([(False, twins)] if sc.faults else [])
-            for with_faults, store in flights:
-                what = "" if with_faults else " (fault-free twin)"
-                print(f"  .. {tag}{sc.name}: {kind}{what} over MAVLink, {mode}", file=sys.stderr,
-                      flush=True)
-                tf = time.perf_counter()
+    for kind in kinds:
+        flights = [(True, runs)] + ([(False, twins)] if sc.faults else [])
+        for with_faults, store in flights:
+            what = "" if with_faults else " (fault-free twin)"
+            print(f"  .. {tag}{sc.name}: {kind}{what} over MAVLink, {mode}", file=sys.stderr,
+                  flush=True)
+            tf = time.perf_counter()
+            # one tlog per flight: telemetry-<controller>[-twin].tlog
+            tlog = TlogWriter(out / tlog_name(kind, with_faults))
+            try:
                 store[kind] = fly(sc, path, kind, seed=seed, with_faults=with_faults,
                                   realtime=args.realtime, speed=args.speed, tlog=tlog,
                                   log_dir=out / "logs", vehicle_config=args.vehicle_config,
-                                  controller_config=args.controller_config)
-                fw = store[kind].flight_wall_s
-                print(f"     {sc.duration_s:.0f} s flown in {fw:.2f} s wall (real-time factor "
-                      f"{sc.duration_s / fw:.0f}); {time.perf_counter() - tf:.1f} s with process start",
-                      file=sys.stderr, flush=True)
-    finally:
-        tlog.close()
+                                  controller_config=args.controller_config,
+                                  instance=args.instance)
+            finally:
+                tlog.close()
+            fw = store[kind].flight_wall_s
+            print(f"     {sc.duration_s:.0f} s flown in {fw:.2f} s wall (real-time factor "
+                  f"{sc.duration_s / fw:.0f}); {time.perf_counter() - tf:.1f} s with process start",
+                  file=sys.stderr, flush=True)
     metrics = write_artefacts(out, sc.name, seed, runs, twins,
                               extra={"transport": "mavlink", "mode": mode})
     return metrics, len(runs) + len(twins)
+
+
+def tlog_name(controller: str, with_faults: bool = True) -> str:
+    """The tlog of one flight in a run (or seed) directory."""
+    return f"telemetry-{controller}{'' if with_faults else '-twin'}.tlog"
 
 
 def cmd_run(args) -> int:
     from ..analysis.metrics import format_table
     from ..analysis.report import seed_dir, write_seeds_summary
     from ..scenario import load_scenario, resolve_scenario_path
+    from .ports import check_instance
 
+    if args.instance is not None:
+        if not args.realtime:
+            print("qafttc-mav: error: --instance needs --realtime (lockstep runs use private "
+                  "ports)", file=sys.stderr)
+            return 2
+        try:
+            check_instance(args.instance)
+        except ValueError as exc:
+            print(f"qafttc-mav: error: --instance: {exc}", file=sys.stderr)
+            return 2
     # Ctrl-C and SIGTERM stop the run and its processes, even where SIGINT was inherited as
     # ignored (a background job of a non-interactive shell)
     signal.signal(signal.SIGTERM, _raise_interrupt)
@@ -100,7 +129,8 @@ def _scenario_vehicle_options(args) -> dict:
         return {}
     from ..scenario import load_scenario
     sc = load_scenario(args.scenario)
-    return {"plant": sc.plant, "delta_a": sc.delta_a, "initial_position_m": sc.initial_position_m}
+    return {"plant": sc.plant, "delta_a": sc.delta_a, "initial_position_m": sc.initial_position_m,
+            "start_in_air": True}
 
 
 def cmd_sitl(args) -> int:
@@ -125,14 +155,16 @@ def cmd_companion(args) -> int:
     vcfg = load_vehicle_config(args.config) if args.config else load_vehicle_config()
     ccfg = load_controller_config(args.controller_config) if args.controller_config else load_controller_config()
     opts = CompanionOptions(instance=args.instance, controller=args.controller, bind=args.bind,
-                            remote=args.remote, max_idle_s=args.max_idle, stats_path=args.stats)
+                            remote=args.remote, max_idle_s=args.max_idle, stats_path=args.stats,
+                            loe_interval_s=args.loe_interval)
     return Companion(vcfg, ccfg, opts).run()
 
 
 def cmd_inject(args) -> int:
     from .driver import inject
-    connect = args.connect or f"udpout:127.0.0.1:{18570 + args.instance}"
+    from .ports import instance_ports
     try:
+        connect = args.connect or f"udpout:127.0.0.1:{instance_ports(args.instance).gcs_local}"
         print(inject(connect, args.motor, args.loe, args.off, args.clear, sysid=1 + args.instance))
     except ValueError as exc:
         print(f"qafttc-mav: error: {exc}", file=sys.stderr)
@@ -151,18 +183,24 @@ def add_commands(sub) -> None:
     add_seed_options(r)
     r.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
     r.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
+    r.add_argument("--instance", type=int, metavar="I",
+                   help="with --realtime: fly on PX4 instance I's ports (0..99; GCS stream to "
+                        "14550 from 18570+I, system id 1+I) so ground tools can watch")
     r.add_argument("--vehicle-config")
     r.add_argument("--controller-config")
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("sitl", help="the vehicle alone (for ground tools)")
     s.add_argument("--config", help="vehicle YAML (default configs/qballx4.yaml)")
-    s.add_argument("--instance", type=int, default=0)
+    s.add_argument("--instance", type=_instance, default=0, metavar="I",
+                   help="PX4 instance 0..99: ports (see sitl/README.md) and system id 1+I")
     s.add_argument("--lockstep", action="store_true")
     s.add_argument("--hold-start", action="store_true", help="lockstep: wait for a driver's hold")
     s.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--scenario", help="take plant kind, delta A and start position from a scenario")
+    s.add_argument("--scenario", help="take plant kind, delta A and start position from a "
+                   "scenario, and start armed and flying there in GUIDED (default: landed and "
+                   "disarmed at home)")
     s.add_argument("--gcs-bind", type=_addr)
     s.add_argument("--gcs-remote", type=_addr)
     s.add_argument("--offboard-bind", type=_addr)
@@ -175,12 +213,16 @@ def add_commands(sub) -> None:
     c = sub.add_parser("companion", help="the AFTTCS alone (offboard computer)")
     c.add_argument("--config", help="vehicle (nominal model) YAML")
     c.add_argument("--controller-config")
-    c.add_argument("--instance", type=int, default=0)
+    c.add_argument("--instance", type=_instance, default=0, metavar="I",
+                   help="PX4 instance 0..99 (listen port, system id 1+I)")
     c.add_argument("--controller", choices=LazyChoices(_controller_kinds), default="afttcs",
                    metavar="KIND", help="%(choices)s (default %(default)s)")
     c.add_argument("--bind", type=_addr, help="listen address (default 127.0.0.1:14540+i)")
     c.add_argument("--remote", type=_addr, help="SITL address (default: learnt)")
     c.add_argument("--max-idle", type=float, help="exit after this many s without a state")
+    c.add_argument("--loe-interval", type=float, default=0.1, metavar="S",
+                   help="send gamma-hat (NAMED_VALUE_FLOAT LOE1..4) every S seconds of vehicle "
+                   "time (default 0.1: 10 Hz; scripted runs use 0.02, every control step)")
     c.add_argument("--stats", help="write timing statistics (JSON) here on exit")
     c.set_defaults(func=cmd_companion)
 
@@ -189,6 +231,6 @@ def add_commands(sub) -> None:
     j.add_argument("--loe", type=float)
     j.add_argument("--off", action="store_true", help="MAV_CMD_INJECT_FAILURE OFF (gamma = 1)")
     j.add_argument("--clear", action="store_true", help="MAV_CMD_INJECT_FAILURE OK (gamma = 0)")
-    j.add_argument("--instance", type=int, default=0)
+    j.add_argument("--instance", type=_instance, default=0, metavar="I")
     j.add_argument("--connect", help="vehicle address (default udpout:127.0.0.1:18570+i)")
     j.set_defaults(func=cmd_inject)

@@ -32,6 +32,7 @@ from ..sim.runlog import RunLog
 from ..statevec import NA
 from .frames import attitude_to_model, reference_to_ned
 from .link import TlogWriter, UdpLink, frame_msgid, split_frames
+from .ports import check_instance, instance_ports
 
 log = logging.getLogger(__name__)
 M = mavlink2
@@ -110,6 +111,36 @@ class FlightPorts:
         while len(ports) < 4:
             ports.add(free_udp_port())
         return cls(*sorted(ports))
+
+
+def keep_for_record(msg, vehicle_sysid: int) -> bool:
+    """Whether a frame the driver received belongs in its run's record (tlog and Recorder): sent
+    by the vehicle's system (the SITL or its companion) and, when it has target fields, addressed
+    to the driver (DRIVER_SYSID / DRIVER_COMPID) or broadcast (0). Ground tools sharing the
+    vehicle's GCS link get answers (COMMAND_ACK, MISSION_*, ...) the driver also receives."""
+    if msg.get_srcSystem() != vehicle_sysid:
+        return False
+    ts = getattr(msg, "target_system", None)
+    if ts is not None and ts not in (0, DRIVER_SYSID):
+        return False
+    tc = getattr(msg, "target_component", None)
+    return tc is None or tc in (0, DRIVER_COMPID)
+
+
+# the vehicle's own clock in a frame: (field, seconds per unit); time_usec above ~11 days is an
+# epoch (wall-clock) time, not the vehicle's
+_SIM_TIME_FIELDS = (("time_boot_ms", 1e-3), ("time_usec", 1e-6))
+_MAX_SIM_TIME_S = 1e6
+
+
+def frame_sim_time(msg) -> float | None:
+    """The vehicle time (s) a decoded frame carries, or None."""
+    for name, scale in _SIM_TIME_FIELDS:
+        v = getattr(msg, name, None)
+        if v is not None:
+            t = v * scale
+            return t if 0.0 <= t < _MAX_SIM_TIME_S else None
+    return None
 
 
 class Recorder:
@@ -225,49 +256,79 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
         tlog: TlogWriter | None = None, log_dir: Path | None = None,
         vehicle_config: str | None = None, controller_config: str | None = None,
         ports: FlightPorts | None = None, step_timeout_s: float = 20.0,
-        sitl_args: tuple[str, ...] = (), companion_args: tuple[str, ...] = ()) -> RunLog:
-    """Fly one scenario with one controller over MAVLink; returns the run rebuilt from telemetry."""
+        sitl_args: tuple[str, ...] = (), companion_args: tuple[str, ...] = (),
+        instance: int | None = None) -> RunLog:
+    """Fly one scenario with one controller over MAVLink; returns the run rebuilt from telemetry.
+
+    ``instance`` (real time only): the SITL and companion use instance i's PX4 ports
+    (ports.instance_ports), the SITL sends its GCS stream to 14550 for ground tools to watch, and
+    the driver is one more peer of the GCS link (it sends to 18570+i from a free port; its
+    HEARTBEATs at 1 Hz keep it heard). Without it every port is a fresh private one."""
     from ..params import load_vehicle_config
     vcfg = load_vehicle_config(vehicle_config) if vehicle_config else load_vehicle_config()
     p = vcfg.vehicle
-    ports = ports or FlightPorts.free()
+    if instance is not None:
+        check_instance(instance)
+        if not realtime:
+            raise ValueError("instance ports are for real-time runs; lockstep runs use private ports")
+        if ports is not None:
+            raise ValueError("give ports or instance, not both")
+        ip = instance_ports(instance)
+        ports = FlightPorts(free_udp_port(), ip.gcs_local, ip.offboard_local, ip.companion)
+        gcs_remote = ip.gcs_remote
+        inst_args = ["--instance", str(instance)]
+    else:
+        ports = ports or FlightPorts.free()
+        gcs_remote = ports.driver
+        inst_args = []
     n_steps = int(round(scenario.duration_s / p.dt_s))
     rec = Recorder(n_steps, p.dt_s, p.pwm_input_max)
     cfg_args = ["--config", vehicle_config] if vehicle_config else []
-    sitl_argv = _py() + ["sitl", *cfg_args, "--scenario", str(scenario_path), "--seed", str(seed),
+    sitl_argv = _py() + ["sitl", *cfg_args, *inst_args, "--scenario", str(scenario_path),
+                         "--seed", str(seed),
                          "--gcs-bind", f"127.0.0.1:{ports.sitl_gcs}",
-                         "--gcs-remote", f"127.0.0.1:{ports.driver}",
+                         "--gcs-remote", f"127.0.0.1:{gcs_remote}",
                          "--offboard-bind", f"127.0.0.1:{ports.sitl_offboard}",
                          "--offboard-remote", f"127.0.0.1:{ports.companion}",
                          "--max-time", f"{scenario.duration_s + 1.0}"]
     sitl_argv += ["--speed", str(speed)] if realtime else ["--lockstep", "--hold-start"]
     sitl_argv += list(sitl_args)
-    comp_argv = _py() + ["companion", *cfg_args, "--controller", controller,
+    comp_argv = _py() + ["companion", *cfg_args, *inst_args, "--controller", controller,
                          "--bind", f"127.0.0.1:{ports.companion}",
-                         "--remote", f"127.0.0.1:{ports.sitl_offboard}", "--max-idle", "60"]
+                         "--remote", f"127.0.0.1:{ports.sitl_offboard}", "--max-idle", "60",
+                 "--loe-interval", "0.02"]
     if controller_config:
         comp_argv += ["--controller-config", controller_config]
     comp_argv += list(companion_args)
     link = UdpLink("driver", ("127.0.0.1", ports.driver), ("127.0.0.1", ports.sitl_gcs),
                    DRIVER_SYSID, DRIVER_COMPID, learn_peers=False)
     tag = f"{controller}{'' if with_faults else '-twin'}"
+    drv = None
     with ProcessGroup() as procs:
         procs.start("sitl", sitl_argv, log_dir / f"sitl-{tag}.log" if log_dir else None)
         procs.start("companion", comp_argv, log_dir / f"companion-{tag}.log" if log_dir else None)
         try:
             drv = _Driver(link, rec, procs, scenario, with_faults, p.dt_s, step_timeout_s,
-                          realtime, tlog)
-            drv.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1,
-                         30.0, "the SITL's HEARTBEAT")
+                          realtime, tlog, sysid=1 + (instance or 0),
+                          heartbeat=instance is not None)
+            # any frame of the vehicle's system, not only its 1 Hz HEARTBEAT: a peer of a shared
+            # GCS link is answered from the moment it is heard, mid-way between HEARTBEATs
+            drv.wait_heard(1, 30.0, "the SITL's first frames")
             # the companion must be listening before the first set-point is routed to it
-            drv.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191,
-                         30.0, "the companion's HEARTBEAT (routed by the SITL)")
+            drv.wait_heard(191, 30.0, "the companion's first frames (routed by the SITL)")
             for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE):
                 drv.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, p.dt_s * 1e6)
             if realtime:
                 drv.fly_realtime()
             else:
                 drv.fly_lockstep()
+        except BaseException:
+            if drv is not None:         # the tlog of a failed flight shows what happened
+                try:
+                    drv.finish()
+                except Exception:
+                    log.exception("driver: could not write the failed flight's tlog")
+            raise
         finally:
             link.close()
     drv.finish()
@@ -283,48 +344,99 @@ LIVE_IDS = {M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_
 
 class _Driver:
     def __init__(self, link, rec, procs, scenario, with_faults, dt, step_timeout_s, realtime=False,
-                 tlog: TlogWriter | None = None):
+                 tlog: TlogWriter | None = None, sysid: int = 1, heartbeat: bool = False):
         self.link, self.rec, self.procs, self.sc = link, rec, procs, scenario
         self.with_faults, self.dt, self.step_timeout_s = with_faults, dt, step_timeout_s
-        self.sysid = 1
+        self.sysid = sysid                  # the vehicle's (1 + instance)
+        self.realtime = realtime
         self.raw: list[bytes] = []
+        self.raw_wall: list[float] = []     # wall-clock receive time of each raw frame
         self.tlog = tlog
+        self.t0_wall = time.time()          # wall-clock epoch at the flight's start
+        self.dropped = 0                    # frames kept out of the record (keep_for_record)
         self.flight_wall_s: float | None = None
         self.live = LIVE_IDS if realtime else LIVE_IDS - {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
+        # a peer of a shared GCS link: HEARTBEAT at 1 Hz, as a GCS does, keeps the SITL sending
+        # to the driver (it answers peers heard in the last link.PEER_TTL_S)
+        self.heartbeat = heartbeat
+        self._next_heartbeat = 0.0
+        self.heard: set[int] = set()        # components of the vehicle's system heard from
+        self._watch_heard = False           # (frame headers looked at while wait_heard runs)
+
+    def _send_heartbeat(self) -> None:
+        now = time.monotonic()
+        if now >= self._next_heartbeat:
+            # 5 Hz until the SITL answers (the first ones may precede its socket): a real-time
+            # SITL's clock runs from its start, and the flight's events wait for the driver
+            self._next_heartbeat = now + (1.0 if self.raw else 0.2)
+            self.link.send(self.link.tx.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID,
+                                                         0, 0, M.MAV_STATE_ACTIVE))
 
     def pump(self, timeout: float) -> list:
-        """Receive; keep every frame (tlog and memory), decode only what the flight needs now."""
+        """Receive; keep every frame in memory, decode only what the flight needs now (what is
+        not the vehicle's or not for the driver is not handed out, see keep_for_record)."""
         import select
+        if self.heartbeat:
+            self._send_heartbeat()
         r, _, _ = select.select([self.link], [], [], timeout)
         if not r:
             return []
         out = []
-        tlog = self.tlog
         for data, peer in self.link.receive_raw():
             now = time.time()
             for frame in split_frames(data):
                 self.raw.append(frame)
-                if tlog is not None:
-                    tlog.write(frame, now)
+                self.raw_wall.append(now)
+                if self._watch_heard and len(frame) > 6:
+                    v2 = frame[0] == 0xFD
+                    if frame[5 if v2 else 3] == self.sysid:
+                        self.heard.add(frame[6 if v2 else 4])
                 if frame_msgid(frame) in self.live:
-                    out += [(m, frame, peer) for m in self.link.decode(frame)]
+                    out += [(m, frame, peer) for m in self.link.decode(frame)
+                            if keep_for_record(m, self.sysid)]
         for m, _, _ in out:
             if m.get_type() == "LOCAL_POSITION_NED":
                 self.rec.last_boot_ms = max(self.rec.last_boot_ms, m.time_boot_ms)
         return out
 
     def finish(self) -> None:
-        """Decode the whole flight's telemetry into the recorder."""
+        """Decode the whole flight's telemetry into the recorder and write the tlog, both with
+        only the frames of keep_for_record. Lockstep tlog stamps are simulated time (t0_wall +
+        the latest vehicle time at that frame, 0 before the first); real-time ones wall-clock."""
         parser = mavlink2.MAVLink(None)
         parser.robust_parsing = True
-        for data in self.raw:
+        tlog, realtime, sysid, t0 = self.tlog, self.realtime, self.sysid, self.t0_wall
+        sim_t = 0.0
+        for data, wall in zip(self.raw, self.raw_wall):
             parser.buf, parser.buf_index = bytearray(), 0
             parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
             for m in parser.parse_buffer(data) or []:
-                if m.get_type() != "BAD_DATA":
-                    self.rec.add(m)
+                if m.get_type() == "BAD_DATA":
+                    continue
+                if not keep_for_record(m, sysid):
+                    self.dropped += 1
+                    continue
+                self.rec.add(m)
+                if tlog is not None:
+                    if not realtime:
+                        t = frame_sim_time(m)
+                        if t is not None and t > sim_t:
+                            sim_t = t
+                    tlog.write(bytes(m.get_msgbuf()), wall if realtime else t0 + sim_t)
+        self.raw, self.raw_wall = [], []
+        if self.dropped:
+            log.info("driver: %d frames not from vehicle %d or not for the driver were left "
+                     "out of the record", self.dropped, sysid)
 
-    def wait_for(self, pred, timeout: float, what: str):
+    def wait_heard(self, compid: int, timeout: float, what: str) -> None:
+        """Wait until a frame from component ``compid`` of the vehicle's system arrived."""
+        self._watch_heard = True
+        try:
+            self.wait_for(lambda m: False, timeout, what, done=lambda: compid in self.heard)
+        finally:
+            self._watch_heard = False
+
+    def wait_for(self, pred, timeout: float, what: str, done=None):
         deadline = time.monotonic() + timeout
         last_progress = time.monotonic()
         while True:
@@ -334,6 +446,8 @@ class _Driver:
             for msg, _, _ in msgs:
                 if pred(msg):
                     return msg
+            if done is not None and done():
+                return None
             self.procs.check()
             now = time.monotonic()
             if now > deadline and now - last_progress > self.step_timeout_s:
@@ -346,6 +460,7 @@ class _Driver:
         self.link.send(self.link.tx.command_long_encode(self.sysid, target_comp, cmd, 0, p1, p2,
                                                         p3, 0, 0, 0, 0))
         ack = self.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd and
+                            m.get_srcComponent() == target_comp and
                             m.result != M.MAV_RESULT_IN_PROGRESS, timeout, f"COMMAND_ACK {cmd}")
         if ack.result not in final:
             raise ProcessFailed(f"vehicle refused command {cmd}: result {ack.result}")
@@ -388,6 +503,7 @@ class _Driver:
     def fly_lockstep(self) -> None:
         ev = self.events()
         self.command(M.MAV_CMD_USER_1, ev[0])
+        self.t0_wall = time.time()
         self.t_start = time.perf_counter()
         for i, t in enumerate(ev):
             self.send_events(t)
@@ -398,6 +514,7 @@ class _Driver:
     def fly_realtime(self) -> None:
         ev = self.events()
         i = 0
+        self.t0_wall = time.time()
         self.t_start = time.perf_counter()
         while True:
             self.pump(0.01)
