@@ -1,0 +1,181 @@
+"""End to end: MAVSDK-Python (>= 4, libcmavsdk) flies the vehicle, as a drone engineer would.
+
+``qafttc-mav sitl`` and ``qafttc-mav companion`` run as real processes in real time with no
+scenario (the vehicle starts landed and disarmed at home) on free loopback ports; MAVSDK is the
+ground station on the SITL's GCS link. One flight, in the order of the issue's "Must show";
+each test checks one step and relies on the ones before it (definition order).
+
+Time bounds: MAVSDK's blocking calls end on their own (commands 4 x 0.5 s, missions 5 x 0.5 s,
+parameters 6 x 0.5 s); every other wait has a deadline.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import sys
+import time
+
+import pytest
+
+pytest.importorskip("mavsdk", minversion="4")
+
+from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk  # noqa: E402
+from mavsdk.plugins.action.action import Action  # noqa: E402
+from mavsdk.plugins.mission.mission import Mission, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.plugins.offboard.offboard import Offboard, PositionNedYaw  # noqa: E402
+from mavsdk.plugins.param.param import Param  # noqa: E402
+from mavsdk.plugins.telemetry.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
+
+from qafttc_mav.mavlink.driver import ProcessGroup, free_udp_port  # noqa: E402
+
+HOST = "127.0.0.1"
+EARTH_R = 6378137.0
+
+
+def wait_for(predicate, timeout: float, what: str, period: float = 0.05):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(period)
+
+
+class Flight:
+    def __init__(self, system, home, texts):
+        self.system = system
+        self.home = home
+        self.texts = texts
+        self.tel = Telemetry(system)
+        self.action = Action(system)
+        self.param = Param(system)
+        self.offboard = Offboard(system)
+        self.mission = Mission(system)
+
+    def ned(self):
+        return self.tel.position_velocity_ned().position
+
+    def latlon(self, north: float, east: float):
+        h = self.home
+        return (h.lat_deg + math.degrees(north / EARTH_R),
+                h.lon_deg + math.degrees(east / (EARTH_R * math.cos(math.radians(h.lat_deg)))))
+
+    def dist(self, north, east, down=None):
+        p = self.ned()
+        d2 = (p.north_m - north) ** 2 + (p.east_m - east) ** 2
+        if down is not None:
+            d2 += (p.down_m - down) ** 2
+        return math.sqrt(d2)
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory, vcfg):
+    gcs_bind, gcs_remote, off_bind, comp = sorted({free_udp_port() for _ in range(8)})[:4]
+    logs = tmp_path_factory.mktemp("mavsdk_flight")
+    procs = ProcessGroup()
+    sdk = None
+    texts: collections.deque = collections.deque(maxlen=200)
+    try:
+        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        assert sdk.add_any_connection(f"udpin://{HOST}:{gcs_remote}") == ConnectionResult.SUCCESS
+        procs.start("sitl", [sys.executable, "-m", "qafttc_mav", "sitl", "--speed", "1",
+                             "--gcs-bind", f"{HOST}:{gcs_bind}", "--gcs-remote", f"{HOST}:{gcs_remote}",
+                             "--offboard-bind", f"{HOST}:{off_bind}",
+                             "--offboard-remote", f"{HOST}:{comp}"], logs / "sitl.log")
+        procs.start("companion", [sys.executable, "-m", "qafttc_mav", "companion",
+                                  "--bind", f"{HOST}:{comp}", "--remote", f"{HOST}:{off_bind}"],
+                    logs / "companion.log")
+        system = sdk.first_autopilot(20.0)
+        assert system is not None, "MAVSDK found no autopilot within 20 s"
+        f = Flight(system, vcfg.home, texts)
+        sub = f.tel.subscribe_status_text(lambda st, _ud: texts.append(st.text))
+        yield f
+        f.tel.unsubscribe_status_text(sub)
+        procs.check()
+    finally:
+        if sdk is not None:
+            sdk.destroy()
+        procs.stop()
+
+
+def test_ready_vehicle_is_healthy_armable_landed_and_disarmed(flight):
+    tel = flight.tel
+    health = wait_for(lambda: tel.health_all_ok() and tel.health().is_armable and tel.health(),
+                      10.0, f"health all ok and armable (last: {tel.health()})")
+    assert health.is_global_position_ok and health.is_home_position_ok
+    assert not tel.armed()
+    wait_for(lambda: tel.landed_state() == LandedState.ON_GROUND, 5.0, "landed_state ON_GROUND")
+    assert not tel.in_air()
+    assert tel.gps_info().fix_type.name == "FIX_3D"
+    assert tel.battery().remaining_percent > 90
+
+
+def test_arm_and_take_off_to_1p5_m(flight):
+    flight.action.arm()
+    wait_for(flight.tel.armed, 3.0, "armed")
+    flight.action.set_takeoff_altitude(1.5)
+    flight.action.takeoff()
+    wait_for(flight.tel.in_air, 5.0, "in_air")
+    wait_for(lambda: abs(flight.ned().down_m + 1.5) < 0.1, 15.0, "1.5 m altitude")
+    wait_for(lambda: flight.tel.flight_mode() == FlightMode.HOLD, 5.0, "HOLD after take-off")
+
+
+def test_goto_location_2_m_north(flight):
+    lat, lon = flight.latlon(2.0, 0.0)
+    flight.action.goto_location(lat, lon, flight.home.alt_m + 1.5, 0.0)
+    wait_for(lambda: flight.dist(2.0, 0.0, -1.5) < 0.3, 15.0,
+             f"arrival within 0.3 m of 2 m north (at {flight.ned()})")
+
+
+def test_motor_fault_while_holding_stays_within_0p4_m(flight):
+    flight.param.set_param_float("SIM_MOT3_LOE", 0.3)
+    worst = 0.0
+    end = time.monotonic() + 6.0
+    while time.monotonic() < end:
+        worst = max(worst, flight.dist(2.0, 0.0, -1.5))
+        time.sleep(0.05)
+    assert worst < 0.4, f"deviation {worst:.3f} m during the 6 s after the fault"
+    wait_for(lambda: any("FDD: motor 3" in t for t in flight.texts), 2.0,
+             f"the FDD's detection in MAVSDK's status texts; got {list(flight.texts)[-8:]}")
+    assert flight.dist(2.0, 0.0, -1.5) < 0.4
+
+
+def test_offboard_moves_1_m_east(flight):
+    p = flight.ned()
+    flight.offboard.set_position_ned(PositionNedYaw(2.0, 1.0, -1.5, 0.0))
+    flight.offboard.start()
+    wait_for(lambda: flight.tel.flight_mode() == FlightMode.OFFBOARD, 3.0, "flight mode OFFBOARD")
+    wait_for(lambda: flight.dist(2.0, 1.0, -1.5) < 0.2, 10.0,
+             f"1 m east of {p.north_m:.2f}, {p.east_m:.2f} (at {flight.ned()})")
+    flight.offboard.stop()
+    wait_for(lambda: flight.tel.flight_mode() == FlightMode.HOLD, 3.0, "HOLD after offboard")
+
+
+def test_square_mission_uploaded_started_and_finished(flight):
+    corners = [(1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)]
+    items = []
+    for north, east in corners:
+        lat, lon = flight.latlon(north, east)
+        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=1.5,
+                                 speed_m_s=None, is_fly_through=False, acceptance_radius_m=0.3))
+    flight.mission.upload_mission(MissionPlan(items))
+    downloaded = flight.mission.download_mission()
+    assert len(downloaded.mission_items) == 4
+    flight.mission.start_mission()
+    wait_for(lambda: flight.tel.flight_mode() == FlightMode.MISSION, 3.0, "flight mode MISSION")
+    wait_for(flight.mission.is_mission_finished, 40.0,
+             f"mission finished (progress {flight.mission.mission_progress()})")
+    assert flight.dist(0.0, 0.0, -1.5) < 0.35
+
+
+def test_land_and_stay_disarmed(flight):
+    flight.action.land()
+    wait_for(lambda: flight.tel.landed_state() == LandedState.ON_GROUND, 15.0, "ON_GROUND")
+    flight.action.disarm()
+    wait_for(lambda: not flight.tel.armed(), 3.0, "disarmed")
+    time.sleep(2.0)
+    assert not flight.tel.armed()
+    assert abs(flight.ned().down_m) < 0.05
