@@ -31,6 +31,7 @@ from qafttc_mav.mavlink.driver import ProcessGroup, free_udp_port  # noqa: E402
 
 HOST = "127.0.0.1"
 EARTH_R = 6378137.0
+FIGURES: dict = {}             # what the flight measured, printed at the end (pytest -s)
 
 
 def wait_for(predicate, timeout: float, what: str, period: float = 0.05):
@@ -126,8 +127,12 @@ def test_arm_and_take_off_to_1p5_m(flight):
 def test_goto_location_2_m_north(flight):
     lat, lon = flight.latlon(2.0, 0.0)
     flight.action.goto_location(lat, lon, flight.home.alt_m + 1.5, 0.0)
+    t0 = time.monotonic()
     wait_for(lambda: flight.dist(2.0, 0.0, -1.5) < 0.3, 15.0,
              f"arrival within 0.3 m of 2 m north (at {flight.ned()})")
+    FIGURES["goto_arrival_s"] = round(time.monotonic() - t0, 2)
+    time.sleep(2.0)
+    FIGURES["goto_settled_error_m"] = round(flight.dist(2.0, 0.0, -1.5), 3)
 
 
 def test_motor_fault_while_holding_stays_within_0p4_m(flight):
@@ -137,6 +142,7 @@ def test_motor_fault_while_holding_stays_within_0p4_m(flight):
     while time.monotonic() < end:
         worst = max(worst, flight.dist(2.0, 0.0, -1.5))
         time.sleep(0.05)
+    FIGURES["fault_worst_deviation_m"] = round(worst, 3)
     assert worst < 0.4, f"deviation {worst:.3f} m during the 6 s after the fault"
     wait_for(lambda: any("FDD: motor 3" in t for t in flight.texts), 2.0,
              f"the FDD's detection in MAVSDK's status texts; got {list(flight.texts)[-8:]}")
@@ -166,8 +172,10 @@ def test_square_mission_uploaded_started_and_finished(flight):
     assert len(downloaded.mission_items) == 4
     flight.mission.start_mission()
     wait_for(lambda: flight.tel.flight_mode() == FlightMode.MISSION, 3.0, "flight mode MISSION")
+    t0 = time.monotonic()
     wait_for(flight.mission.is_mission_finished, 40.0,
              f"mission finished (progress {flight.mission.mission_progress()})")
+    FIGURES["mission_s"] = round(time.monotonic() - t0, 1)
     assert flight.dist(0.0, 0.0, -1.5) < 0.35
 
 
@@ -179,3 +187,5 @@ def test_land_and_stay_disarmed(flight):
     time.sleep(2.0)
     assert not flight.tel.armed()
     assert abs(flight.ned().down_m) < 0.05
+    FIGURES["fdd_texts"] = [t for t in flight.texts if t.startswith("FDD")]
+    print("MAVSDK-FLIGHT", FIGURES)

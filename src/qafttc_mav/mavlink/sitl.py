@@ -114,6 +114,7 @@ class Sitl:
         self.clock = Clock(self.dt, opts.lockstep, opts.hold_start)
         self.battery_params = vcfg.battery
         self.battery = battery_initial(vcfg.battery)
+        self.streams = Streams(self, self.dt)
         self.nav = Navigator(NavSettings())
         (self.nav.start_in_air if opts.start_in_air else self.nav.start_landed)(self._view())
         self.fdd_mask = 0                              # the companion's diagnosis (router)
@@ -126,7 +127,6 @@ class Sitl:
         self.announced_crash = False
         self.started = False
         self.router = Router(self)
-        self.streams = Streams(self, self.dt)
         self.commands = CommandService(self)
         self.missions = MissionService(self)
         self.params = ParamService(self._make_params(), self._apply_param, self.say,
@@ -222,7 +222,7 @@ class Sitl:
             link.send(link.tx.statustext_encode(severity, text[:50].encode()))
 
     def _view(self) -> VehicleView:
-        ned = model_to_ned(self.plant.x)
+        ned = self.streams.ned()                    # the NED state of step k, computed once
         return VehicleView(self.k * self.dt, ned.pos[0], ned.pos[1], ned.pos[2], ned.vel[2],
                            ned.euler[2], bool(self.plant.on_ground), bool(self.plant.crashed))
 
@@ -326,7 +326,8 @@ class Sitl:
         self.plant.step(self._motors(u))
         self._applied.append(self.plant.u_applied.copy())
         self.clock.k += 1
-        self.battery = battery_step(self.battery, self.plant.x[IF], self.dt, self.battery_params)
+        self.battery = battery_step(self.battery, self.plant.x[IF].tolist(), self.dt,
+                                    self.battery_params)
         self.nav.step(self._view())
         for text in self.nav.events:
             self.say(text, M.MAV_SEVERITY_INFO)

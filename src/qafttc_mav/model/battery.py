@@ -52,9 +52,13 @@ class BatteryState:
 
 
 def electrical_power_w(thrusts_n, p: BatteryParams) -> float:
+    """Electrical power (W) at the given motor thrusts (N; a list of floats is fastest)."""
     k = 1.0 / math.sqrt(2.0 * p.air_density_kgpm3 * p.rotor_disc_area_m2)
-    induced = sum(max(float(f), 0.0) ** 1.5 for f in thrusts_n) * k
-    return induced / p.propulsion_efficiency + p.avionics_w
+    induced = 0.0
+    for f in thrusts_n:
+        if f > 0.0:
+            induced += f * math.sqrt(f)
+    return induced * k / p.propulsion_efficiency + p.avionics_w
 
 
 def open_circuit_v(consumed_mah: float, p: BatteryParams) -> float:
