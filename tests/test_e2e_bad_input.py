@@ -239,22 +239,39 @@ COMPANION_CASES = {
 }
 
 
+def _companion_drops(veh, wait: float = 0.0):
+    """The latest C_DROP the companion published (waiting up to ``wait`` s for one)."""
+    deadline = time.monotonic() + wait
+    while True:
+        vals = [m.value for _, m in veh.log if m.get_type() == "NAMED_VALUE_INT" and
+                pid_str(m.name) == "C_DROP"]
+        if vals or time.monotonic() >= deadline:
+            return vals[-1] if vals else -1
+        veh.recv(0.1)
+
+
 @pytest.mark.parametrize("case", list(COMPANION_CASES))
 def test_companion_drops_and_keeps_answering(companion, case):
     veh, state = companion
     make, log_text = COMPANION_CASES[case]
     hover = _companion_answers(veh, state)
     n_log = _log_count(state, log_text) if log_text else 0
+    drops_before = _companion_drops(veh, wait=2.5) if log_text else None
     _send_case(veh, make)
     u = _companion_answers(veh, state)
     # the reference did not move: the command stays a hover command
     assert u == pytest.approx(hover, abs=0.05), f"{case} changed the command {hover} -> {u}"
     if log_text:
+        # logged (at most one line per reason per second: a case right after another of the
+        # same reason shows as "+N more" on the next line) and counted in the companion's
+        # published counters (NAMED_VALUE_INT C_DROP, 1 Hz)
         deadline = time.monotonic() + 3.0
         while _log_count(state, log_text) <= n_log and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert _log_count(state, log_text) > n_log, \
-            f"the companion did not log the drop ({log_text!r})"
+            if drops_before is not None and _companion_drops(veh) > drops_before:
+                break
+            veh.recv(0.05)
+        assert _log_count(state, log_text) > n_log or _companion_drops(veh) > drops_before, \
+            f"the companion neither logged nor counted the drop ({log_text!r})"
     assert state["proc"].poll() is None
 
 

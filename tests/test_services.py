@@ -7,6 +7,7 @@ services in the real process over real UDP; these check each service's own rules
 
 from __future__ import annotations
 
+import logging
 import math
 from types import SimpleNamespace
 
@@ -15,7 +16,7 @@ from pymavlink.dialects.v20 import common as M
 
 from qafttc_mav.autopilot.navigator import ItemKind, Navigator, VehicleView
 from qafttc_mav.mavlink.commands import CommandService
-from qafttc_mav.mavlink.link import LinkCounters
+from qafttc_mav.mavlink.link import LinkCounters, QuietLog
 from qafttc_mav.mavlink.missions import MissionService, RawItem, to_nav_item, BadItem
 from qafttc_mav.mavlink.params_service import Param, ParamService
 from qafttc_mav.params import HomeParams
@@ -32,6 +33,7 @@ class Recorder:
         self.tx = M.MAVLink(None, srcSystem=1, srcComponent=1)
         self.rx = M.MAVLink(None)
         self.counters = LinkCounters()
+        self.quiet = QuietLog(logging.getLogger("test"))
         self.sent = []
 
     def send(self, msg):

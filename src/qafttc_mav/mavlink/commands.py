@@ -85,7 +85,8 @@ class CommandService:
         used = USED.get(c.command, 0)
         if not all(math.isfinite(x) for x in vals[:used]):
             link.counters.count("rejected", "non-finite command parameter")
-            log.warning("rejected command %d with non-finite parameters %s", c.command, vals[:used])
+            link.quiet.warning("non-finite command parameter", "rejected command %d with non-finite "
+                               "parameters %s", c.command, vals[:used])
             self.ack(link, msg, M.MAV_RESULT_DENIED)
             return
         handler = self.handlers.get(c.command)

@@ -81,24 +81,113 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]
     return (host or default_host, port_i)
 
 
+KINDS = ("bad_data", "truncated", "wrong_target", "rejected", "unsigned", "bad_signature",
+         "unbound")
+MAX_UNKNOWN_IDS = 32        # distinct unknown message ids tallied; the rest go under "other"
+MAX_PEERS = 16              # peers a link answers at once (more are not learnt)
+RATE_WINDOW_S = 10.0        # drop_rate_comm is the drop rate over this recent window
+
+
 @dataclass
 class LinkCounters:
+    """What a link received and dropped. Counts never wrap (Python ints) and every table is
+    bounded: reasons are a fixed set of keys (``count`` maps anything else to "other"), unknown
+    message ids a table of at most MAX_UNKNOWN_IDS. A dropped datagram counts once in
+    ``dropped_datagrams`` and once per reason it was dropped for, however many frames it held.
+
+    Kinds: bad_data (random bytes, bad CRC, unknown id, bad header), truncated, wrong_target
+    (addressed to another system), rejected (decoded but refused: NaN, out of range, unknown
+    parameter ...), unsigned and bad_signature (signing on), unbound (actuator commands or
+    frames on the offboard link from a sender that is not the bound companion)."""
+
     datagrams: int = 0
     messages: int = 0
-    bad_data: int = 0        # random bytes, bad CRC, unknown id, bad header
+    bad_data: int = 0
     truncated: int = 0
-    wrong_target: int = 0    # addressed to another system
-    rejected: int = 0        # decoded but refused (NaN, out of range, unknown parameter ...)
+    wrong_target: int = 0
+    rejected: int = 0
+    unsigned: int = 0
+    bad_signature: int = 0
+    unbound: int = 0
+    dropped_datagrams: int = 0
     sent: int = 0
     by_reason: dict = field(default_factory=dict)
+    unknown_ids: dict = field(default_factory=dict)
+    _window: list = field(default_factory=list)      # (time, datagrams, dropped) samples
 
     @property
     def dropped(self) -> int:
-        return self.bad_data + self.truncated + self.wrong_target + self.rejected
+        """Everything refused, datagram by datagram and message by message."""
+        return sum(getattr(self, k) for k in KINDS)
 
     def count(self, kind: str, reason: str) -> None:
+        if kind not in KINDS:
+            raise ValueError(f"unknown counter kind {kind!r}")
         setattr(self, kind, getattr(self, kind) + 1)
-        self.by_reason[reason] = self.by_reason.get(reason, 0) + 1
+        key = reason if reason in REASONS else "other"
+        self.by_reason[key] = self.by_reason.get(key, 0) + 1
+
+    def unknown_id(self, msgid: int) -> None:
+        key = msgid if (msgid in self.unknown_ids or len(self.unknown_ids) < MAX_UNKNOWN_IDS) else "other"
+        self.unknown_ids[key] = self.unknown_ids.get(key, 0) + 1
+
+    def drop_rate(self, now: float | None = None) -> float:
+        """Dropped / received datagrams over the last RATE_WINDOW_S (0..1)."""
+        now = time.monotonic() if now is None else now
+        w = self._window
+        w.append((now, self.datagrams, self.dropped_datagrams))
+        while len(w) > 2 and now - w[1][0] >= RATE_WINDOW_S:
+            w.pop(0)
+        t0, d0, x0 = w[0]
+        got = self.datagrams - d0
+        return min(1.0, (self.dropped_datagrams - x0) / got) if got > 0 else 0.0
+
+
+# the reasons a counter may be kept under (a closed set: a hostile sender cannot grow the table)
+REASONS = frozenset({
+    "bad CRC", "bad prefix", "unknown message id", "malformed", "truncated frame",
+    "unsigned frame", "bad signature", "wrong target system", "not the bound companion",
+    "handler error", "non-finite command parameter", "non-finite controls",
+    "controls out of [0, 1] (clamped)", "param index out of range", "unknown parameter",
+    "parameter out of range", "parameter not applicable", "parameter locked in flight",
+    "mission item outside an upload", "set-point frame not LOCAL_NED", "set-point frame not global",
+    "set-point without position or yaw", "set-point yaw not finite or beyond 2 pi",
+    "set-point refused", "set-point outside the envelope", "state time jump", "non-finite state",
+    "stale state", "SETUP_SIGNING refused", "other"})
+
+
+def bad_data_reason(text: str, frame: bytes = b"") -> tuple[str, str]:
+    """(kind, reason) of one of pymavlink's BAD_DATA reasons."""
+    if "signature" in text:
+        signed = len(frame) > 2 and frame[0] == 0xFD and frame[2] & 0x01
+        return ("bad_signature", "bad signature") if signed else ("unsigned", "unsigned frame")
+    if "CRC" in text:
+        return "bad_data", "bad CRC"
+    if "prefix" in text:
+        return "bad_data", "bad prefix"
+    if "unknown MAVLink message" in text:
+        return "bad_data", "unknown message id"
+    return "bad_data", "malformed"
+
+
+class QuietLog:
+    """At most one log line per reason per ``period_s``, with the count of the ones left out
+    (a hostile sender must not be able to fill the disk with log lines)."""
+
+    def __init__(self, logger, period_s: float = 1.0):
+        self.log, self.period = logger, period_s
+        self._last: dict[str, tuple[float, int]] = {}
+
+    def warning(self, reason: str, fmt: str, *args) -> None:
+        key = reason if reason in REASONS else "other"
+        now = time.monotonic()
+        last, skipped = self._last.get(key, (-1e9, 0))
+        if now - last < self.period:
+            self._last[key] = (last, skipped + 1)
+            return
+        self._last[key] = (now, 0)
+        more = f" (+{skipped} more since)" if skipped else ""
+        self.log.warning(fmt + more, *args)
 
 
 class TlogWriter:
@@ -131,6 +220,8 @@ class UdpLink:
         self.rx = mavlink2.MAVLink(None)
         self.rx.robust_parsing = True
         self.counters = LinkCounters()
+        self.quiet = QuietLog(log)
+        self.signing = None            # a signing.Signer when MAVLink 2 signing is on
         self._pending: list[bytes] = []
         self._pending_bytes = 0
         self._last_flush = 0.0
@@ -253,28 +344,36 @@ class UdpLink:
         """Decode one datagram robustly: its good messages; what is dropped is counted and
         logged (random bytes, bad CRC, unknown message ids, a truncated frame)."""
         self._reset_parser()
+        if self.signing is not None:
+            self.signing.before_receive(self.rx)
+        dropped: dict[str, tuple[str, str]] = {}      # reason -> (kind, detail), once per datagram
         try:
             msgs = self.rx.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises on some malformed input even when robust
-            self.counters.count("bad_data", f"parser: {type(exc).__name__}")
-            log.info("%s: dropped malformed datagram from %s: %s", self.name, peer, exc)
-            return []
+            msgs = []
+            dropped["malformed"] = ("bad_data", f"{type(exc).__name__}: {exc}")
         if self.rx.buf_len() > 0:
-            self.counters.count("truncated", "truncated frame")
-            log.info("%s: dropped truncated frame (%d bytes) from %s", self.name,
-                     self.rx.buf_len(), peer)
+            dropped["truncated frame"] = ("truncated", f"{self.rx.buf_len()} bytes")
         good = []
         for m in msgs:
             mtype = m.get_type()
             if mtype == "BAD_DATA":
-                reason = str(getattr(m, "reason", "bad data"))
-                self.counters.count("bad_data", reason[:40])
-                log.info("%s: dropped bad data from %s: %s", self.name, peer, reason)
+                text = str(getattr(m, "reason", "bad data"))
+                kind, reason = bad_data_reason(text, bytes(getattr(m, "data", b"") or b""))
+                dropped.setdefault(reason, (kind, text))
             elif mtype.startswith("UNKNOWN"):     # a valid frame, message id unknown
-                self.counters.count("bad_data", "unknown message id")
-                log.info("%s: dropped frame with unknown message id from %s", self.name, peer)
+                dropped.setdefault("unknown message id", ("bad_data", mtype))
+                try:
+                    self.counters.unknown_id(int(mtype.split("_", 1)[1]))
+                except ValueError:
+                    self.counters.unknown_id(-1)
             else:
                 good.append(m)
+        for reason, (kind, detail) in dropped.items():
+            self.counters.count(kind, reason)
+            self.quiet.warning(reason, "%s: dropped %s from %s: %s", self.name, reason, peer, detail)
+        if dropped:
+            self.counters.dropped_datagrams += 1
         self.counters.messages += len(good)
         return good
 
@@ -285,7 +384,7 @@ class UdpLink:
         out = []
         for data, peer in self.receive_raw():
             heard = False
-            if passthrough:
+            if passthrough and self.signing is None:     # signed frames are all verified
                 rest = []
                 for f in split_frames(data):
                     if frame_msgid(f) in passthrough and frame_crc_ok(f):
@@ -299,7 +398,7 @@ class UdpLink:
                 msgs = self.decode(data, peer)
                 out += [(m, bytes(m.get_msgbuf()), peer) for m in msgs]
                 heard = heard or bool(msgs)
-            if heard and self.learn_peers:
+            if heard and self.learn_peers and (peer in self.peers or len(self.peers) < MAX_PEERS):
                 self.peers[peer] = time.monotonic()
         return out
 

@@ -28,6 +28,7 @@ class Param:
     lo: float
     hi: float
     doc: str
+    safety: bool = False      # not changeable while armed and flying (unless allowed)
 
 
 def param_id(raw) -> str:
@@ -42,11 +43,14 @@ class ParamService:
     ``links()`` the links a change is announced on."""
 
     def __init__(self, params: list[Param], on_set: Callable[[str, float], None],
-                 say: Callable[[str, int], None], links: Callable[[], tuple], clock: Callable[[], float]):
+                 say: Callable[[str, int], None], links: Callable[[], tuple], clock: Callable[[], float],
+                 locked: Callable[[], bool] = lambda: False):
+        self.locked = locked      # True while safety parameters may not change (flying)
         self.params = {p.name: p for p in params}
         self.names = [p.name for p in params]
         self.on_set, self.say, self.links, self.clock = on_set, say, links, clock
         self._last_rejection: tuple[str, float, float] | None = None   # (name, value, time)
+        self._recent: list[float] = []
         self.rejections = 0
 
     def value(self, name: str) -> float:
@@ -101,6 +105,12 @@ class ParamService:
                          f"{name} {v:g} out of [{p.lo:g},{p.hi:g}]")
             link.send(self.encode(link.tx, name))          # the unchanged value
             return
+        if p.safety and v != p.value and self.locked():
+            link.counters.count("rejected", "parameter locked in flight")
+            self._reject(link, msg, name, v, M.MAV_PARAM_ERROR_PERMISSION_DENIED,
+                         f"{name} locked while flying")
+            link.send(self.encode(link.tx, name))          # the unchanged value
+            return
         old = p.value
         p.value = v
         try:
@@ -125,7 +135,16 @@ class ParamService:
                   (last[1] == value or (math.isnan(value) and math.isnan(last[1]))) and
                   now - last[2] < REPEAT_QUIET_S)
         self._last_rejection = (name, value, now)
-        if repeat:
+        if repeat or not self._quiet_ok(now):
             return
         log.warning("%s", text)
         self.say(text[:50], M.MAV_SEVERITY_WARNING)
+
+    def _quiet_ok(self, now: float) -> bool:
+        """Distinct rejections are still announced at most 5 per second (a sender cycling
+        names must not flood the log or the GCS)."""
+        self._recent = [t for t in self._recent if now - t < 1.0]
+        if len(self._recent) >= 5:
+            return False
+        self._recent.append(now)
+        return True

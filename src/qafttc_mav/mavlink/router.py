@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import decode_custom_mode
 from ..autopilot.navigator import Refused
+from .link import QuietLog
 from .streams import global_to_ned
 
 log = logging.getLogger(__name__)
@@ -38,24 +39,6 @@ POS_IGNORE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y
 YAW_IGNORE = M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
 FTP_NAK, FTP_ERR_UNKNOWN_COMMAND = 129, 7
 GLOBAL_FRAMES = (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-
-
-class QuietLog:
-    """At most one log line per reason per second, with the count of the ones left out."""
-
-    def __init__(self, logger, period_s: float = 1.0):
-        self.log, self.period = logger, period_s
-        self._last: dict[str, tuple[float, int]] = {}
-
-    def warning(self, reason: str, fmt: str, *args) -> None:
-        now = time.monotonic()
-        last, skipped = self._last.get(reason, (-1e9, 0))
-        if now - last < self.period:
-            self._last[reason] = (last, skipped + 1)
-            return
-        self._last[reason] = (now, 0)
-        more = f" (+{skipped} more)" if skipped else ""
-        self.log.warning(fmt + more, *args)
 
 
 class Router:
@@ -80,7 +63,18 @@ class Router:
                 return
         for link in ready:
             other = v.off if link is v.gcs else v.gcs
-            for msg, raw, _peer in link.receive(PASSTHROUGH if link is v.off else frozenset()):
+            bound = v.off.remote
+            unbound_seen = None
+            for msg, raw, peer in link.receive(PASSTHROUGH if link is v.off else frozenset()):
+                if link is v.off and peer != bound:
+                    # the offboard link is bound to the configured companion: nothing from
+                    # another sender is read, routed or obeyed (counted once per datagram)
+                    if unbound_seen is not peer:
+                        unbound_seen = peer
+                        link.counters.count("unbound", "not the bound companion")
+                        self.quiet.warning("not the bound companion", "offboard: dropped frames "
+                                           "from %s, not the bound companion %s", peer, bound)
+                    continue
                 if msg is None:               # routed unread (see PASSTHROUGH)
                     if link is v.off and raw[7] == M.MAVLINK_MSG_ID_HEARTBEAT and raw[8] == 0 \
                             and raw[6] == COMPANION_COMPID:
@@ -105,8 +99,9 @@ class Router:
             other = v.off if link is v.gcs else v.gcs
             if ts in self.systems[other.name]:
                 return False, True           # routed to the system on the other link
-            link.counters.count("wrong_target", f"target system {ts}")
-            log.info("%s: dropped %s for unknown system %d", link.name, msg.get_type(), ts)
+            link.counters.count("wrong_target", "wrong target system")
+            self.quiet.warning("wrong target system", "%s: dropped %s for unknown system %d",
+                               link.name, msg.get_type(), ts)
             return False, False
         if tc in (None, 0):
             return True, True
@@ -121,6 +116,12 @@ class Router:
             return                            # our own echo
         self.systems[link.name].add(msg.get_srcSystem())
         from_companion = link is v.off and msg.get_srcComponent() == COMPANION_COMPID
+        if mtype == "HIL_ACTUATOR_CONTROLS" and link is not v.off:
+            link.counters.count("unbound", "not the bound companion")
+            self.quiet.warning("not the bound companion", "%s: dropped HIL_ACTUATOR_CONTROLS from "
+                               "%d/%d: actuator commands come from the companion only", link.name,
+                               msg.get_srcSystem(), msg.get_srcComponent())
+            return
         if mtype == "HIL_ACTUATOR_CONTROLS" and link is v.off:
             # one per control step on the GCS link, even when a resent state was answered twice
             if msg.time_usec != self._last_routed_hil:
@@ -134,6 +135,9 @@ class Router:
         if from_companion and mtype == "NAMED_VALUE_INT" and _text(msg.name) == "FDD":
             v.fdd_mask = int(msg.value) & 0xF
             other.queue_raw(raw)
+            return
+        if mtype == "SETUP_SIGNING":
+            self._setup_signing(link, msg)      # never forwarded
             return
         if mtype in SETPOINTS:
             ts, tc = msg.target_system, msg.target_component
@@ -176,19 +180,47 @@ class Router:
             down = -(alt if msg.coordinate_frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
                      else alt - v.vcfg.home.alt_m)
         if not use_pos and not use_yaw:
-            return self._reject(link, "set-point without position or yaw (velocity and "
-                                "acceleration set-points are not flown)", mask)
+            # velocity and acceleration set-points are not flown (the AFTTCS tracks positions)
+            return self._reject(link, "set-point without position or yaw", mask)
         yaw = float(msg.yaw) if use_yaw else None
         if yaw is not None and not (math.isfinite(yaw) and abs(yaw) <= 2 * math.pi):
             return self._reject(link, "set-point yaw not finite or beyond 2 pi", yaw)
         try:
             v.nav.setpoint(north, east, down, yaw, position=use_pos)
         except Refused as exc:
-            return self._reject(link, f"set-point refused: {exc}", (north, east, down))
+            return self._reject(link, "set-point refused", f"{exc}: {(north, east, down)}")
 
     def _reject(self, link, reason: str, detail) -> None:
         link.counters.count("rejected", reason)
         self.quiet.warning(reason, "%s: %s (%s)", link.name, reason, detail)
+
+    def _setup_signing(self, link, msg) -> None:
+        """SETUP_SIGNING: a new key, accepted only from a trusted link: signing is on, the
+        frame came on the GCS link and it was signed with the current key (with signing on,
+        nothing unsigned but RADIO_STATUS gets this far). See signing.py."""
+        v = self.v
+        if msg.target_system not in (0, v.opts.sysid):
+            return
+        why = None
+        if v.signer is None:
+            why = "signing is off (start the vehicle with --signing-key)"
+        elif link is not v.gcs:
+            why = "only on the GCS link"
+        elif not (msg.get_header().incompat_flags & 0x01):
+            why = "not signed"
+        if why is not None:
+            link.counters.count("rejected", "SETUP_SIGNING refused")
+            self.quiet.warning("SETUP_SIGNING refused", "SETUP_SIGNING from %d/%d refused: %s",
+                               msg.get_srcSystem(), msg.get_srcComponent(), why)
+            v.say(f"SETUP_SIGNING refused: {why}"[:50], M.MAV_SEVERITY_WARNING, links=(link,))
+            return
+        key = bytes(msg.secret_key)
+        if key == bytes(32):
+            link.counters.count("rejected", "SETUP_SIGNING refused")
+            v.say("SETUP_SIGNING refused: all-zero key", M.MAV_SEVERITY_WARNING, links=(link,))
+            return
+        v.signer.set_key(key)
+        v.say("Signing key changed", M.MAV_SEVERITY_NOTICE, links=(link,))
 
     def _refuse_ftp(self, link, msg) -> None:
         """MAVLink FTP is not implemented (nor advertised): every request gets a NAK with

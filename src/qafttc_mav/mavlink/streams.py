@@ -101,6 +101,21 @@ class Streams:
                     self.next_send[mid] = t + interval
         return out
 
+    def counters(self, tx) -> list:
+        """The vehicle's full link counters (both links), 1 Hz with the heartbeat, as
+        NAMED_VALUE_INT: V_RX datagrams received, V_DROP everything refused, V_BAD bad data
+        and truncated frames, V_REJ decoded but refused, V_WRONG for another system, V_SIG
+        unsigned or badly signed, V_UNBOUND from a sender that is not the bound companion."""
+        v = self.v
+        c = [v.gcs.counters, v.off.counters]
+        tb = int(round(v.k * self.dt * 1000)) & 0xFFFFFFFF
+        vals = (("V_RX", sum(x.datagrams for x in c)), ("V_DROP", sum(x.dropped for x in c)),
+                ("V_BAD", sum(x.bad_data + x.truncated for x in c)),
+                ("V_REJ", sum(x.rejected for x in c)), ("V_WRONG", sum(x.wrong_target for x in c)),
+                ("V_SIG", sum(x.unsigned + x.bad_signature for x in c)),
+                ("V_UNBOUND", sum(x.unbound for x in c)))
+        return [tx.named_value_int_encode(tb, n.encode(), min(val, 2 ** 31 - 1)) for n, val in vals]
+
     # ------------------------------------------------------------------ messages
     def ned(self):
         v = self.v
@@ -151,16 +166,20 @@ class Streams:
             return self.extended_sys_state(tx)
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             c = [v.gcs.counters, v.off.counters]
-            recv = sum(x.datagrams for x in c)
-            dropped = sum(x.dropped for x in c)
-            drop_rate = int(min(10000, 10000 * dropped / recv)) if recv else 0
+            # drop_rate_comm: datagrams dropped over the last 10 s (either link, the worse);
+            # errors_comm: dropped datagrams; errors_count1..4: bad data (incl. signatures),
+            # truncated, wrong target, refused (rejected, unbound sender). They saturate at
+            # 65535 (uint16); the full counts are the V_* NAMED_VALUE_INTs (counters()).
+            drop_rate = int(round(10000 * max(x.drop_rate() for x in c)))
             b, bp = v.battery, v.battery_params
+            sat = lambda n: min(65535, n)  # noqa: E731
             return tx.sys_status_encode(
                 SENSORS, SENSORS, self.health(), 0, int(round(b.voltage_v * 1000)),
                 int(round(b.current_a * 100)), int(round(100 * b.remaining(bp))), drop_rate,
-                min(65535, dropped), min(65535, sum(x.bad_data for x in c)),
-                min(65535, sum(x.truncated for x in c)), min(65535, sum(x.wrong_target for x in c)),
-                min(65535, sum(x.rejected for x in c)))
+                sat(sum(x.dropped_datagrams + x.rejected + x.wrong_target + x.unbound for x in c)),
+                sat(sum(x.bad_data + x.unsigned + x.bad_signature for x in c)),
+                sat(sum(x.truncated for x in c)), sat(sum(x.wrong_target for x in c)),
+                sat(sum(x.rejected + x.unbound for x in c)))
         ned = self.ned()
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
             return tx.attitude_encode(tb, *ned.euler, *ned.rates)
