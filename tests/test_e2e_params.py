@@ -98,7 +98,7 @@ def test_param_request_read_unknown_name_is_not_answered(gcs):
     assert any("NO_SUCH_PARAM" in pid_str(m.text) for _, m in seen if m.get_type() == "STATUSTEXT")
 
 
-@pytest.mark.parametrize("name,value", [("SIM_MOT3_LOE", 0.35), ("SIM_FS_TMO", 0.75)])
+@pytest.mark.parametrize("name,value", [("SIM_MOT3_LOE", 0.35), ("MIS_TAKEOFF_ALT", 1.25)])
 def test_param_set_echoes_and_reads_back(gcs, name, value):
     old = gcs.param_read(name).param_value
     try:
@@ -109,6 +109,20 @@ def test_param_set_echoes_and_reads_back(gcs, name, value):
     finally:
         gcs.param_set(name, old)
         gcs.wait_type("PARAM_VALUE", 3.0, lambda m: pid_str(m.param_id) == name)
+
+
+@pytest.mark.parametrize("name,value", [("SIM_FS_TMO", 9.0), ("SIM_NOISE_POS", 0.5),
+                                        ("SIM_MASS_KG", 3.0)])
+def test_safety_parameters_are_locked_while_flying(gcs, name, value):
+    """The vehicle hovers (armed, in the air): a parameter that could turn the failsafe off or
+    change the vehicle under the controller is refused (PARAM_ERROR PERMISSION_DENIED, the
+    unchanged PARAM_VALUE), unless the SITL runs with --allow-unsafe-params."""
+    old = gcs.param_read(name).param_value
+    gcs.param_set(name, value)
+    err = gcs.wait_type("PARAM_ERROR", 3.0, lambda m: pid_str(m.param_id) == name)
+    assert err.error == M.MAV_PARAM_ERROR_PERMISSION_DENIED
+    echo = gcs.wait_type("PARAM_VALUE", 3.0, lambda m: pid_str(m.param_id) == name)
+    assert echo.param_value == pytest.approx(old) and gcs.param_read(name).param_value == pytest.approx(old)
 
 
 def test_param_set_unknown_name_gets_no_param_value(gcs):

@@ -242,6 +242,27 @@ class Navigator:
         self.landed = Landed.LANDING if self.flying else self.landed
         self.target = self._here(down=self.settings.land_depth_m, yaw=self._yaw())
 
+    # ------------------------------------------------------------------ failsafe
+    def failsafe_land(self):
+        """The vehicle's LAND failsafe takes over (companion lost): LAND, remembering what it
+        interrupted. Returns that (mode, target, landed) for :meth:`resume_after_failsafe`."""
+        saved = (self.mode, self.target, self.landed)
+        if self.flying and self.mode != Mode.LAND:
+            self._enter(Mode.LAND)
+        return saved
+
+    def resume_after_failsafe(self, saved) -> Mode | None:
+        """The companion is back. Still in the air: back to the interrupted mode and target
+        (returned). Landed meanwhile: it stays landed (and disarms) until commanded (None)."""
+        if saved is None or not self.flying:
+            return None
+        mode, target, landed = saved
+        self.mode, self.target = mode, target
+        self.landed = Landed.IN_AIR if landed == Landed.LANDING and mode != Mode.LAND else (
+            landed if landed != Landed.ON_GROUND else Landed.IN_AIR)
+        self._say(f"Mode {mode.value} (resumed)")
+        return mode
+
     # ------------------------------------------------------------------ commands
     def takeoff(self, alt: float | None) -> None:
         alt = self.settings.takeoff_alt_m if alt is None or not math.isfinite(alt) else alt

@@ -13,7 +13,7 @@ HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER (compid 191).
 The vehicle's HEARTBEAT (armed flag) and EXTENDED_SYS_STATE (landed state) say when to fly:
 while the vehicle is disarmed or on the ground the controller is held at its start (nothing
 adapts or integrates against the ground) and the answer is zero thrust; it starts afresh at the
-state where the vehicle takes off. While the vehicle reports LANDING, set-points down to
+state where the vehicle takes off. While the vehicle reports LANDING (or ON_GROUND), set-points down to
 LAND_FLOOR_M below the ground are accepted (the envelope's floor otherwise), and below
 TOUCHDOWN_QUIET_M the FDD's events are not announced (the ground's reaction is not a fault). A
 companion that never heard the vehicle's status flies every state, as before.
@@ -63,6 +63,7 @@ class CompanionOptions:
     max_idle_s: float | None = None           # exit after this long without any state
     stats_path: str | None = None             # write step timing statistics here on exit
     spin_s: float = 0.002                     # spin this long for the next state before sleeping
+    signing_key: str | None = None            # MAVLink 2 signing (signing.py)
 
     @property
     def sysid(self) -> int:
@@ -79,6 +80,12 @@ class Companion:
         from .ports import instance_ports
         self.link = UdpLink("companion", opts.bind or ("127.0.0.1", instance_ports(opts.instance).companion),
                             opts.remote, opts.sysid, COMPID)
+        self.signer = None
+        if opts.signing_key:
+            from .signing import Signer
+            self.signer = Signer(opts.signing_key, f"companion{opts.instance}")
+            self.signer.attach(self.link, 3)
+        self._key_check = 0.0
         self.design = design(self.p, ccfg, opts.controller)
         self.ctrl: TrackingController | None = None
         self.reference: np.ndarray | None = None
@@ -109,6 +116,10 @@ class Companion:
                     self.link.send(self.link.tx.heartbeat_encode(
                         M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
                         M.MAV_STATE_ACTIVE))
+                    self._publish_counters()
+                if self.signer is not None and now - self._key_check >= 0.1:
+                    self._key_check = now        # follow a key changed by SETUP_SIGNING
+                    self.signer.tick()
                 if self.opts.max_idle_s is not None and now - self._last_state_wall > self.opts.max_idle_s:
                     log.info("companion: no state for %.0f s, exiting", self.opts.max_idle_s)
                     break
@@ -125,6 +136,8 @@ class Companion:
                             self.link.counters.count("rejected", "handler error")
                             log.exception("companion: error handling %s", msg.get_type())
         finally:
+            if self.signer is not None:
+                self.signer.persist()
             self.link.close()
             if self.opts.stats_path:
                 write_stats(self.opts.stats_path, {
@@ -139,7 +152,7 @@ class Companion:
         mtype = msg.get_type()
         ts = getattr(msg, "target_system", None)
         if ts not in (None, 0, self.opts.sysid):
-            self.link.counters.count("wrong_target", f"target system {ts}")
+            self.link.counters.count("wrong_target", "wrong target system")
             return
         if mtype == "ODOMETRY":
             self._on_state(msg)
@@ -172,7 +185,8 @@ class Companion:
         silent = time.monotonic() - self._last_state_wall > JUMP_WALL_S
         if self._jump[1] < JUMP_CONFIRM and not silent:
             self.link.counters.count("rejected", "state time jump")
-            log.warning("rejected ODOMETRY %.3f s after the last state", (t_us - self.last_state_us) * 1e-6)
+            self.link.quiet.warning("state time jump", "rejected ODOMETRY %.3f s after the last state",
+                                    (t_us - self.last_state_us) * 1e-6)
             return False
         log.warning("companion: vehicle time jumped to %.3f s, restarting the controller", t_us * 1e-6)
         self._jump = None
@@ -204,7 +218,8 @@ class Companion:
     def _on_target(self, msg) -> None:
         if msg.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
             self.link.counters.count("rejected", "set-point frame not LOCAL_NED")
-            log.warning("rejected SET_POSITION_TARGET_LOCAL_NED in frame %d", msg.coordinate_frame)
+            self.link.quiet.warning("set-point frame not LOCAL_NED", "rejected SET_POSITION_TARGET_LOCAL_NED "
+                                    "in frame %d", msg.coordinate_frame)
             return
         r = self.reference.copy() if self.reference is not None else np.zeros(4)
         new = r.copy()
@@ -212,17 +227,20 @@ class Companion:
         if not msg.type_mask & POS_IGNORE:
             new[:3] = ned[:3]
             env = self.ccfg.envelope
-            landing = self.landed_state == M.MAV_LANDED_STATE_LANDING
+            # landing, or landed with the landing set-point kept (it is resent once a second)
+            landing = self.landed_state in (M.MAV_LANDED_STATE_LANDING, M.MAV_LANDED_STATE_ON_GROUND)
             inside = env.contains(new) or (landing and env.contains((new[0], new[1], env.z_min_m))
                                            and -LAND_FLOOR_M <= new[2] <= env.z_min_m)
             if not (np.all(np.isfinite(new[:3])) and inside):
                 self.link.counters.count("rejected", "set-point outside the envelope")
-                log.warning("rejected set-point %s: outside the flight envelope", new[:3])
+                self.link.quiet.warning("set-point outside the envelope", "rejected set-point %s: outside "
+                                        "the flight envelope", new[:3])
                 return
         if not msg.type_mask & YAW_IGNORE:
             if not (math.isfinite(msg.yaw) and abs(msg.yaw) <= 2.0 * math.pi):
                 self.link.counters.count("rejected", "set-point yaw not finite or beyond 2 pi")
-                log.warning("rejected set-point yaw %r", msg.yaw)
+                self.link.quiet.warning("set-point yaw not finite or beyond 2 pi", "rejected set-point yaw %r",
+                                        msg.yaw)
                 return
             new[3] = wrap_angle(ned[3])
         self.reference = new
@@ -233,7 +251,7 @@ class Companion:
                 msg.yawspeed, *msg.q]
         if not all(math.isfinite(v) for v in vals):
             self.link.counters.count("rejected", "non-finite state")
-            log.warning("rejected ODOMETRY with non-finite fields")
+            self.link.quiet.warning("non-finite state", "rejected ODOMETRY with non-finite fields")
             return
         if self.last_state_us is not None and t_us == self.last_state_us and self.last_answer is not None:
             self.link.send(self.last_answer)           # the SITL resent the state
@@ -316,3 +334,17 @@ class Companion:
             self._fdd_mask, self._fdd_sent = mask, now
             tb = int(round((self.last_state_us or 0) * 1e-3))
             self.link.queue(self.link.tx.named_value_int_encode(tb, b"FDD", mask))
+
+    def _publish_counters(self) -> None:
+        """The companion's own link counters, 1 Hz, as NAMED_VALUE_INT (full 32-bit counts):
+        C_RX datagrams received, C_DROP everything refused, C_BAD bad data and truncated
+        frames, C_REJ decoded but refused, C_WRONG for another system, C_SIG unsigned or badly
+        signed (signing on)."""
+        c = self.link.counters
+        tb = int(round((self.last_state_us or 0) * 1e-3)) & 0xFFFFFFFF
+        for name, value in (("C_RX", c.datagrams), ("C_DROP", c.dropped),
+                            ("C_BAD", c.bad_data + c.truncated), ("C_REJ", c.rejected),
+                            ("C_WRONG", c.wrong_target), ("C_SIG", c.unsigned + c.bad_signature)):
+            self.link.queue(self.link.tx.named_value_int_encode(tb, name.encode(),
+                                                                min(value, 2 ** 31 - 1)))
+        self.link.flush()

@@ -44,7 +44,8 @@ from ..autopilot.modes import Mode
 from ..errors import LockstepTimeout
 from ..model.battery import battery_initial, battery_step
 from ..params import VehicleConfig
-from ..statevec import IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IZ, IZD, VehicleState
+from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IX, IXD, IY, IYD, IZ, IZD,
+                        VehicleState)
 from ..vehicle.plant import Plant
 from .clock import Clock
 from .commands import CommandService
@@ -88,6 +89,8 @@ class SitlOptions:
     max_time_s: float | None = None
     stats_path: str | None = None          # write timing statistics here on exit
     spin_s: float = 0.002                  # lockstep: spin this long for the answer before sleeping
+    signing_key: str | None = None         # MAVLink 2 signing on both links (signing.py)
+    allow_unsafe_params: bool = False      # let safety parameters change while flying
 
     @property
     def sysid(self) -> int:
@@ -103,8 +106,16 @@ class Sitl:
         ports = instance_ports(opts.instance)
         self.gcs = UdpLink("gcs", opts.gcs_bind or ("127.0.0.1", ports.gcs_local),
                            opts.gcs_remote or ("127.0.0.1", ports.gcs_remote), opts.sysid, COMPID)
+        # the offboard link talks to the configured companion only (it learns no peers)
         self.off = UdpLink("offboard", opts.offboard_bind or ("127.0.0.1", ports.offboard_local),
-                           opts.offboard_remote or ("127.0.0.1", ports.companion), opts.sysid, COMPID)
+                           opts.offboard_remote or ("127.0.0.1", ports.companion), opts.sysid, COMPID,
+                           learn_peers=False)
+        self.signer = None
+        if opts.signing_key:
+            from .signing import Signer
+            self.signer = Signer(opts.signing_key, f"sitl{opts.instance}")
+            self.signer.attach(self.gcs, 1)
+            self.signer.attach(self.off, 2)
         p = vcfg.vehicle
         thrust0 = p.hover_thrust_n if opts.start_in_air else 0.0
         self.plant = Plant(vcfg, delta_a=opts.delta_a, kind=opts.plant, seed=opts.seed,
@@ -122,6 +133,8 @@ class Sitl:
         self.command_step: int | None = None          # time_usec // dt_us of that command
         self.last_command_wall: float | None = None
         self.failsafe = False
+        self._before_failsafe = None                  # (mode, target) the failsafe interrupted
+        self._failsafe_xy = None                      # where the LAND failsafe holds
         self.stop = False
         self.boot_wall = time.monotonic()
         self.announced_crash = False
@@ -130,7 +143,8 @@ class Sitl:
         self.commands = CommandService(self)
         self.missions = MissionService(self)
         self.params = ParamService(self._make_params(), self._apply_param, self.say,
-                                   lambda: (self.gcs, self.off), time.monotonic)
+                                   lambda: (self.gcs, self.off), time.monotonic,
+                                   locked=lambda: self.nav.flying and not opts.allow_unsafe_params)
         self._state_buf, self._state_k = b"", -1
         self._applied: deque = deque(maxlen=8)      # inputs of the last periods (ACTUATOR_OUTPUT_STATUS)
         self._sent_sp = None                        # the set-point last sent to the companion
@@ -157,23 +171,25 @@ class Sitl:
         v, n, s = self.vcfg.vehicle, self.vcfg.noise, self.nav.settings
         ps = [Param(f"SIM_MOT{i}_LOE", 0.0, 0.0, 1.0, f"LOE factor gamma of motor {i} (eq. 8)")
               for i in range(1, 5)]
+        # safety=True: refused while armed and flying (the fault injection of the paper,
+        # SIM_MOTn_LOE, and its uncertainty SIM_DELTA_A stay open: they are the experiment)
         ps += [
-            Param("SIM_MASS_KG", v.mass_kg, 0.5, 5.0, "vehicle mass"),
-            Param("SIM_IXX", v.ixx_kgm2, 0.001, 1.0, "roll inertia kg m^2"),
-            Param("SIM_IYY", v.iyy_kgm2, 0.001, 1.0, "pitch inertia kg m^2"),
-            Param("SIM_IZZ", v.izz_kgm2, 0.001, 1.0, "yaw inertia kg m^2"),
-            Param("SIM_ARM_L", v.arm_length_m, 0.05, 1.0, "arm length L m"),
-            Param("SIM_THR_K", v.thrust_gain_n, 10.0, 1000.0, "thrust gain K N per PWM unit"),
-            Param("SIM_MOT_BW", v.motor_bandwidth_radps, 1.0, 200.0, "motor bandwidth rad/s"),
-            Param("SIM_YAW_KY", v.yaw_moment_coeff_m, 0.0, 0.5, "yaw moment per thrust m"),
-            Param("SIM_DRAG_LIN", v.drag_translational_nspm[0], 0.0, 5.0, "translational drag"),
+            Param("SIM_MASS_KG", v.mass_kg, 0.5, 5.0, "vehicle mass", True),
+            Param("SIM_IXX", v.ixx_kgm2, 0.001, 1.0, "roll inertia kg m^2", True),
+            Param("SIM_IYY", v.iyy_kgm2, 0.001, 1.0, "pitch inertia kg m^2", True),
+            Param("SIM_IZZ", v.izz_kgm2, 0.001, 1.0, "yaw inertia kg m^2", True),
+            Param("SIM_ARM_L", v.arm_length_m, 0.05, 1.0, "arm length L m", True),
+            Param("SIM_THR_K", v.thrust_gain_n, 10.0, 1000.0, "thrust gain K N per PWM unit", True),
+            Param("SIM_MOT_BW", v.motor_bandwidth_radps, 1.0, 200.0, "motor bandwidth rad/s", True),
+            Param("SIM_YAW_KY", v.yaw_moment_coeff_m, 0.0, 0.5, "yaw moment per thrust m", True),
+            Param("SIM_DRAG_LIN", v.drag_translational_nspm[0], 0.0, 5.0, "translational drag", True),
             Param("SIM_DELTA_A", self.opts.delta_a, -0.8, 0.8, "model uncertainty dA = x A"),
-            Param("SIM_NOISE_POS", n.position_m, 0.0, 1.0, "position noise sigma m"),
-            Param("SIM_NOISE_VEL", n.velocity_mps, 0.0, 1.0, "velocity noise sigma m/s"),
-            Param("SIM_NOISE_ATT", n.attitude_rad, 0.0, 1.0, "attitude noise sigma rad"),
-            Param("SIM_NOISE_RATE", n.rate_radps, 0.0, 1.0, "rate noise sigma rad/s"),
-            Param("SIM_FS_TMO", self.opts.failsafe_timeout_s, 0.05, 60.0,
-                  "offboard link-loss failsafe timeout s (real time)"),
+            Param("SIM_NOISE_POS", n.position_m, 0.0, 1.0, "position noise sigma m", True),
+            Param("SIM_NOISE_VEL", n.velocity_mps, 0.0, 1.0, "velocity noise sigma m/s", True),
+            Param("SIM_NOISE_ATT", n.attitude_rad, 0.0, 1.0, "attitude noise sigma rad", True),
+            Param("SIM_NOISE_RATE", n.rate_radps, 0.0, 1.0, "rate noise sigma rad/s", True),
+            Param("SIM_FS_TMO", self.opts.failsafe_timeout_s, 0.05, 10.0,
+                  "offboard link-loss failsafe timeout s (real time)", True),
             Param("MIS_TAKEOFF_ALT", s.takeoff_alt_m, s.alt_min_m, s.alt_max_m, "takeoff altitude m"),
             Param("RTL_RETURN_ALT", s.rtl_alt_m, s.alt_min_m, s.alt_max_m, "RTL altitude m"),
             Param("NAV_ACC_RAD", s.acceptance_radius_m, 0.05, 2.0, "waypoint acceptance radius m"),
@@ -264,7 +280,10 @@ class Sitl:
         changed (and once a second): they must precede the state they apply to."""
         out = b""
         tx = self.off
-        refresh = self.k % 50 == 0
+        # once a second, and with every state while the companion is silent (one that starts
+        # or restarts gets the set-point and status with its first state)
+        refresh = self.k % 50 == 0 or (not self.opts.lockstep and (
+            self.last_command_wall is None or time.monotonic() - self.last_command_wall > 0.1))
         status = (self.nav.armed, self.nav.mode, self.nav.landed)
         if status != self._sent_status or refresh:
             self._sent_status = status
@@ -344,6 +363,11 @@ class Sitl:
     def _streams(self) -> None:
         for mid in self.streams.due():
             self.gcs.queue(self.streams.message(mid, self.gcs.tx))
+            if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+                for m in self.streams.counters(self.gcs.tx):
+                    self.gcs.queue(m)
+                if self.signer is not None:
+                    self.signer.tick()
 
     # ------------------------------------------------------------------ main loops
     def run(self) -> int:
@@ -355,6 +379,8 @@ class Sitl:
         try:
             return self._lockstep() if self.opts.lockstep else self._realtime()
         finally:
+            if self.signer is not None:
+                self.signer.persist()
             self.gcs.close()
             self.off.close()
             if self.stats is not None:
@@ -442,7 +468,8 @@ class Sitl:
                 # spin briefly for the answer to the state just sent (a sleeping vCPU adds
                 # milliseconds of wake-up latency), then sleep until the next tick
                 waiting = self.k > 0 and self.command_step != self.k - 1
-                self.poll(next_tick - now, spin_s=self.opts.spin_s if waiting else 0.0)
+                # at most 0.2 s at a time: a signal is seen within that, whatever the speed
+                self.poll(min(next_tick - now, 0.2), spin_s=self.opts.spin_s if waiting else 0.0)
                 now = time.monotonic()
             self._stat("tick_late_s", now - next_tick)
             # the answer to the previous state did not come (the first second is start-up)
@@ -476,7 +503,9 @@ class Sitl:
             return self._failsafe_input("offboard link lost")
         if self.failsafe and now - self.last_command_wall <= timeout:
             self.failsafe = False
-            self.say("Failsafe cleared: offboard control resumed", M.MAV_SEVERITY_NOTICE)
+            resumed = self.nav.resume_after_failsafe(self._before_failsafe)
+            self.say("Failsafe cleared: " + (f"back to {resumed.value}" if resumed else
+                                             "stays landed until commanded"), M.MAV_SEVERITY_NOTICE)
         return self.command
 
     def _failsafe_input(self, why: str) -> np.ndarray:
@@ -484,19 +513,33 @@ class Sitl:
             self.failsafe = True
             self.say(f"Failsafe: {why}, landing", M.MAV_SEVERITY_CRITICAL)
             log.warning("failsafe: %s, landing", why)
-            if self.nav.flying and self.nav.mode != Mode.LAND:
-                self.nav.set_mode(Mode.LAND)
-        return land_controller(self.plant.measure(), self.plant.params, self.plant.on_ground)
+            self._before_failsafe = self.nav.failsafe_land()
+            y = self.plant.measure()
+            self._failsafe_xy = (float(y[IX]), float(y[IY]))
+        return land_controller(self.plant.measure(), self.plant.params, self.plant.on_ground,
+                               self._failsafe_xy)
 
 
-def land_controller(y: np.ndarray, p, on_ground: bool) -> np.ndarray:
-    """The SITL's own LAND failsafe: level attitude, yaw rate damping, 0.5 m/s descent, motors off
-    on the ground. A plain PD on the measured state with the allocation of eq. 2 inverted."""
+def land_controller(y: np.ndarray, p, on_ground: bool,
+                    hold_xy: tuple[float, float] | None = None) -> np.ndarray:
+    """The SITL's own LAND failsafe: 0.5 m/s descent, yaw rate damping, motors off on the
+    ground, and the horizontal position where it began held by tilting (a PD on position gives
+    the tilt, limited to 0.25 rad; without ``hold_xy``, level attitude). A plain PD on the
+    measured state with the allocation of eq. 2 inverted."""
     if on_ground:
         return np.zeros(4)
     u1 = p.mass_kg * (p.gravity_mps2 + 2.0 * (-0.5 - y[IZD])) / max(math.cos(y[IPHI]) * math.cos(y[ITH]), 0.5)
-    m_roll = p.ixx_kgm2 * (-36.0 * y[IPHI] - 12.0 * y[IPHID])
-    m_pitch = p.iyy_kgm2 * (-36.0 * y[ITH] - 12.0 * y[ITHD])
+    phi_d = theta_d = 0.0
+    if hold_xy is not None:
+        # model frame (z up): +theta accelerates +x, +phi accelerates -y (heading psi)
+        # (omega_n 1.5 rad/s, damping 1: well inside the 6 rad/s attitude loop)
+        ax = -2.25 * (y[IX] - hold_xy[0]) - 3.0 * y[IXD]
+        ay = -2.25 * (y[IY] - hold_xy[1]) - 3.0 * y[IYD]
+        c, s = math.cos(y[IPSI]), math.sin(y[IPSI])
+        theta_d = max(-0.25, min(0.25, (c * ax + s * ay) / p.gravity_mps2))
+        phi_d = max(-0.25, min(0.25, -(-s * ax + c * ay) / p.gravity_mps2))
+    m_roll = p.ixx_kgm2 * (-36.0 * (y[IPHI] - phi_d) - 12.0 * y[IPHID])
+    m_pitch = p.iyy_kgm2 * (-36.0 * (y[ITH] - theta_d) - 12.0 * y[ITHD])
     m_yaw = p.izz_kgm2 * (-2.0 * y[IPSID])
     L, ky = p.arm_length_m, max(p.yaw_moment_coeff_m, 1e-6)
     # U1 = sum F, U2 = L (F3 - F4), U3 = L (F1 - F2), U4 = Ky (F1 + F2 - F3 - F4)
