@@ -109,6 +109,9 @@ def test_a_flood_of_bad_frames_is_counted_per_datagram_in_bounded_memory(hover):
     assert n_dgrams * 0.9 <= grew <= n_dgrams + 5, f"{grew} for {n_dgrams} datagrams"
     assert rss_kb(s.proc.pid) - rss0 < 4000, f"RSS grew {rss_kb(s.proc.pid) - rss0} kB"
     lines = [ln for ln in read_log(tmp_path / "sitl.log").splitlines() if "dropped" in ln]
+    print(f"FLOOD {n_dgrams} datagrams x {per} frames: errors_comm +{grew}, RSS "
+          f"+{rss_kb(s.proc.pid) - rss0} kB, {len(lines)} log lines, drop_rate_comm "
+          f"{ss1.drop_rate_comm / 100:.1f} %")
     assert len(lines) < 30, f"{len(lines)} log lines for {n_dgrams} bad datagrams"
     # drop_rate_comm is a rate over the last 10 s: it falls back to 0 on a clean link
     deadline = time.monotonic() + 15.0
