@@ -26,7 +26,7 @@ FORCE = 21196
 USED = {M.MAV_CMD_REQUEST_MESSAGE: 1, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: 1,
         M.MAV_CMD_SET_MESSAGE_INTERVAL: 2, M.MAV_CMD_INJECT_FAILURE: 3,
         M.MAV_CMD_COMPONENT_ARM_DISARM: 1, M.MAV_CMD_USER_1: 1, M.MAV_CMD_DO_SET_MODE: 2,
-        M.MAV_CMD_DO_SET_MISSION_CURRENT: 1}
+        M.MAV_CMD_DO_SET_MISSION_CURRENT: 1, M.MAV_CMD_USER_2: 6}
 
 
 @dataclass(frozen=True)
@@ -76,6 +76,7 @@ class CommandService:
             M.MAV_CMD_MISSION_START: self._mission_start,
             M.MAV_CMD_DO_SET_MISSION_CURRENT: self._mission_current,
             M.MAV_CMD_USER_1: self._hold_clock,
+            M.MAV_CMD_USER_2: self._reset_flight,
         }
 
     def handle(self, link, msg) -> None:
@@ -186,6 +187,17 @@ class CommandService:
         return M.MAV_RESULT_ACCEPTED if self.v.missions.set_current(int(c.params[0])) else M.MAV_RESULT_DENIED
 
     # ------------------------------------------------------------------ lockstep clock
+    def _reset_flight(self, link, c: Cmd):
+        """MAV_CMD_USER_2 (lockstep, while the clock is held): a new flight in the same
+        processes. param1 seed, param2 delta A, param3..5 start position x, y, z (model frame,
+        z up, m), param6 plant kind (0 nonlinear, 1 linear); sitl.py ``reset_flight``."""
+        p1, p2, p3, p4 = c.params
+        if c.frame is not None:
+            return M.MAV_RESULT_UNSUPPORTED
+        z, kind = c.lat, c.lon                  # param5, param6 (Cmd names them lat/lon)
+        return self.v.reset_flight(int(p1), float(p2), (float(p3), float(p4), float(z)),
+                                   "linear" if int(kind) == 1 else "nonlinear")
+
     def _hold_clock(self, link, c: Cmd):
         return self.v.clock.request_hold(link, c)
 

@@ -260,6 +260,9 @@ class Companion:
             if t_us == 0:                              # a new flight: start over
                 log.info("companion: state time went back to 0, restarting the controller")
                 self.ctrl = None
+                self.last_state_us = None
+                self.next_loe_s = 0.0
+                self._jump = None
             else:
                 self.link.counters.count("rejected", "stale state")
                 return

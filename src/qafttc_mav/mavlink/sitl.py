@@ -232,6 +232,44 @@ class Sitl:
         log.info("%s", text)
         self.say(text, M.MAV_SEVERITY_WARNING if loe > 0 else M.MAV_SEVERITY_INFO)
 
+    # ------------------------------------------------------------------ a new flight
+    def reset_flight(self, seed: int, delta_a: float, position_m, plant: str) -> int:
+        """MAV_CMD_USER_2: the vehicle as a fresh ``sitl --lockstep --hold-start --scenario``
+        started with this seed, delta A, start position and plant kind would be: a new plant
+        (noise stream from ``seed``), time 0, held at 0, faults cleared, armed and hovering at
+        the start in GUIDED. The companion restarts its controller when the time goes back to
+        0. Only in lockstep, while the clock is held (between flights of a campaign)."""
+        if not (self.opts.lockstep and self.clock.at_hold()):
+            return M.MAV_RESULT_DENIED
+        if not (-0.9 < delta_a < 1.0 and seed >= 0 and all(math.isfinite(v) for v in position_m)
+                and position_m[2] >= 0):
+            return M.MAV_RESULT_DENIED
+        p = self.vcfg.vehicle
+        self.plant = Plant(self.vcfg, delta_a=delta_a, kind=plant, seed=seed,
+                           initial=VehicleState.hover(tuple(position_m), p.hover_thrust_n))
+        for i in range(1, 5):
+            self.params.params[f"SIM_MOT{i}_LOE"].value = 0.0
+        self.params.params["SIM_DELTA_A"].value = delta_a
+        self.clock.k = 0
+        self.clock.hold_t = 0.0
+        self.clock.hold_acked = True              # this command's ACK is the answer
+        self.battery = battery_initial(self.battery_params)
+        self.nav = Navigator(self.nav.settings)
+        self.nav.start_in_air(self._view())
+        self.command = self.command_step = None
+        self.failsafe = False
+        self.announced_crash = False
+        self.started = False
+        self._applied.clear()
+        self._state_k = -1
+        self._sent_sp = self._sent_status = None
+        self._t_cmd = None
+        self.streams.next_send = {mid: 0.0 for mid in self.streams.intervals}
+        self.streams._ned_k = -1
+        log.info("new flight: seed %d, delta A %g, start %s, %s plant", seed, delta_a,
+                 tuple(position_m), plant)
+        return M.MAV_RESULT_ACCEPTED
+
     # ------------------------------------------------------------------ state for services
     def say(self, text: str, severity=M.MAV_SEVERITY_INFO, links=None) -> None:
         for link in links or (self.gcs, self.off):
