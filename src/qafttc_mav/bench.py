@@ -120,6 +120,56 @@ def bench_instances(scenario, path, ns=(1, 2, 4)) -> dict:
     return out
 
 
+def bench_campaign(tmp: Path, limit: int = 8) -> dict:
+    """Campaign throughput (configs/campaigns/smoke.yaml, the first ``limit`` cases, both
+    controllers and their twins): flights per minute for 1 and 2 workers in-process, and over
+    MAVLink with each worker's persistent lockstep pair (whose start-up, ~3.5 s per controller
+    and worker, is in the wall time). Per-flight overhead over MAVLink, measured apart on one
+    warm pair: wall time per flight minus the flight itself."""
+    from .campaign.runner import run_campaign
+    from .campaign.spec import load_campaign
+    from .config import REPO_CONFIGS
+    path = REPO_CONFIGS / "campaigns" / "smoke.yaml"
+    camp = load_campaign(path)
+    n = limit * len(camp.controllers) + len({c.twin_key() for c in camp.cases[:limit]}) * len(
+        camp.controllers)
+    out = {}
+    for transport in ("inprocess", "mavlink"):
+        for workers in (1, 2):
+            t0 = time.perf_counter()
+            s = run_campaign(path, tmp / f"{transport}-{workers}", workers=workers,
+                             limit=limit, transport=transport, stream=open(os.devnull, "w"))
+            wall = time.perf_counter() - t0
+            out[f"{transport}_{workers}"] = {"flights": s["run"]["flights_flown"], "wall_s": wall,
+                                             "flights_per_min": 60.0 * s["run"]["flights_flown"] / wall}
+    pair = _mavlink_overhead()
+    out["mavlink_flight_overhead_s"] = pair
+    out["flights_per_campaign"] = n
+    return out
+
+
+def _mavlink_overhead(flights: int = 6) -> dict:
+    """A persistent lockstep pair flying the hover scenario ``flights`` times: wall per flight
+    minus the flight's own wall time (the reset on the wire, decoding the telemetry)."""
+    from .mavlink.pair import LockstepPair
+    from .scenario import load_scenario
+    sc = load_scenario("hover")
+    pair = LockstepPair("afttcs")
+    try:
+        pair.fly(sc, 0)                           # warm
+        over, rtf = [], []
+        for i in range(flights):
+            t0 = time.perf_counter()
+            run = pair.fly(sc, i)
+            wall = time.perf_counter() - t0
+            over.append(wall - run.flight_wall_s)
+            rtf.append(sc.duration_s / run.flight_wall_s)
+    finally:
+        pair.close()
+    return {"median_s": float(np.median(over)), "max_s": float(np.max(over)),
+            "flight_rtf_median": float(np.median(rtf))}
+
+
 def machine() -> dict:
     info = {"python": platform.python_version(), "platform": platform.platform(),
             "cpus": os.cpu_count()}
@@ -160,6 +210,17 @@ def format_bench(r: dict) -> str:
              f"state-to-command latency p99 {f(rt['latency_p99_us'])} us, missed periods {rt['missed_periods']}")
     L.append("lockstep instances at once (afttcs, scenario2): " + ", ".join(
         f"N={n}: aggregate RTF {f(v['aggregate_rtf'])}" for n, v in r["instances"].items()))
+    c = r.get("campaign")
+    if c:
+        L.append("campaign smoke (first 8 cases, both controllers + twins), flights/min: " + ", ".join(
+            f"{k.replace('_', ' x')}: {f(v['flights_per_min'])}" for k, v in c.items()
+            if isinstance(v, dict) and "flights_per_min" in v))
+        if c.get("inprocess_1") and c.get("inprocess_2"):
+            L.append(f"  in-process speed-up 2 workers / 1: "
+                     f"{c['inprocess_2']['flights_per_min'] / c['inprocess_1']['flights_per_min']:.2f}")
+        o = c["mavlink_flight_overhead_s"]
+        L.append(f"  mavlink persistent pair: per-flight overhead median {o['median_s']:.3f} s, "
+                 f"max {o['max_s']:.3f} s (flight RTF {f(o['flight_rtf_median'])})")
     L.append(f"bench wall time {r['bench_wall_s']:.0f} s")
     return "\n".join(L)
 
@@ -185,6 +246,8 @@ def run_bench(out_json: Path | None, realtime_s: float = 60.0, instances=(1, 2, 
         r["realtime"] = bench_realtime(realtime_s, tmp)
         print("  .. instances", file=sys.stderr, flush=True)
         r["instances"] = bench_instances(sc, path, instances)
+        print("  .. campaign throughput", file=sys.stderr, flush=True)
+        r["campaign"] = bench_campaign(tmp)
     r["bench_wall_s"] = time.perf_counter() - t0
     if out_json is not None:
         out_json.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,205 @@
+"""One campaign task: a flight and its row of results (pure functions of their inputs, so that
+any engine and any worker count give the same table, value for value).
+
+A row holds the case's axes, the controller and, from the flight and its fault-free twin:
+
+- ``crashed``, ``crash_time_s``;
+- ``detection_delay_s``: onset to the detection of the last faulted motor (null if any faulted
+  motor is never detected, or the controller has no FDD);
+- ``isolated``: within 2 s of onset the FDD detected exactly the faulted motors, no other;
+- ``worst_estimate_error_after_2s``: the largest |gamma-hat - gamma| on any motor from onset +
+  2 s to the end;
+- ``false_detections``, ``false_alarm_max`` (as metrics.json);
+- ``peak_deviation_m`` (largest distance to the twin in the 10 s after onset) and per axis;
+- ``rms_x_m`` .. ``rms_psi_rad`` and ``max_overshoot_{x,y,z}_m`` (as metrics.json);
+- ``error``: the exception's text for a task that raised (its other results null).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import traceback
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..analysis import metrics as M
+from ..sim.runlog import RunLog
+from ..statevec import IX, IY, IZ
+from .spec import Campaign, Case
+
+RESULT_COLUMNS = ("crashed", "crash_time_s", "detection_delay_s", "isolated",
+                  "worst_estimate_error_after_2s", "false_detections", "false_alarm_max",
+                  "peak_deviation_m", "peak_deviation_x_m", "peak_deviation_y_m",
+                  "peak_deviation_z_m", "rms_x_m", "rms_y_m", "rms_z_m", "rms_psi_rad",
+                  "max_overshoot_x_m", "max_overshoot_y_m", "max_overshoot_z_m", "flight_s",
+                  "error")
+AXIS_COLUMNS = ("motor", "n_motors", "loe", "onset_s", "delta_a", "seed")
+COLUMNS = ("case_id", "controller") + AXIS_COLUMNS + RESULT_COLUMNS
+
+
+@dataclass(frozen=True)
+class Task:
+    """What a worker needs: picklable, no open files."""
+    campaign_path: str
+    case: Case | None           # None: the twin of (controller, delta_a, seed)
+    controller: str
+    twin_key: tuple[float, int]
+    transport: str = "inprocess"     # or "mavlink": this worker's persistent lockstep pair
+
+    @property
+    def key(self) -> str:
+        if self.case is None:
+            return f"twin:{self.controller}:{self.twin_key[0]!r}:{self.twin_key[1]}"
+        return f"{self.case.case_id}:{self.controller}"
+
+
+@functools.lru_cache(maxsize=4)
+def _context(campaign_path: str):
+    from ..afttcs.controller import load_controller_config
+    from ..params import load_vehicle_config
+    from .spec import load_campaign
+    return load_campaign(campaign_path), load_vehicle_config(), load_controller_config()
+
+
+@functools.lru_cache(maxsize=8)
+def _design(campaign_path: str, controller: str):
+    from ..afttcs.controller import design
+    _, vcfg, ccfg = _context(campaign_path)
+    return design(p=vcfg.vehicle, cfg=ccfg, kind=controller)
+
+
+_PAIRS: dict = {}        # controller -> LockstepPair of this worker process (mavlink transport)
+
+
+def _pair(controller: str):
+    pair = _PAIRS.get(controller)
+    if pair is None:
+        import atexit
+        from ..mavlink.pair import LockstepPair
+        pair = _PAIRS[controller] = LockstepPair(controller)
+        atexit.register(pair.close)
+    return pair
+
+
+def fly(campaign: Campaign, case: Case | None, controller: str, twin_key, vcfg, ccfg, d,
+        transport: str = "inprocess") -> RunLog:
+    from ..sim.simulate import simulate_run
+    if case is None:
+        from .spec import Case as C
+        case = C("twin", (), 0.0, 0.0, twin_key[0], twin_key[1])
+        sc = campaign.flight(case, with_faults=False)
+    else:
+        sc = campaign.flight(case)
+    if transport == "mavlink":
+        try:
+            return _pair(controller).fly(sc, case.seed)
+        except Exception:
+            bad = _PAIRS.pop(controller, None)     # a pair that failed is replaced
+            if bad is not None:
+                bad.close()
+            raise
+    return simulate_run(sc, vcfg, ccfg, controller, seed=case.seed, d=d)
+
+
+def twin_arrays(run: RunLog) -> dict:
+    return {"t": run.t, "x": run.x}
+
+
+def twin_from_arrays(a: dict, controller: str) -> RunLog:
+    n = len(a["t"])
+    z = np.zeros((n, 4))
+    return RunLog(controller, a["t"], z, a["x"], z, z, z)
+
+
+def _f(v) -> float | None:
+    return None if v is None or not math.isfinite(float(v)) else float(v)
+
+
+def row_of(case: Case, controller: str, run: RunLog, twin: RunLog | None) -> dict:
+    """The results of one faulted flight (see the module docstring)."""
+    cm = M.controller_metrics(run, twin)
+    onset = case.onset_s
+    motors = set(case.motors)
+    has_est = M.has_estimates(run)
+    delays = [f["detection_delay_s"] for f in cm["faults"] if f["motor"] in motors and f["loe"] > 0]
+    delay = max(delays) if has_est and delays and all(d is not None for d in delays) else None
+    isolated = None
+    worst = None
+    if has_est:
+        seen = {m for t, m, kind in run.detections if kind == "detect" and onset - 1e-9 <= t <= onset + 2.0}
+        isolated = seen == motors
+        k2 = M._at(run.t, onset + 2.0)
+        if k2 is not None:
+            err = np.abs(run.gamma_hat[k2:] - run.gamma[k2:])
+            worst = _f(np.nanmax(err)) if np.isfinite(err).any() else None
+    peak = {a: None for a in "xyz"}
+    peak_norm = None
+    if twin is not None:
+        k0 = M._at(run.t, onset)
+        k1 = M._at(run.t, onset + 10.0) or len(run.t)
+        k1 = min(k1, len(twin.t))
+        if k0 is not None and k0 < k1:
+            dx = run.x[k0:k1][:, [IX, IY, IZ]] - twin.x[k0:k1][:, [IX, IY, IZ]]
+            peak = {a: float(np.max(np.abs(dx[:, i]))) for i, a in enumerate("xyz")}
+            peak_norm = float(np.max(np.linalg.norm(dx, axis=1)))
+    rms = cm["rms_error_m"]
+    ov = cm["max_overshoot_m"]
+    return {
+        "case_id": case.case_id, "controller": controller, **case.axes(),
+        "crashed": bool(cm["crashed"]), "crash_time_s": _f(run.crash_time_s) if run.crashed else None,
+        "detection_delay_s": _f(delay), "isolated": isolated,
+        "worst_estimate_error_after_2s": worst,
+        "false_detections": cm.get("false_detections"), "false_alarm_max": _f(cm.get("false_alarm_max")),
+        "peak_deviation_m": peak_norm, "peak_deviation_x_m": peak["x"],
+        "peak_deviation_y_m": peak["y"], "peak_deviation_z_m": peak["z"],
+        "rms_x_m": rms["x"], "rms_y_m": rms["y"], "rms_z_m": rms["z"], "rms_psi_rad": rms["psi_rad"],
+        "max_overshoot_x_m": ov["x"], "max_overshoot_y_m": ov["y"], "max_overshoot_z_m": ov["z"],
+        "flight_s": float(run.t[-1] + (run.t[1] - run.t[0])) if len(run.t) > 1 else 0.0,
+        "error": None,
+    }
+
+
+def error_row(case: Case, controller: str, exc: BaseException | str) -> dict:
+    row = {c: None for c in COLUMNS}
+    row.update(case_id=case.case_id, controller=controller, **case.axes())
+    text = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
+    row["error"] = text[:500]
+    return row
+
+
+def _chaos(task: Task) -> None:
+    """Resilience testing: QAFTTC_CAMPAIGN_CHAOS="kill:c00003,raise:c00005" makes the worker
+    die (os._exit) or raise on those cases, as a crashing flight would (tests use it)."""
+    spec = os.environ.get("QAFTTC_CAMPAIGN_CHAOS", "")
+    if not spec or task.case is None:
+        return
+    for item in spec.split(","):
+        what, _, case_id = item.partition(":")
+        if case_id == task.case.case_id:
+            if what == "kill":
+                os._exit(9)
+            if what == "raise":
+                raise RuntimeError(f"chaos: {case_id} raised on purpose")
+
+
+def run_task(task: Task, twin: dict | None = None):
+    """A twin task returns ("twin", key, arrays); a case task ("row", key, row). Exceptions of a
+    case become an error row: the campaign goes on."""
+    try:
+        _chaos(task)
+        campaign, vcfg, ccfg = _context(task.campaign_path)
+        d = _design(task.campaign_path, task.controller)
+        if task.case is None:
+            run = fly(campaign, None, task.controller, task.twin_key, vcfg, ccfg, d, task.transport)
+            return ("twin", task.key, twin_arrays(run))
+        run = fly(campaign, task.case, task.controller, task.twin_key, vcfg, ccfg, d,
+                  task.transport)
+        tw = twin_from_arrays(twin, task.controller) if twin is not None else None
+        return ("row", task.key, row_of(task.case, task.controller, run, tw))
+    except Exception as exc:  # noqa: BLE001 - recorded in the table, the campaign goes on
+        if task.case is None:
+            return ("twin-error", task.key, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")
+        return ("row", task.key, error_row(task.case, task.controller, exc))

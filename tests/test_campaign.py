@@ -1,0 +1,263 @@
+"""Fault-injection campaigns (issue 10): the file, the table, the engines, resume and faults.
+
+Flights are in-process and short (the smoke campaign's hover cut with --limit), so that the
+whole module takes well under a minute on 2 cores; Ray runs for real (a local ray.init()).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from qafttc_mav.campaign.flights import COLUMNS, Task, run_task
+from qafttc_mav.campaign.runner import CampaignError, LocalEngine, run_campaign
+from qafttc_mav.campaign.spec import Case, load_campaign
+from qafttc_mav.errors import ConfigError
+
+REPO = Path(__file__).resolve().parents[1]
+SMOKE = REPO / "configs" / "campaigns" / "smoke.yaml"
+ENVELOPE = REPO / "configs" / "campaigns" / "envelope.yaml"
+
+
+def write(tmp_path, text: str, name="c.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+BASE = """name: t
+scenario: hover
+duration_s: 10.0
+controllers: [afttcs, mrac]
+sampling: grid
+axes:
+  motor: [1, [2, 4]]
+  loe: [0.3]
+  onset_s: [4.0]
+  delta_a: [0.0]
+  seed: [0, 1]
+"""
+
+
+# ------------------------------------------------------------------ the file
+def test_shipped_campaigns_load():
+    smoke, env = load_campaign(SMOKE), load_campaign(ENVELOPE)
+    assert len(smoke.cases) == 16 <= 20
+    assert len(env.cases) == 6 * 9 * 3 * 3 * 3
+    assert {c.motors for c in env.cases} == {(1,), (2,), (3,), (4,), (1, 3), (2, 4)}
+    assert {c.delta_a for c in env.cases} == {0.0, -0.2, -0.4}
+
+
+def test_grid_expansion_and_case_ids(tmp_path):
+    c = load_campaign(write(tmp_path, BASE))
+    assert [(x.case_id, x.motors, x.seed) for x in c.cases] == [
+        ("c00000", (1,), 0), ("c00001", (1,), 1), ("c00002", (2, 4), 0), ("c00003", (2, 4), 1)]
+    f = c.flight(c.cases[2])
+    assert [(x.t_s, x.motor, x.loe) for x in f.faults] == [(4.0, 2, 0.3), (4.0, 4, 0.3)]
+    assert c.flight(c.cases[2], with_faults=False).faults == ()
+    assert f.duration_s == 10.0
+
+
+def test_random_sampling_is_reproducible(tmp_path):
+    text = BASE.replace("sampling: grid", "sampling: random\ncases: 25\nseed: 7").replace(
+        "loe: [0.3]", "loe: [0.05, 0.8]").replace("onset_s: [4.0]", "onset_s: [2.0, 6.0]")
+    a, b = load_campaign(write(tmp_path, text)), load_campaign(write(tmp_path, text, "d.yaml"))
+    assert a.cases == b.cases and len(a.cases) == 25
+    assert all(0.05 <= x.loe <= 0.8 and 2.0 <= x.onset_s <= 6.0 for x in a.cases)
+    assert len({x.loe for x in a.cases}) > 20
+
+
+@pytest.mark.parametrize("change,key", [
+    ("foo: 1\n", "foo"),
+    ("", "axes.motor[0]"),
+    ("", "axes.loe"),
+    ("", "axes.onset_s"),
+    ("", "controllers"),
+    ("", "duration_s"),
+])
+def test_bad_campaign_files_name_the_key(tmp_path, change, key):
+    text = BASE + change
+    if key == "axes.motor[0]":
+        text = text.replace("motor: [1, [2, 4]]", "motor: [5]")
+    elif key == "axes.loe":
+        text = text.replace("loe: [0.3]", "loe: [1.5]")
+    elif key == "axes.onset_s":
+        text = text.replace("onset_s: [4.0]", "onset_s: [12.0]")
+    elif key == "controllers":
+        text = text.replace("[afttcs, mrac]", "[afttcs, pid]")
+    elif key == "duration_s":
+        text = text.replace("duration_s: 10.0", "duration_s: 1e9")
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError) as exc:
+        load_campaign(path)
+    assert key in str(exc.value) and str(path) in str(exc.value)
+
+
+# ------------------------------------------------------------------ one task
+def test_a_case_that_raises_is_an_error_row():
+    task = Task(str(SMOKE), Case("c99999", (5,), 0.3, 1.0, 0.0, 0), "afttcs", (0.0, 0))
+    kind, key, row = run_task(task)
+    assert kind == "row" and key == "c99999:afttcs"
+    assert "ValueError" in row["error"] and row["crashed"] is None
+    assert set(row) == set(COLUMNS)
+
+
+# ------------------------------------------------------------------ the table
+def _table(out: Path):
+    import pyarrow.parquet as pq
+    return pq.read_table(out / "results.parquet")
+
+
+@pytest.fixture(scope="module")
+def smoke_runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("campaign")
+    one = run_campaign(SMOKE, base / "w1", workers=1, limit=6)
+    two = run_campaign(SMOKE, base / "w2", workers=2, limit=6)
+    return base, one, two
+
+
+def test_same_table_whatever_the_worker_count(smoke_runs):
+    base, one, two = smoke_runs
+    a, b = _table(base / "w1"), _table(base / "w2")
+    assert a.num_rows == 12 and a.column_names == list(COLUMNS)
+    assert a.equals(b)
+    assert one["controllers"] == two["controllers"]
+
+
+def test_results_readable_by_pandas_duckdb_and_polars(smoke_runs):
+    base = smoke_runs[0]
+    path = base / "w2" / "results.parquet"
+    pd = pytest.importorskip("pandas")
+    df = pd.read_parquet(path)
+    assert len(df) == 12 and set(df["controller"]) == {"afttcs", "mrac"}
+    assert not df["crashed"].any() and df["error"].isna().all()
+    duckdb = pytest.importorskip("duckdb")
+    (n,), = duckdb.sql(f"select count(*) from read_parquet('{path}') where controller = "
+                       f"'afttcs' and isolated").fetchall()
+    assert n == 6
+    pl = pytest.importorskip("polars")
+    q = pl.read_parquet(path).filter(pl.col("controller") == "afttcs")
+    assert q.height == 6 and q["detection_delay_s"].max() < 0.5
+
+
+def test_summary_plots_and_envelope_figures(smoke_runs):
+    base, one, _ = smoke_runs
+    s = json.loads((base / "w1" / "summary.json").read_text())
+    a, m = s["controllers"]["afttcs"], s["controllers"]["mrac"]
+    assert a["survival_rate"] == 1.0 and a["isolation_rate"] == 1.0
+    assert 0 < a["detection_delay_s"]["p50"] <= a["detection_delay_s"]["p95"] < 0.5
+    assert a["false_detections_per_flight_hour"] == 0.0 and a["worst_estimate_error"] < 0.1
+    assert set(a["by_motor"]) == {"1", "2"} and set(a["by_loe"]) == {"0.2-0.3", "0.5-0.6"}
+    assert m["isolation_rate"] is None and m["detection_delay_s"]["n"] == 0
+    assert a["peak_deviation_ratio_vs_mrac"]["p50"] < 1.0
+    plots = {p.name for p in (base / "w1" / "plots").iterdir()}
+    assert {"envelope-afttcs.png", "envelope-mrac.png", "detection_delay.png",
+            "peak_deviation_ratio.png"} <= plots
+
+
+# ------------------------------------------------------------------ resume and faults
+def test_resume_continues_without_duplicates(tmp_path):
+    out = tmp_path / "r"
+    run_campaign(SMOKE, out, workers=2, limit=2)
+    assert len((out / "rows.jsonl").read_text().splitlines()) == 4
+    s = run_campaign(SMOKE, out, workers=2, limit=4)
+    assert s["run"]["flights_flown"] == 4          # only the new cases (their twins exist)
+    assert len((out / "rows.jsonl").read_text().splitlines()) == 8
+    assert _table(out).num_rows == 8
+
+
+def test_a_changed_campaign_in_the_same_out_is_an_error(tmp_path):
+    out = tmp_path / "r"
+    path = write(tmp_path, BASE)
+    run_campaign(path, out, workers=1, limit=1)
+    path.write_text(BASE.replace("loe: [0.3]", "loe: [0.4]"))
+    with pytest.raises(CampaignError, match=r"axes\.loe \(was \[0\.3\], now \[0\.4\]\)"):
+        run_campaign(path, out, workers=1, limit=1)
+
+
+def test_raising_and_killed_cases_are_recorded_and_the_campaign_goes_on(tmp_path, monkeypatch):
+    monkeypatch.setenv("QAFTTC_CAMPAIGN_CHAOS", "raise:c00001,kill:c00002")
+    out = tmp_path / "r"
+    run_campaign(SMOKE, out, workers=2, limit=4)
+    t = _table(out).to_pylist()
+    errors = {(r["case_id"], r["controller"]): r["error"] for r in t if r["error"]}
+    assert set(errors) == {("c00001", "afttcs"), ("c00001", "mrac"), ("c00002", "afttcs"),
+                           ("c00002", "mrac")}
+    assert "raised on purpose" in errors[("c00001", "afttcs")]
+    assert "died" in errors[("c00002", "afttcs")]
+    assert len([r for r in t if not r["error"]]) == 4
+
+
+def test_local_engine_survives_a_dead_pool():
+    eng = LocalEngine(2)
+    try:
+        tasks = [(Task(str(SMOKE), Case(f"c0000{i}", (1,), 0.3, 1.0, 0.0, 0), "mrac", (0.0, 0)),
+                  None) for i in range(3)]
+        got = sorted(key for _, (_, key, _) in eng.map(tasks))
+        assert got == ["c00000:mrac", "c00001:mrac", "c00002:mrac"]
+    finally:
+        eng.close()
+
+
+def test_ctrl_c_keeps_finished_rows_and_a_rerun_completes(tmp_path):
+    out = tmp_path / "r"
+    cmd = [sys.executable, "-m", "qafttc_mav", "campaign", str(SMOKE), "--out", str(out),
+           "--workers", "2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rows = out / "rows.jsonl"
+    deadline = time.monotonic() + 60
+    while not (rows.exists() and len(rows.read_text().splitlines()) >= 4):
+        assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=15)
+    assert proc.returncode != 0 and "interrupted" in err
+    kept = len(rows.read_text().splitlines())
+    assert 4 <= kept < 32
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    lines = rows.read_text().splitlines()
+    keys = [(json.loads(x)["case_id"], json.loads(x)["controller"]) for x in lines]
+    assert len(keys) == len(set(keys)) == 32
+    assert "afttcs" in res.stdout and "survival" in res.stdout
+
+
+def test_ray_engine_gives_the_same_table(smoke_runs, tmp_path):
+    pytest.importorskip("ray")
+    base = smoke_runs[0]
+    run_campaign(SMOKE, tmp_path / "ray", workers=2, engine="ray", limit=6)
+    assert _table(tmp_path / "ray").equals(_table(base / "w1"))
+    import ray
+    ray.shutdown()
+
+
+def test_mavlink_transport_rows_equal_the_in_process_ones(smoke_runs, tmp_path):
+    """Each worker keeps a SITL + companion pair and resets it on the wire between flights
+    (mavlink/pair.py); lockstep determinism makes the rows the in-process ones."""
+    base = smoke_runs[0]
+    s = run_campaign(SMOKE, tmp_path / "mav", workers=2, limit=2, transport="mavlink")
+    mav = _table(tmp_path / "mav").to_pylist()
+    ref = _table(base / "w1").to_pylist()[:4]
+    assert [(r["case_id"], r["controller"]) for r in mav] == [(r["case_id"], r["controller"]) for r in ref]
+    for a, b in zip(mav, ref):
+        assert a["error"] is None, a["error"]
+        for k in ("rms_x_m", "rms_y_m", "rms_z_m", "rms_psi_rad"):
+            assert a[k] == pytest.approx(b[k], rel=1e-6), (a["case_id"], k)
+        assert a["crashed"] == b["crashed"] and a["isolated"] == b["isolated"]
+        if b["detection_delay_s"] is not None:
+            assert a["detection_delay_s"] == pytest.approx(b["detection_delay_s"], abs=1e-9)
+    assert s["run"]["transport"] == "mavlink"
+
+
+def test_cli_refuses_bad_options():
+    res = subprocess.run([sys.executable, "-m", "qafttc_mav", "campaign", str(SMOKE),
+                          "--workers", "0"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "--workers" in res.stderr
+    assert os.path.exists(SMOKE)
