@@ -24,3 +24,7 @@ class LockstepTimeout(QafttcError):
 
 class ProcessFailed(QafttcError):
     """A child process (SITL or companion) exited early or could not start."""
+
+
+class UsageError(QafttcError):
+    """Options that are valid one by one but not together (one line, exit 2)."""

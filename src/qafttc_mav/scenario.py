@@ -13,10 +13,17 @@ from pathlib import Path
 import numpy as np
 
 from .config import REPO_CONFIGS, from_mapping, load_yaml
+from .errors import ConfigError
 from .faults import Fault, gamma_at
 
 SCENARIO_DIR = REPO_CONFIGS / "scenarios"
 INJECTION_METHODS = ("param", "command")
+# what a run can hold: every flight keeps per-step arrays of its whole duration in memory (and
+# the reference is evaluated against every step of it), so the sizes are capped at load
+MAX_DURATION_S = 36000.0        # 10 h of simulated time
+MAX_REFERENCE_STEPS = 1000
+MAX_FAULTS = 100
+MAX_CONTROL_STEPS = 3_600_000   # duration x control rate: 10 h at 100 Hz (about 2 GB per flight)
 
 
 @dataclass(frozen=True)
@@ -53,8 +60,14 @@ class Scenario:
     fault_injection: str = "param"      # over MAVLink: PARAM_SET SIM_MOTn_LOE or MAV_CMD_INJECT_FAILURE
 
     def validate(self) -> None:
-        if self.duration_s <= 0:
-            raise ValueError("duration_s", "must be > 0")
+        if not 0 < self.duration_s <= MAX_DURATION_S:
+            raise ValueError("duration_s", f"must be > 0 and <= {MAX_DURATION_S:.0f} s, "
+                                           f"got {self.duration_s:g}")
+        if len(self.reference.steps) > MAX_REFERENCE_STEPS:
+            raise ValueError("reference.steps", f"at most {MAX_REFERENCE_STEPS} steps, got "
+                                                f"{len(self.reference.steps)}")
+        if len(self.faults) > MAX_FAULTS:
+            raise ValueError("faults", f"at most {MAX_FAULTS} faults, got {len(self.faults)}")
         if self.plant not in ("nonlinear", "linear"):
             raise ValueError("plant", "must be 'nonlinear' or 'linear'")
         if not -0.9 < self.delta_a < 1.0:
@@ -89,6 +102,16 @@ class Scenario:
     def events(self) -> list[float]:
         """Times at which the reference or the faults change."""
         return sorted({s.t_s for s in self.reference.steps} | {f.t_s for f in self.faults})
+
+
+def check_run_size(scenario: Scenario, dt_s: float, path: str | Path) -> None:
+    """ConfigError (naming the scenario file and duration_s) if the scenario at control period
+    ``dt_s`` (the vehicle config's) has more control steps than a run can hold in memory."""
+    n = scenario.duration_s / dt_s
+    if not n <= MAX_CONTROL_STEPS:
+        raise ConfigError(path, "duration_s", f"{scenario.duration_s:g} s at a control rate of "
+                          f"{1 / dt_s:g} Hz is {n:.3g} control steps, more than a run can hold "
+                          f"({MAX_CONTROL_STEPS})")
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:

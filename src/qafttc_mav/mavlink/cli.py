@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import logging
-import signal
 import sys
 import time
 from pathlib import Path
 
 from ..cli import LazyChoices, add_seed_options, controller_set_choices, controller_sets
+from ..cli import (FAILSAFE_TIMEOUT, LOE, LOE_INTERVAL, MAX_IDLE, MAX_TIME, MOTOR, SEED, SPEED,
+                   RunStatus, check_seed_range)
+from ..errors import UsageError
 
 log = logging.getLogger(__name__)
 
@@ -38,8 +40,10 @@ def _addr(text: str):
         raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
-def _raise_interrupt(*_):
-    raise KeyboardInterrupt
+def _connect(text: str) -> str:
+    """--connect: 'HOST:PORT' or a pymavlink UDP URL 'udpout:HOST:PORT' (the port is checked)."""
+    _addr(text)
+    return text
 
 
 def _fly_seed(sc, path, kinds, args, out: Path, seed: int, mode: str,
@@ -83,31 +87,31 @@ def tlog_name(controller: str, with_faults: bool = True) -> str:
 
 
 def cmd_run(args) -> int:
-    from ..analysis.metrics import format_table
-    from ..analysis.report import seed_dir, write_seeds_summary
-    from ..scenario import load_scenario, resolve_scenario_path
+    from ..params import load_vehicle_config
+    from ..scenario import check_run_size, load_scenario, resolve_scenario_path
     from .ports import check_instance
 
     if args.instance is not None:
         if not args.realtime:
-            print("qafttc-mav: error: --instance needs --realtime (lockstep runs use private "
-                  "ports)", file=sys.stderr)
-            return 2
-        try:
-            check_instance(args.instance)
-        except ValueError as exc:
-            print(f"qafttc-mav: error: --instance: {exc}", file=sys.stderr)
-            return 2
-    # Ctrl-C and SIGTERM stop the run and its processes, even where SIGINT was inherited as
-    # ignored (a background job of a non-interactive shell)
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+            raise UsageError("--instance needs --realtime (lockstep runs use private ports)")
+        check_instance(args.instance)
+    check_seed_range(args)
+    # (main turns Ctrl-C and SIGTERM into KeyboardInterrupt: fly stops the processes)
     path = resolve_scenario_path(args.scenario)
+    sc = load_scenario(path)
+    vcfg = load_vehicle_config(args.vehicle_config) if args.vehicle_config else load_vehicle_config()
+    check_run_size(sc, vcfg.vehicle.dt_s, path)
     from ..warmup import warm_up
     warm_up()     # fill numba's cache once here, so the two processes load it instead of compiling
-    sc = load_scenario(path)
     kinds = controller_sets()[args.controller]
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    with RunStatus(out, getattr(args, "argv", None)) as status:
+        return _run(args, sc, path, kinds, out, status)
+
+
+def _run(args, sc, path, kinds, out: Path, status) -> int:
+    from ..analysis.metrics import format_table
+    from ..analysis.report import seed_dir, write_seeds_summary
     t0 = time.perf_counter()
     mode = "real time" if args.realtime else "lockstep"
     if args.seeds == 1:
@@ -121,6 +125,7 @@ def cmd_run(args) -> int:
     print(format_table(metrics))
     print(f"{n} flights over MAVLink in {time.perf_counter() - t0:.1f} s wall; "
           f"artefacts in {out}")
+    status.reason = f"{n} flights flown"
     return 0
 
 
@@ -137,13 +142,12 @@ def cmd_sitl(args) -> int:
     from ..params import load_vehicle_config
     from .sitl import Sitl, SitlOptions
     vcfg = load_vehicle_config(args.config) if args.config else load_vehicle_config()
-    if args.speed <= 0:
-        raise SystemExit("qafttc-mav sitl: --speed must be > 0")
     opts = SitlOptions(instance=args.instance, lockstep=args.lockstep, speed=args.speed,
                        hold_start=args.hold_start, seed=args.seed, gcs_bind=args.gcs_bind,
                        gcs_remote=args.gcs_remote, offboard_bind=args.offboard_bind,
                        offboard_remote=args.offboard_remote, failsafe_timeout_s=args.failsafe_timeout,
                        max_time_s=args.max_time, stats_path=args.stats,
+                       signing_key=args.signing_key, allow_unsafe_params=args.allow_unsafe_params,
                        **_scenario_vehicle_options(args))
     return Sitl(vcfg, opts).run()
 
@@ -156,11 +160,14 @@ def cmd_companion(args) -> int:
     ccfg = load_controller_config(args.controller_config) if args.controller_config else load_controller_config()
     opts = CompanionOptions(instance=args.instance, controller=args.controller, bind=args.bind,
                             remote=args.remote, max_idle_s=args.max_idle, stats_path=args.stats,
-                            loe_interval_s=args.loe_interval)
+                            loe_interval_s=args.loe_interval, signing_key=args.signing_key)
     return Companion(vcfg, ccfg, opts).run()
 
 
 def cmd_inject(args) -> int:
+    # --motor is always typed out (argparse: required); 0 (all motors) only with --off/--clear
+    if args.loe is not None and args.motor == 0:
+        raise UsageError("argument --motor: --loe needs a motor in [1, 4], got 0")
     from .driver import inject
     from .ports import instance_ports
     try:
@@ -169,6 +176,15 @@ def cmd_inject(args) -> int:
     except ValueError as exc:
         print(f"qafttc-mav: error: {exc}", file=sys.stderr)
         return 2
+    return 0
+
+
+def cmd_keygen(args) -> int:
+    from .signing import keygen
+    path = keygen(args.path, args.passphrase)
+    how = "from the passphrase (MAVProxy: signing key TEXT)" if args.passphrase else "at random"
+    print(f"wrote a 32-byte signing key {how} to {path} (mode 0600); use it with "
+          f"--signing-key {path}")
     return 0
 
 
@@ -182,8 +198,9 @@ def add_commands(sub) -> None:
     r.add_argument("--out", help="output directory (default runs/<scenario>-<timestamp>)")
     add_seed_options(r)
     r.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
-    r.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
-    r.add_argument("--instance", type=int, metavar="I",
+    r.add_argument("--speed", type=SPEED, default=1.0,
+                   help="with --realtime: real-time speed factor, 0.01..100")
+    r.add_argument("--instance", type=_instance, metavar="I",
                    help="with --realtime: fly on PX4 instance I's ports (0..99; GCS stream to "
                         "14550 from 18570+I, system id 1+I) so ground tools can watch")
     r.add_argument("--vehicle-config")
@@ -196,8 +213,8 @@ def add_commands(sub) -> None:
                    help="PX4 instance 0..99: ports (see sitl/README.md) and system id 1+I")
     s.add_argument("--lockstep", action="store_true")
     s.add_argument("--hold-start", action="store_true", help="lockstep: wait for a driver's hold")
-    s.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--speed", type=SPEED, default=1.0, help="real-time speed factor, 0.01..100")
+    s.add_argument("--seed", type=SEED, default=0, help="noise seed, 0..2**32-1")
     s.add_argument("--scenario", help="take plant kind, delta A and start position from a "
                    "scenario, and start armed and flying there in GUIDED (default: landed and "
                    "disarmed at home)")
@@ -205,9 +222,16 @@ def add_commands(sub) -> None:
     s.add_argument("--gcs-remote", type=_addr)
     s.add_argument("--offboard-bind", type=_addr)
     s.add_argument("--offboard-remote", type=_addr)
-    s.add_argument("--failsafe-timeout", type=float, default=0.5, help="s without commands")
-    s.add_argument("--max-time", type=float, help="stop after this much simulated time")
+    s.add_argument("--failsafe-timeout", type=FAILSAFE_TIMEOUT, default=0.5, metavar="S",
+                   help="land after S s (0.05..10) of vehicle time without commands")
+    s.add_argument("--max-time", type=MAX_TIME, metavar="S",
+                   help="stop after S s (> 0, <= 1e6) of simulated time")
     s.add_argument("--stats", help="write timing statistics (JSON) here on exit")
+    s.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing on both links with "
+                   "this key (qafttc-mav keygen FILE); unsigned frames are refused")
+    s.add_argument("--allow-unsafe-params", action="store_true",
+                   help="let safety parameters (SIM_FS_TMO, noise, mass, inertia, thrust, motor, "
+                   "drag) change while armed and flying")
     s.set_defaults(func=cmd_sitl)
 
     c = sub.add_parser("companion", help="the AFTTCS alone (offboard computer)")
@@ -219,18 +243,31 @@ def add_commands(sub) -> None:
                    metavar="KIND", help="%(choices)s (default %(default)s)")
     c.add_argument("--bind", type=_addr, help="listen address (default 127.0.0.1:14540+i)")
     c.add_argument("--remote", type=_addr, help="SITL address (default: learnt)")
-    c.add_argument("--max-idle", type=float, help="exit after this many s without a state")
-    c.add_argument("--loe-interval", type=float, default=0.1, metavar="S",
+    c.add_argument("--max-idle", type=MAX_IDLE, metavar="S",
+                   help="exit after S s (> 0, <= 1e6) without a state")
+    c.add_argument("--loe-interval", type=LOE_INTERVAL, default=0.1, metavar="S",
                    help="send gamma-hat (NAMED_VALUE_FLOAT LOE1..4) every S seconds of vehicle "
-                   "time (default 0.1: 10 Hz; scripted runs use 0.02, every control step)")
+                   "time, 0.02..10 (default 0.1: 10 Hz; scripted runs use 0.02, every control "
+                   "step)")
     c.add_argument("--stats", help="write timing statistics (JSON) here on exit")
+    c.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing with this key")
     c.set_defaults(func=cmd_companion)
 
     j = sub.add_parser("inject", help="inject a motor fault over UDP")
-    j.add_argument("--motor", type=int)
-    j.add_argument("--loe", type=float)
-    j.add_argument("--off", action="store_true", help="MAV_CMD_INJECT_FAILURE OFF (gamma = 1)")
-    j.add_argument("--clear", action="store_true", help="MAV_CMD_INJECT_FAILURE OK (gamma = 0)")
+    j.add_argument("--motor", type=MOTOR, metavar="N", required=True,
+                   help="motor 1..4; 0 = all motors (--off/--clear only); always required")
+    what = j.add_mutually_exclusive_group(required=True)
+    what.add_argument("--loe", type=LOE, metavar="F",
+                      help="PARAM_SET SIM_MOTn_LOE = F, in [0, 1]")
+    what.add_argument("--off", action="store_true", help="MAV_CMD_INJECT_FAILURE OFF (gamma = 1)")
+    what.add_argument("--clear", action="store_true",
+                      help="MAV_CMD_INJECT_FAILURE OK (gamma = 0)")
     j.add_argument("--instance", type=_instance, default=0, metavar="I")
-    j.add_argument("--connect", help="vehicle address (default udpout:127.0.0.1:18570+i)")
+    j.add_argument("--connect", type=_connect, help="vehicle address (default udpout:127.0.0.1:18570+i)")
     j.set_defaults(func=cmd_inject)
+
+    k = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (hex, mode 0600)")
+    k.add_argument("path", metavar="FILE", help="where to write it (must not exist)")
+    k.add_argument("--passphrase", metavar="TEXT", help="derive the key as SHA-256(TEXT), as "
+                   "MAVProxy's `signing setup/key TEXT` does (default: 32 random bytes)")
+    k.set_defaults(func=cmd_keygen)

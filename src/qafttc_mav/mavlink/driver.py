@@ -19,7 +19,9 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,13 +51,92 @@ def free_udp_port() -> int:
     return port
 
 
+# the last line of a child's log that says why it failed: our CLI's one-line error (argparse's
+# too), a logged ERROR/CRITICAL, or the final line of a traceback ("ValueError: ...")
+_CAUSE_RE = re.compile(r"^(?:qafttc-mav[^:]*: (?:error|internal error): .*"
+                       r"|(?:ERROR|CRITICAL) \S+: .*"
+                       r"|[A-Za-z_][\w.]*(?:Error|Exception|Timeout|Failed|Exit)(?:: .*)?)$")
+_CAUSE_TAIL_BYTES = 65536
+
+
+def failure_cause(log_path: Path | None) -> str | None:
+    """The last error line of a child's log (see _CAUSE_RE; without a leading
+    "qafttc-mav: error: "), or None."""
+    if log_path is None:
+        return None
+    try:
+        with open(log_path, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            fh.seek(max(0, fh.tell() - _CAUSE_TAIL_BYTES))
+            text = fh.read().decode(errors="replace")
+    except OSError:
+        return None
+    for line in reversed(text.splitlines()):
+        line = line.strip()
+        if _CAUSE_RE.match(line):
+            return line.removeprefix("qafttc-mav: error: ")[:500]
+    return None
+
+
+# every ProcessGroup with running children, so that an interrupt of the main thread can stop
+# those that other threads started (bench runs flights in threads)
+_LIVE_GROUPS: "weakref.WeakSet[ProcessGroup]" = weakref.WeakSet()
+_SHUTTING_DOWN = threading.Event()
+
+
+def stop_all_groups(timeout: float = 0.5) -> None:
+    """Stop every live ProcessGroup's children and refuse new ones (an interrupted command)."""
+    _SHUTTING_DOWN.set()
+    groups = list(_LIVE_GROUPS)
+    taken = [g._take() for g in groups]
+    for procs in taken:                 # every child gets SIGTERM at once, then one deadline
+        _terminate(procs)
+    deadline = time.monotonic() + timeout
+    for g, procs in zip(groups, taken):
+        _reap(procs, deadline)
+        _LIVE_GROUPS.discard(g)
+
+
+def _terminate(procs) -> None:
+    for _, proc in procs:
+        if proc.poll() is None:
+            try:
+                proc.send_signal(signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+
+
+def _reap(procs, deadline: float) -> None:
+    """Wait for each process until ``deadline``, then SIGKILL its process group."""
+    for _, proc in procs:
+        try:
+            proc.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait()
+
+
+def allow_new_groups() -> None:
+    """Undo stop_all_groups' refusal of new processes (a new command in the same process)."""
+    _SHUTTING_DOWN.clear()
+
+
 class ProcessGroup:
     """Child processes that are always stopped (SIGTERM, then SIGKILL)."""
 
     def __init__(self):
         self.procs: list[tuple[str, subprocess.Popen]] = []
+        self.logs: dict[int, Path] = {}          # pid -> its log file
+        self._lock = threading.Lock()
+        self.stopped = False                     # stop() ran: check() fails from then on
 
     def start(self, name: str, argv: list[str], log_path: Path | None = None) -> subprocess.Popen:
+        if _SHUTTING_DOWN.is_set():
+            raise ProcessFailed(f"not starting {name}: interrupted")
+        self.stopped = False
         out = open(log_path, "wb") if log_path else subprocess.DEVNULL
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         try:
@@ -64,38 +145,50 @@ class ProcessGroup:
         finally:
             if log_path:
                 out.close()          # the child has its own copy of the descriptor
-        self.procs.append((name, proc))
+        with self._lock:
+            self.procs.append((name, proc))
+            if log_path:
+                self.logs[proc.pid] = Path(log_path)
+        _LIVE_GROUPS.add(self)
         return proc
 
     def check(self) -> None:
-        for name, proc in self.procs:
+        """ProcessFailed if a child has exited: its exit code and the cause from its log."""
+        if self.stopped:
+            raise ProcessFailed("the flight's processes were stopped")
+        for name, proc in list(self.procs):
             if proc.poll() is not None:
-                raise ProcessFailed(f"{name} exited early with code {proc.returncode}")
+                log_path = self.logs.get(proc.pid)
+                msg = f"{name} exited early with code {proc.returncode}"
+                cause = failure_cause(log_path)
+                if cause:
+                    msg += f": {cause}"
+                if log_path:
+                    msg += f" (log: {log_path})"
+                raise ProcessFailed(msg)
+
+    def _take(self) -> list:
+        """The children, handed over for stopping (check() fails from now on)."""
+        with self._lock:
+            procs = list(self.procs)
+            self.procs.clear()
+            self.stopped = True
+        return procs
 
     def stop(self, timeout: float = 3.0) -> None:
-        for _, proc in self.procs:
-            if proc.poll() is None:
-                try:
-                    proc.send_signal(signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + timeout
-        for _, proc in self.procs:
-            try:
-                proc.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                proc.wait()
-        self.procs.clear()
+        """SIGTERM to every child, SIGKILL to those still running ``timeout`` s later."""
+        procs = self._take()
+        _terminate(procs)
+        _reap(procs, time.monotonic() + timeout)
+        _LIVE_GROUPS.discard(self)
 
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
-        self.stop()
+    def __exit__(self, exc_type, *exc):
+        # interrupted: the user waits, so children get 0.5 s after SIGTERM before SIGKILL
+        self.stop(0.5 if exc_type is not None and issubclass(exc_type, KeyboardInterrupt)
+                  else 3.0)
 
 
 @dataclass
@@ -322,7 +415,13 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
                 drv.fly_realtime()
             else:
                 drv.fly_lockstep()
-        except BaseException:
+        except BaseException as exc:
+            if isinstance(exc, KeyboardInterrupt) or _SHUTTING_DOWN.is_set():
+                # the user is waiting (stop within 1 s): stop the children, and leave the tlog of
+                # an interrupted flight unwritten (decoding a whole flight takes ~0.7 s); the same
+                # for a flight of another thread (bench) that stop_all_groups ended
+                procs.stop(0.5)
+                raise
             if drv is not None:         # the tlog of a failed flight shows what happened
                 try:
                     drv.finish()
@@ -536,8 +635,18 @@ def _pid(raw) -> str:
 
 def inject(connect: str, motor: int | None, loe: float | None, off: bool, clear: bool,
            sysid: int = 1, timeout: float = 3.0) -> str:
-    """``qafttc-mav inject``: PARAM_SET SIM_MOTn_LOE (``--loe``) or MAV_CMD_INJECT_FAILURE
-    (``--off`` / ``--clear``); returns the vehicle's answer as text."""
+    """``qafttc-mav inject``: PARAM_SET SIM_MOTn_LOE (``--loe``, motor 1..4) or
+    MAV_CMD_INJECT_FAILURE (``--off`` / ``--clear``, motor 1..4 or 0: all motors; the motor is
+    never implied); returns the vehicle's answer as text."""
+    if sum((loe is not None, off, clear)) != 1:
+        raise ValueError("inject: give exactly one of --loe, --off, --clear")
+    if motor is None:
+        raise ValueError("inject: give --motor (1..4; 0 for all motors with --off/--clear)")
+    if off or clear:
+        if not 0 <= motor <= 4:
+            raise ValueError(f"inject: --motor must be 0..4 (0: all motors), got {motor}")
+    elif not 1 <= motor <= 4 or not 0.0 <= loe <= 1.0:     # (NaN fails the comparison)
+        raise ValueError("inject: --motor must be 1..4 and --loe within [0, 1]")
     from pymavlink import mavutil
     url = connect if ":" in connect and not connect[0].isdigit() else f"udpout:{connect}"
     conn = mavutil.mavlink_connection(url, source_system=DRIVER_SYSID,
@@ -547,17 +656,13 @@ def inject(connect: str, motor: int | None, loe: float | None, off: bool, clear:
         if off or clear:
             ftype = M.FAILURE_TYPE_OFF if off else M.FAILURE_TYPE_OK
             conn.mav.command_long_send(sysid, 1, M.MAV_CMD_INJECT_FAILURE, 0,
-                                       M.FAILURE_UNIT_SYSTEM_MOTOR, ftype, motor or 0, 0, 0, 0, 0)
+                                       M.FAILURE_UNIT_SYSTEM_MOTOR, ftype, motor, 0, 0, 0, 0)
             while time.monotonic() < deadline:
                 m = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
                 if m is not None and m.command == M.MAV_CMD_INJECT_FAILURE:
                     res = M.enums["MAV_RESULT"][m.result].name
                     return f"COMMAND_ACK MAV_CMD_INJECT_FAILURE: {res}"
             raise ProcessFailed(f"no COMMAND_ACK from the vehicle at {connect} within {timeout:g} s")
-        if motor is None or loe is None:
-            raise ValueError("inject: give --motor and --loe, or --off/--clear")
-        if not (1 <= motor <= 4) or not (0.0 <= loe <= 1.0) or math.isnan(loe):
-            raise ValueError("inject: --motor must be 1..4 and --loe within [0, 1]")
         name = f"SIM_MOT{motor}_LOE"
         conn.mav.param_set_send(sysid, 1, name.encode(), loe, M.MAV_PARAM_TYPE_REAL32)
         while time.monotonic() < deadline:
