@@ -61,6 +61,9 @@ def _context(campaign_path: str):
     from ..afttcs.controller import load_controller_config
     from ..params import load_vehicle_config
     from .spec import load_campaign
+    import logging
+    # a crash is one of a campaign's results, not a warning to print (it is in the table)
+    logging.getLogger("qafttc_mav.vehicle.plant").setLevel(logging.ERROR)
     return load_campaign(campaign_path), load_vehicle_config(), load_controller_config()
 
 

@@ -3,6 +3,8 @@
 summary.json, per controller (over the rows without an error):
 
 - ``flights``, ``errors``; ``survival_rate``: share of flights that did not crash;
+  ``survived``: their number. The figures below are over the flights that survived (after a
+  crash the estimator sees a vehicle on the ground, not a fault):
 - ``detection_delay_s`` {p50, p95, n}: over the flights where every faulted motor was detected;
 - ``isolation_rate``: share of the flights with an FDD where exactly the faulted motors were
   detected within 2 s;
@@ -52,6 +54,12 @@ def _group(rows: list[dict]) -> dict:
     if not ok:
         return out
     out["survival_rate"] = round(1.0 - sum(bool(r["crashed"]) for r in ok) / len(ok), 6)
+    # the diagnosis figures over the flights that did not crash (after a crash the estimator
+    # sees a vehicle on the ground, not a fault)
+    ok = [r for r in ok if not r["crashed"]]
+    out["survived"] = len(ok)
+    if not ok:
+        return out
     delays = [r["detection_delay_s"] for r in ok if r["detection_delay_s"] is not None]
     out["detection_delay_s"] = {"p50": _pct(delays, 50), "p95": _pct(delays, 95), "n": len(delays)}
     iso = [r["isolated"] for r in ok if r["isolated"] is not None]
