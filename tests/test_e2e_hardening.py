@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 import struct
@@ -196,3 +197,24 @@ def test_unsigned_setup_signing_is_refused(signed):
     assert key.read_text() == before
     _sign(gcs)
     assert gcs.param_read("SIM_MOT1_LOE").param_value == 0.0   # the old key still works
+
+
+def test_a_scripted_run_flies_signed_end_to_end(tmp_path):
+    """``run --signing-key``: the SITL, the companion and the driver sign; every frame the
+    driver recorded is signed, and the figures are those of the unsigned in-process reference."""
+    from e2e_helpers import read_tlog, run_cli
+    key = tmp_path / "key"
+    subprocess.run(PY + ["keygen", str(key)], check=True, capture_output=True)
+    res = run_cli(["run", "hover", "--controller", "afttcs", "--signing-key", key,
+                   "--out", tmp_path / "run"], timeout=120)
+    assert res.returncode == 0, res.stderr
+    msgs = read_tlog(tmp_path / "run" / "telemetry-afttcs.tlog")
+    assert len(msgs) > 1000
+    assert all(m.get_header().incompat_flags & 0x01 for m in msgs)
+    ref = run_cli(["simulate", "hover", "--controller", "afttcs", "--out", tmp_path / "sim"],
+                  timeout=120)
+    assert ref.returncode == 0, ref.stderr
+    a = json.loads((tmp_path / "run" / "metrics.json").read_text())["controllers"]["afttcs"]
+    b = json.loads((tmp_path / "sim" / "metrics.json").read_text())["controllers"]["afttcs"]
+    for axis, v in b["rms_error_m"].items():
+        assert a["rms_error_m"][axis] == pytest.approx(v, rel=1e-6), axis

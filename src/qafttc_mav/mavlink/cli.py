@@ -69,7 +69,7 @@ def _fly_seed(sc, path, kinds, args, out: Path, seed: int, mode: str,
                                   realtime=args.realtime, speed=args.speed, tlog=tlog,
                                   log_dir=out / "logs", vehicle_config=args.vehicle_config,
                                   controller_config=args.controller_config,
-                                  instance=args.instance)
+                                  instance=args.instance, signing_key=args.signing_key)
             finally:
                 tlog.close()
             fw = store[kind].flight_wall_s
@@ -172,7 +172,8 @@ def cmd_inject(args) -> int:
     from .ports import instance_ports
     try:
         connect = args.connect or f"udpout:127.0.0.1:{instance_ports(args.instance).gcs_local}"
-        print(inject(connect, args.motor, args.loe, args.off, args.clear, sysid=1 + args.instance))
+        print(inject(connect, args.motor, args.loe, args.off, args.clear, sysid=1 + args.instance,
+                     signing_key=args.signing_key))
     except ValueError as exc:
         print(f"qafttc-mav: error: {exc}", file=sys.stderr)
         return 2
@@ -205,6 +206,8 @@ def add_commands(sub) -> None:
                         "14550 from 18570+I, system id 1+I) so ground tools can watch")
     r.add_argument("--vehicle-config")
     r.add_argument("--controller-config")
+    r.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing end to end: the SITL, "
+                   "the companion and the driver sign with this key (qafttc-mav keygen FILE)")
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("sitl", help="the vehicle alone (for ground tools)")
@@ -264,6 +267,7 @@ def add_commands(sub) -> None:
                       help="MAV_CMD_INJECT_FAILURE OK (gamma = 0)")
     j.add_argument("--instance", type=_instance, default=0, metavar="I")
     j.add_argument("--connect", type=_connect, help="vehicle address (default udpout:127.0.0.1:18570+i)")
+    j.add_argument("--signing-key", metavar="FILE", help="sign the request with this key")
     j.set_defaults(func=cmd_inject)
 
     k = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (hex, mode 0600)")

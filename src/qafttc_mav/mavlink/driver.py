@@ -350,7 +350,7 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
         vehicle_config: str | None = None, controller_config: str | None = None,
         ports: FlightPorts | None = None, step_timeout_s: float = 20.0,
         sitl_args: tuple[str, ...] = (), companion_args: tuple[str, ...] = (),
-        instance: int | None = None) -> RunLog:
+        instance: int | None = None, signing_key: str | None = None) -> RunLog:
     """Fly one scenario with one controller over MAVLink; returns the run rebuilt from telemetry.
 
     ``instance`` (real time only): the SITL and companion use instance i's PX4 ports
@@ -386,15 +386,20 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
                          "--max-time", f"{scenario.duration_s + 1.0}"]
     sitl_argv += ["--speed", str(speed)] if realtime else ["--lockstep", "--hold-start"]
     sitl_argv += list(sitl_args)
+    sign_args = ["--signing-key", str(signing_key)] if signing_key else []
+    sitl_argv += sign_args
     comp_argv = _py() + ["companion", *cfg_args, *inst_args, "--controller", controller,
                          "--bind", f"127.0.0.1:{ports.companion}",
                          "--remote", f"127.0.0.1:{ports.sitl_offboard}", "--max-idle", "60",
                  "--loe-interval", "0.02"]
     if controller_config:
         comp_argv += ["--controller-config", controller_config]
-    comp_argv += list(companion_args)
+    comp_argv += list(companion_args) + sign_args
     link = UdpLink("driver", ("127.0.0.1", ports.driver), ("127.0.0.1", ports.sitl_gcs),
                    DRIVER_SYSID, DRIVER_COMPID, learn_peers=False)
+    if signing_key:                     # the driver is one more signed party (MAVLink 2 signing)
+        from .signing import Signer
+        Signer(signing_key, "driver").attach(link, 4)
     tag = f"{controller}{'' if with_faults else '-twin'}"
     drv = None
     with ProcessGroup() as procs:
@@ -634,7 +639,7 @@ def _pid(raw) -> str:
 
 
 def inject(connect: str, motor: int | None, loe: float | None, off: bool, clear: bool,
-           sysid: int = 1, timeout: float = 3.0) -> str:
+           sysid: int = 1, timeout: float = 3.0, signing_key: str | None = None) -> str:
     """``qafttc-mav inject``: PARAM_SET SIM_MOTn_LOE (``--loe``, motor 1..4) or
     MAV_CMD_INJECT_FAILURE (``--off`` / ``--clear``, motor 1..4 or 0: all motors; the motor is
     never implied); returns the vehicle's answer as text."""
@@ -651,6 +656,10 @@ def inject(connect: str, motor: int | None, loe: float | None, off: bool, clear:
     url = connect if ":" in connect and not connect[0].isdigit() else f"udpout:{connect}"
     conn = mavutil.mavlink_connection(url, source_system=DRIVER_SYSID,
                                       source_component=DRIVER_COMPID, dialect="common")
+    if signing_key:
+        from .signing import UNSIGNED_OK, load_key
+        conn.setup_signing(load_key(signing_key), sign_outgoing=True,
+                           allow_unsigned_callback=lambda _m, msgid: msgid in UNSIGNED_OK)
     try:
         deadline = time.monotonic() + timeout
         if off or clear:
