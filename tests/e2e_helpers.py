@@ -374,3 +374,41 @@ def stop_proxy(proxy: Proxy, timeout: float = 5.0) -> dict:
     proxy.proc.wait(timeout)
     assert proxy.proc.returncode == 0, f"lossy proxy exited with {proxy.proc.returncode}"
     return json.loads(proxy.stats_path.read_text())
+
+
+# ------------------------------------------------------------------ /proc helpers
+def proc_children(pid: int) -> list[int]:
+    """The pids whose parent is ``pid`` (from /proc)."""
+    import os
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(d))
+    return out
+
+
+def proc_alive(pid: int) -> bool:
+    """The process exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def wait_for(predicate, timeout: float, what: str, period: float = 0.02):
+    """Poll ``predicate`` until it returns a truthy value; fail after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(period)

@@ -8,27 +8,8 @@ import time
 
 import pytest
 
+from e2e_helpers import proc_alive, proc_children
 
-def _children(pid: int) -> list[int]:
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/stat") as fh:
-                    fields = fh.read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid:
-                out.append(int(d))
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -41,7 +22,7 @@ def test_run_stops_its_processes_on_signal(tmp_path, sig):
         deadline = time.monotonic() + 60
         kids = []
         while len(kids) < 2 and time.monotonic() < deadline:   # SITL and companion are up
-            kids = [k for k in _children(proc.pid) if _alive(k)]
+            kids = [k for k in proc_children(proc.pid) if proc_alive(k)]
             time.sleep(0.05)
         assert len(kids) == 2, "run did not start its two processes"
         proc.send_signal(sig)
@@ -49,9 +30,9 @@ def test_run_stops_its_processes_on_signal(tmp_path, sig):
         assert rc == 130
         assert b"interrupted" in proc.stderr.read()
         deadline = time.monotonic() + 5
-        while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+        while any(proc_alive(k) for k in kids) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert not any(_alive(k) for k in kids), "a child process outlived the run"
+        assert not any(proc_alive(k) for k in kids), "a child process outlived the run"
     finally:
         if proc.poll() is None:
             proc.kill()

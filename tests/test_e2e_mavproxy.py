@@ -424,6 +424,27 @@ STEPS = [("arm", _arm), ("takeoff", _takeoff), ("wp_load", _wp_load), ("wp_list"
          ("rearm_takeoff", _rearm_takeoff), ("fdd", _fdd), ("land", _land)]
 
 
+def run_steps(session, steps, mavproxy, observer, procs, sitl_log) -> None:
+    """Wait for the vehicle and the companion in MAVProxy, then run the steps in order; the
+    first failing step is recorded in ``session.failed`` (its tests report it), and the rest
+    are skipped."""
+    try:
+        mavproxy.wait(r"Detected vehicle 1:1 ", 20.0, 0, "the vehicle")
+        mavproxy.wait(rf"Detected vehicle 1:{COMPANION_COMPID} ", 20.0, 0, "the companion")
+        observer.heartbeat(lambda m: True, 5.0, "the SITL's HEARTBEAT", 0.0)
+        procs.check()
+    except Exception as exc:  # noqa: BLE001
+        session.failed = ("start", f"{exc}\nSITL log:\n{read_log(sitl_log)[-2000:]}")
+    for name, fn in steps:
+        if session.failed:
+            break
+        try:
+            session.results[name] = fn(session)
+            procs.check()
+        except Exception as exc:  # noqa: BLE001 - recorded, reported by the step's tests
+            session.failed = (name, f"{type(exc).__name__}: {exc}")
+
+
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
     work = tmp_path_factory.mktemp("mavproxy")
@@ -447,21 +468,7 @@ def flight(tmp_path_factory):
                                        "--remote", f"{LOCAL}:{o}"], work / "companion.log")
         observer.start()
         f = Flight(mavproxy, observer, mission)
-        try:
-            mavproxy.wait(r"Detected vehicle 1:1 ", 20.0, 0, "the vehicle")
-            mavproxy.wait(rf"Detected vehicle 1:{COMPANION_COMPID} ", 20.0, 0, "the companion")
-            observer.heartbeat(lambda m: True, 5.0, "the SITL's HEARTBEAT", 0.0)
-            procs.check()
-        except Exception as exc:  # noqa: BLE001
-            f.failed = ("start", f"{exc}\nSITL log:\n{read_log(work / 'sitl.log')[-2000:]}")
-        for name, fn in STEPS:
-            if f.failed:
-                break
-            try:
-                f.results[name] = fn(f)
-                procs.check()
-            except Exception as exc:  # noqa: BLE001 - recorded, reported by the step's tests
-                f.failed = (name, f"{type(exc).__name__}: {exc}")
+        run_steps(f, STEPS, mavproxy, observer, procs, work / "sitl.log")
         f.wall_s = time.monotonic() - t_start
         yield f
     finally:

@@ -34,13 +34,13 @@ import pytest
 pytest.importorskip("MAVProxy")
 
 from test_e2e_mavproxy import (MAVPROXY, TMUX, MavProxy, Observer, armed,  # noqa: E402
-                               from_vehicle)
+                               from_vehicle, run_steps)
 
 if not MAVPROXY.exists() or TMUX is None:
     pytest.skip("needs mavproxy.py next to the interpreter and tmux", allow_module_level=True)
 
 from e2e_helpers import (COMPANION_COMPID, LOCAL, PY, M, ProcessGroup,  # noqa: E402
-                         free_udp_port, pid_str, read_log, run_cli)
+                         free_udp_port, pid_str, run_cli)
 
 RIGHT, WRONG, EVIL, NEW = "qafttc-right", "qafttc-wrong", "qafttc-evil", "qafttc-rotated"
 NO_EFFECT_S = 3.0          # how long a refused command gets to show an effect anyway
@@ -253,21 +253,7 @@ def session(tmp_path_factory):
                                        "--signing-key", str(key_path)], work / "companion.log")
         observer.start()
         s = Session(mavproxy, observer, key_path, work)
-        try:
-            mavproxy.wait(r"Detected vehicle 1:1 ", 20.0, 0, "the vehicle")
-            mavproxy.wait(rf"Detected vehicle 1:{COMPANION_COMPID} ", 20.0, 0, "the companion")
-            observer.heartbeat(lambda m: True, 5.0, "the SITL's HEARTBEAT", 0.0)
-            procs.check()
-        except Exception as exc:  # noqa: BLE001
-            s.failed = ("start", f"{exc}\nSITL log:\n{read_log(work / 'sitl.log')[-2000:]}")
-        for name, fn in STEPS:
-            if s.failed:
-                break
-            try:
-                s.results[name] = fn(s)
-                procs.check()
-            except Exception as exc:  # noqa: BLE001 - recorded, reported by the step's tests
-                s.failed = (name, f"{type(exc).__name__}: {exc}")
+        run_steps(s, STEPS, mavproxy, observer, procs, work / "sitl.log")
         s.wall_s = time.monotonic() - t_start
         yield s
     finally:

@@ -37,6 +37,7 @@ from mavsdk.plugins.param.param import Param, ParamError, ParamResult  # noqa: E
 from mavsdk.plugins.telemetry.telemetry import Telemetry  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
+from e2e_helpers import wait_for  # noqa: E402
 from qafttc_mav.mavlink.driver import ProcessGroup, free_udp_port  # noqa: E402
 
 HOST = "127.0.0.1"
@@ -47,18 +48,6 @@ MAV_RESULT_ACCEPTED = 0
 
 
 # ---------------------------------------------------------------------------------------- helpers
-def wait_for(predicate, timeout: float, what: str, period: float = 0.02):
-    """Poll ``predicate`` until it returns a truthy value; fail after ``timeout`` seconds."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(period)
-
-
 def first_valid(getter, valid):
     """A predicate for wait_for: the getter's value once ``valid(value)`` holds, else None."""
     def predicate():

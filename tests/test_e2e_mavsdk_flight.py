@@ -27,22 +27,12 @@ from mavsdk.plugins.offboard.offboard import Offboard, PositionNedYaw  # noqa: E
 from mavsdk.plugins.param.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
 
+from e2e_helpers import wait_for  # noqa: E402
 from qafttc_mav.mavlink.driver import ProcessGroup, free_udp_port  # noqa: E402
 
 HOST = "127.0.0.1"
 EARTH_R = 6378137.0
 FIGURES: dict = {}             # what the flight measured, printed at the end (pytest -s)
-
-
-def wait_for(predicate, timeout: float, what: str, period: float = 0.05):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(period)
 
 
 class Flight:

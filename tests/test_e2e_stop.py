@@ -12,8 +12,8 @@ import time
 
 import pytest
 
-from e2e_helpers import (PY, MavClient, ProcessGroup, start_companion, start_sitl,
-                         wait_sitl_heartbeat, write_scenario)
+from e2e_helpers import (PY, MavClient, ProcessGroup, proc_alive, proc_children,
+                         start_companion, start_sitl, wait_sitl_heartbeat, write_scenario)
 from qafttc_mav import cli
 
 STOP_WITHIN_S = 1.0
@@ -129,16 +129,16 @@ def test_simulate_jobs_stops_within_1s(tmp_path):
                             stdin=subprocess.DEVNULL, start_new_session=True)
     try:
         _wait_for_line(proc, "seed 1: ", timeout=60.0)
-        kids = _children(proc.pid)
+        kids = proc_children(proc.pid)
         assert kids, "no worker processes"
         dt = _stop_time(proc, signal.SIGINT)
         assert proc.returncode == 130
         assert dt <= STOP_WITHIN_S, f"simulate --jobs 2 took {dt:.2f} s to stop"
         assert "Traceback" not in proc.stderr.read()
         deadline = time.monotonic() + 2.0
-        while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+        while any(proc_alive(k) for k in kids) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert not any(_alive(k) for k in kids), "a worker outlived simulate"
+        assert not any(proc_alive(k) for k in kids), "a worker outlived simulate"
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -182,24 +182,3 @@ def test_failed_run_names_the_cause_and_is_partial(tmp_path, monkeypatch, capsys
 
 
 # ------------------------------------------------------------------ /proc helpers
-def _children(pid: int) -> list[int]:
-    import os
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/stat") as fh:
-                    fields = fh.read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid:
-                out.append(int(d))
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
