@@ -9,4 +9,7 @@
   (:mod:`qafttc_mav.autopilot.navigator`, no MAVLink in it)
 - :mod:`.companion` -- ``qafttc-mav companion``: the AFTTCS as an offboard computer
 - :mod:`.driver`    -- ``qafttc-mav run`` / ``inject``: scenario driver and process supervision
+- :mod:`.pair`      -- a SITL + companion pair reset on the wire between lockstep flights
+  (``campaign --transport mavlink``)
+- :mod:`.signing`   -- MAVLink 2 signing with pymavlink's code (keys, timestamps, SETUP_SIGNING)
 """
