@@ -40,7 +40,6 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from ..autopilot.navigator import Landed, NavSettings, Navigator, VehicleView
-from ..autopilot.modes import Mode
 from ..errors import LockstepTimeout
 from ..model.battery import battery_initial, battery_step
 from ..params import VehicleConfig
@@ -129,26 +128,18 @@ class Sitl:
         self.nav = Navigator(NavSettings())
         (self.nav.start_in_air if opts.start_in_air else self.nav.start_landed)(self._view())
         self.fdd_mask = 0                              # the companion's diagnosis (router)
-        self.command: np.ndarray | None = None        # last valid command (PWM inputs)
-        self.command_step: int | None = None          # time_usec // dt_us of that command
         self.last_command_wall: float | None = None
-        self.failsafe = False
-        self._before_failsafe = None                  # (mode, target) the failsafe interrupted
-        self._failsafe_xy = None                      # where the LAND failsafe holds
         self.stop = False
         self.boot_wall = time.monotonic()
-        self.announced_crash = False
-        self.started = False
+        self._applied: deque = deque(maxlen=8)      # inputs of the last periods (ACTUATOR_OUTPUT_STATUS)
+        self._flight_state()
         self.router = Router(self)
         self.commands = CommandService(self)
         self.missions = MissionService(self)
         self.params = ParamService(self._make_params(), self._apply_param, self.say,
                                    lambda: (self.gcs, self.off), time.monotonic,
                                    locked=lambda: self.nav.flying and not opts.allow_unsafe_params)
-        self._state_buf, self._state_k = b"", -1
-        self._applied: deque = deque(maxlen=8)      # inputs of the last periods (ACTUATOR_OUTPUT_STATUS)
-        self._sent_sp = None                        # the set-point last sent to the companion
-        self._sent_status = None                    # (armed, mode, landed) last sent to it
+        self._state_buf = b""
         # timing statistics, kept only with --stats (a long real-time session must not grow):
         # physics_s plant.step per step; critical_s (lockstep) command in -> next state out;
         # offpath_s (lockstep) GCS streams after the state; wait_s (lockstep) waiting for the
@@ -158,13 +149,27 @@ class Sitl:
                                        "tick_late_s", "latency_s")}
                       if opts.stats_path else None)
         self.missed = 0                        # real time: ticks without the previous answer
-        self._t_cmd: float | None = None
         self._sent_at: dict[int, float] = {}
         self._idle_hb = 0.0
 
     @property
     def k(self) -> int:
         return self.clock.k
+
+    def _flight_state(self) -> None:
+        """What one flight accumulates (at start, and again at a reset_flight)."""
+        self.command: np.ndarray | None = None        # last valid command (PWM inputs)
+        self.command_step: int | None = None          # time_usec // dt_us of that command
+        self.failsafe = False
+        self._before_failsafe = None                  # (mode, target) the failsafe interrupted
+        self._failsafe_xy = None                      # where the LAND failsafe holds
+        self.announced_crash = False
+        self.started = False
+        self._applied.clear()
+        self._state_k = -1                            # the step whose state is in _state_buf
+        self._sent_sp = None                          # the set-point last sent to the companion
+        self._sent_status = None                      # (armed, mode, landed) last sent to it
+        self._t_cmd: float | None = None
 
     # ------------------------------------------------------------------ parameters
     def _make_params(self) -> list[Param]:
@@ -256,14 +261,7 @@ class Sitl:
         self.battery = battery_initial(self.battery_params)
         self.nav = Navigator(self.nav.settings)
         self.nav.start_in_air(self._view())
-        self.command = self.command_step = None
-        self.failsafe = False
-        self.announced_crash = False
-        self.started = False
-        self._applied.clear()
-        self._state_k = -1
-        self._sent_sp = self._sent_status = None
-        self._t_cmd = None
+        self._flight_state()
         self.streams.next_send = {mid: 0.0 for mid in self.streams.intervals}
         self.streams._ned_k = -1
         log.info("new flight: seed %d, delta A %g, start %s, %s plant", seed, delta_a,
