@@ -134,7 +134,8 @@ class Navigator:
         log.info("navigator: %s", text)
         self.events.append(text)
 
-    def _here(self, down: float | None = None, yaw: float | None = None):
+    def here(self, down: float | None = None, yaw: float | None = None):
+        """(north, east, down, yaw) where the vehicle is (down and yaw replaceable)."""
         v = self._view
         return (v.north, v.east, v.down if down is None else down, v.yaw if yaw is None else yaw)
 
@@ -218,19 +219,19 @@ class Navigator:
         self._say(f"Mode {mode.value}")
         if mode == Mode.HOLD:
             if self.flying:
-                self.target = self._here(yaw=self._yaw())
+                self.target = self.here(yaw=self._yaw())
         elif mode == Mode.LAND:
             self._land_here()
         elif mode == Mode.RTL:
             self._rtl_phase = "climb"
             alt = max(-self._view.down, self.settings.rtl_alt_m)
-            self.target = self._here(down=-alt, yaw=self._yaw())
+            self.target = self.here(down=-alt, yaw=self._yaw())
         elif mode == Mode.OFFBOARD:
             if self._offboard_sp is not None:
                 self.target = self._offboard_sp
         elif mode == Mode.GUIDED:
             if self.flying:
-                self.target = self._here(yaw=self._yaw())
+                self.target = self.here(yaw=self._yaw())
         elif mode == Mode.MISSION:
             if self.mission_complete or self.mission_current >= len(self.mission):
                 self.mission_current = self.mission[0].seq if self.mission else 0
@@ -240,7 +241,7 @@ class Navigator:
 
     def _land_here(self) -> None:
         self.landed = Landed.LANDING if self.flying else self.landed
-        self.target = self._here(down=self.settings.land_depth_m, yaw=self._yaw())
+        self.target = self.here(down=self.settings.land_depth_m, yaw=self._yaw())
 
     # ------------------------------------------------------------------ failsafe
     def failsafe_land(self):
@@ -277,7 +278,7 @@ class Navigator:
         self.mode = Mode.TAKEOFF
         self._say(f"Mode TAKEOFF to {alt:.2f} m")
         self.landed = Landed.TAKEOFF
-        self.target = self._here(down=-alt, yaw=self._yaw())
+        self.target = self.here(down=-alt, yaw=self._yaw())
 
     def reposition(self, north: float, east: float, alt: float, yaw: float | None) -> None:
         """MAV_CMD_DO_REPOSITION / goto: HOLD at the new point."""
@@ -295,7 +296,7 @@ class Navigator:
         always; moves the target only in OFFBOARD and GUIDED."""
         v = self._view
         self._last_setpoint_t = v.t
-        base = self._offboard_sp or self.target or self._here()
+        base = self._offboard_sp or self.target or self.here()
         n, e, d = (north, east, down) if position else base[:3]
         y = base[3] if yaw is None else yaw
         sp = (n, e, d, y)
@@ -337,7 +338,7 @@ class Navigator:
             self._mission_done()
             return
         v = self._view
-        cur = self.target or self._here()
+        cur = self.target or self.here()
         yaw = cur[3] if it.yaw is None else it.yaw
         n = v.north if it.north is None else it.north
         e = v.east if it.east is None else it.east
@@ -470,7 +471,7 @@ class Navigator:
         if not resting:
             self._ground_since = None
             if not v.contact and self.landed == Landed.ON_GROUND and self.armed:
-                self.landed = Landed.TAKEOFF if self.landed != Landed.IN_AIR else self.landed
+                self.landed = Landed.TAKEOFF
             return
         if self._ground_since is None:
             self._ground_since = v.t
@@ -484,7 +485,6 @@ class Navigator:
                 if it is not None:
                     self.reached.append(it.seq)
                 self._advance_item()
-        if self.landed == Landed.ON_GROUND and self.armed and self._ground_since is not None \
-                and self.target is not None and self.target[2] >= 0.0 \
+        if self.landed == Landed.ON_GROUND and self.armed and self.target is not None and self.target[2] >= 0.0 \
                 and v.t - self._ground_since >= 0.5 + s.disarm_land_s:
             self._disarm("Disarmed: landed")

@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as M
 from ..autopilot.modes import Mode, decode_do_set_mode
 from ..autopilot.navigator import Refused
 from .missions import ABS, REL
-from .streams import DEFAULT_INTERVALS_S, global_to_ned
+from .streams import global_to_ned
 
 log = logging.getLogger(__name__)
 FORCE = 21196
@@ -164,7 +164,7 @@ class CommandService:
 
     def _reposition(self, link, c: Cmd):
         nav = self.v.nav
-        here = nav.target or nav._here()
+        here = nav.target or nav.here()
         if c.lat is not None and c.lon is not None:
             north, east = global_to_ned(self.v.vcfg.home, c.lat, c.lon)
         else:
@@ -202,4 +202,4 @@ class CommandService:
         return self.v.clock.request_hold(link, c)
 
 
-__all__ = ["CommandService", "Cmd", "DEFAULT_INTERVALS_S"]
+__all__ = ["CommandService", "Cmd"]

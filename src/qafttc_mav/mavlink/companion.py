@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import logging
 import math
-import select
 import signal
 import time
 from dataclasses import dataclass

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as M
 
+from ..autopilot.modes import Mode
 from ..autopilot.navigator import ItemKind, NavItem, Refused
 from .streams import global_to_ned
 
@@ -124,7 +125,7 @@ class MissionService:
             self._on_request(link, msg, t == "MISSION_REQUEST_INT", mtype)
         elif t == "MISSION_CLEAR_ALL":
             if mtype in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
-                self._replace([])
+                self._replace([], [])
                 self._ack(link, msg, M.MAV_MISSION_ACCEPTED, mtype)
             else:
                 self._ack(link, msg, M.MAV_MISSION_ACCEPTED, mtype)   # nothing stored
@@ -149,11 +150,11 @@ class MissionService:
             self._ack(link, msg, M.MAV_MISSION_NO_SPACE, mtype)
             return
         if n == 0:
-            self._replace([])
+            self._replace([], [])
             self._ack(link, msg, M.MAV_MISSION_ACCEPTED, mtype)
             return
         self._up = dict(link=link, sys=msg.get_srcSystem(), comp=msg.get_srcComponent(), count=n,
-                        got=[], sent=0.0, tries=0)
+                        got=[], nav=[], sent=0.0, tries=0)
         self._request_next()
 
     def _request_next(self) -> None:
@@ -180,7 +181,7 @@ class MissionService:
                       int(msg.autocontinue), (msg.param1, msg.param2, msg.param3, msg.param4),
                       x, y, float(msg.z))
         try:
-            to_nav_item(raw, self.v.vcfg.home, self.v.nav.check_target)
+            nav = to_nav_item(raw, self.v.vcfg.home, self.v.nav.check_target)
         except BadItem as exc:
             self._up = None
             log.warning("mission upload refused: %s", exc.text)
@@ -188,12 +189,13 @@ class MissionService:
             self._ack(link, msg, exc.result)
             return
         up["got"].append(raw)
+        up["nav"].append(nav)
         up["tries"] = 0
         if len(up["got"]) < up["count"]:
             self._request_next()
             return
         self._up = None
-        self._replace(up["got"])
+        self._replace(up["got"], up["nav"])
         self._ack(link, msg, M.MAV_MISSION_ACCEPTED)
         self.v.say(f"Mission of {len(self.items)} items accepted", M.MAV_SEVERITY_INFO)
 
@@ -211,9 +213,10 @@ class MissionService:
             return
         self._request_next()
 
-    def _replace(self, items: list[RawItem]) -> None:
+    def _replace(self, items: list[RawItem], nav: list) -> None:
+        """The new mission: the items as uploaded, and as the navigator flies them (converted
+        and checked on receipt; None for the ArduPilot home item)."""
         self.items = list(items)
-        nav = [to_nav_item(it, self.v.vcfg.home, self.v.nav.check_target) for it in self.items]
         self.v.nav.set_mission([n for n in nav if n is not None])
         self.started = False
         self.send_current()
@@ -252,7 +255,7 @@ class MissionService:
             return M.MISSION_STATE_NO_MISSION
         if nav.mission_complete:
             return M.MISSION_STATE_COMPLETE
-        if nav.mode.value == "MISSION":
+        if nav.mode == Mode.MISSION:
             self.started = True
             return M.MISSION_STATE_ACTIVE
         return M.MISSION_STATE_PAUSED if self.started else M.MISSION_STATE_NOT_STARTED
