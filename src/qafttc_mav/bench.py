@@ -127,12 +127,8 @@ def bench_campaign(tmp: Path, limit: int = 8) -> dict:
     and worker, is in the wall time). Per-flight overhead over MAVLink, measured apart on one
     warm pair: wall time per flight minus the flight itself."""
     from .campaign.runner import run_campaign
-    from .campaign.spec import load_campaign
     from .config import REPO_CONFIGS
     path = REPO_CONFIGS / "campaigns" / "smoke.yaml"
-    camp = load_campaign(path)
-    n = limit * len(camp.controllers) + len({c.twin_key() for c in camp.cases[:limit]}) * len(
-        camp.controllers)
     out = {}
     for transport in ("inprocess", "mavlink"):
         for workers in (1, 2):
@@ -144,7 +140,6 @@ def bench_campaign(tmp: Path, limit: int = 8) -> dict:
                                              "flights_per_min": 60.0 * s["run"]["flights_flown"] / wall}
     pair = _mavlink_overhead()
     out["mavlink_flight_overhead_s"] = pair
-    out["flights_per_campaign"] = n
     return out
 
 

@@ -144,6 +144,14 @@ def _heat(ax, rows, ykey, xkey, value, title, agg, vmin=None, vmax=None):
     ax.figure.colorbar(im, ax=ax)
 
 
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def write_plots(out: Path, rows: list[dict], controllers) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
@@ -163,11 +171,7 @@ def write_plots(out: Path, rows: list[dict], controllers) -> list[Path]:
         _heat(axes[0, 1], rs, "loe", "onset_s", surv, f"{c}: survival rate", np.mean, 0.0, 1.0)
         _heat(axes[1, 0], rs, "loe", "motor", est, f"{c}: worst estimate error after 2 s", max)
         _heat(axes[1, 1], rs, "loe", "onset_s", est, f"{c}: worst estimate error after 2 s", max)
-        fig.tight_layout()
-        p = pdir / f"envelope-{c}.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        made.append(p)
+        made.append(_save(fig, pdir / f"envelope-{c}.png"))
     fig, ax = plt.subplots(figsize=(7, 4))
     drawn = 0
     for c in controllers:
@@ -182,11 +186,7 @@ def write_plots(out: Path, rows: list[dict], controllers) -> list[Path]:
     else:
         ax.text(0.5, 0.5, "no detections", ha="center", transform=ax.transAxes)
     ax.set_title("detection delay")
-    fig.tight_layout()
-    p = pdir / "detection_delay.png"
-    fig.savefig(p, dpi=90)
-    plt.close(fig)
-    made.append(p)
+    made.append(_save(fig, pdir / "detection_delay.png"))
     mrac = {r["case_id"]: r for r in ok if r["controller"] == "mrac"}
     if mrac and "afttcs" in controllers:
         pts = [(r["loe"], r["peak_deviation_m"] / mrac[r["case_id"]]["peak_deviation_m"])
@@ -199,11 +199,7 @@ def write_plots(out: Path, rows: list[dict], controllers) -> list[Path]:
             ax.set_xlabel("LOE")
             ax.set_ylabel("peak deviation afttcs / mrac")
             ax.set_title("fault effect against the baseline (per case)")
-            fig.tight_layout()
-            p = pdir / "peak_deviation_ratio.png"
-            fig.savefig(p, dpi=90)
-            plt.close(fig)
-            made.append(p)
+            made.append(_save(fig, pdir / "peak_deviation_ratio.png"))
     return made
 
 

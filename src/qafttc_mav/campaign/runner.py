@@ -174,11 +174,15 @@ class LocalEngine:
             self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
 
 
-def _died(t: Task):
-    msg = "worker process died during the flight (also when flown alone)"
+def _failed(t: Task, why) -> tuple:
+    """The result of a task that did not return one (``why``: text or exception)."""
     if t.case is None:
-        return ("twin-error", t.key, msg)
-    return ("row", t.key, error_row(t.case, t.controller, msg))
+        return ("twin-error", t.key, str(why))
+    return ("row", t.key, error_row(t.case, t.controller, why))
+
+
+def _died(t: Task) -> tuple:
+    return _failed(t, "worker process died during the flight (also when flown alone)")
 
 
 class RayEngine:
@@ -205,9 +209,7 @@ class RayEngine:
                 try:
                     yield t, self.ray.get(r)
                 except Exception as exc:  # noqa: BLE001 - a dead worker: record it
-                    yield t, _died(t) if "died" in str(exc).lower() else (
-                        ("row", t.key, error_row(t.case, t.controller, exc)) if t.case else
-                        ("twin-error", t.key, str(exc)))
+                    yield t, _died(t) if "died" in str(exc).lower() else _failed(t, exc)
 
     def close(self, cancel: bool = False) -> None:
         pass
