@@ -6,7 +6,6 @@ from __future__ import annotations
 import copy
 
 import pytest
-import yaml
 
 from conftest import CONFIGS, scenario_dict, write_yaml
 from qafttc_mav import cli

@@ -1,6 +1,5 @@
 """`qafttc-mav run` stops the processes it started on Ctrl-C (SIGINT) and on SIGTERM."""
 
-import os
 import signal
 import subprocess
 import sys

@@ -206,9 +206,9 @@ def fly_through_proxy(tmp_path, loss: float, seed: int, jitter_ms: float = JITTE
         proxy = start_proxy(procs, tmp_path / "proxy.json", listen_a=proxy_a, to_a=s.offboard,
                             to_b=(LOCAL, comp_port), loss_ab=loss, loss_ba=loss,
                             jitter_ms=jitter_ms, seed=seed, log_path=tmp_path / "proxy.log")
-        c = start_companion(procs, proxy.b[1], bind_port=comp_port, verbose=True,
-                            args=("--stats", tmp_path / "companion.json"),
-                            log_path=tmp_path / "companion.log")
+        start_companion(procs, proxy.b[1], bind_port=comp_port, verbose=True,
+                        args=("--stats", tmp_path / "companion.json"),
+                        log_path=tmp_path / "companion.log")
         gcs.remote = s.gcs
         wait_sitl_heartbeat(gcs, s.proc)
         first = gcs.wait(lambda m: m.get_type() == "HIL_ACTUATOR_CONTROLS", START_TIMEOUT_S,

@@ -273,14 +273,8 @@ class MavProxy:
 
 
 # ------------------------------------------------------------------------------ the flight
-@dataclass
-class Flight:
-    mavproxy: MavProxy
-    observer: Observer
-    mission_path: Path
-    results: dict = field(default_factory=dict)      # step -> evidence dict
-    failed: tuple[str, str] | None = None            # (step, error)
-    wall_s: float = 0.0
+class StepResults:
+    """The evidence of a flight run step by step (``results``, ``failed``: see run_steps)."""
 
     def step(self, name: str) -> dict:
         """The evidence a step recorded; fails the test when the step failed or never ran."""
@@ -290,6 +284,16 @@ class Flight:
             pytest.fail(f"step {name!r} failed: {self.failed[1]}", pytrace=False)
         why = f"step {self.failed[0]!r} failed before it" if self.failed else "not run"
         pytest.fail(f"step {name!r} did not run: {why}", pytrace=False)
+
+
+@dataclass
+class Flight(StepResults):
+    mavproxy: MavProxy
+    observer: Observer
+    mission_path: Path
+    results: dict = field(default_factory=dict)      # step -> evidence dict
+    failed: tuple[str, str] | None = None            # (step, error)
+    wall_s: float = 0.0
 
 
 def _arm(f: Flight) -> dict:
@@ -366,7 +370,7 @@ def _loiter(f: Flight) -> dict:
 
 
 def _auto(f: Flight) -> dict:
-    mp, ob = f.mavproxy, f.observer
+    ob = f.observer
     t0 = ob.now()
     r = _mode(f, "AUTO", "Mode MISSION", PX4_AUTO_MISSION)
     # The mission: takeoff (already up), three 1 m legs, RTL (lands, disarms).

@@ -34,12 +34,12 @@ import pytest
 pytest.importorskip("MAVProxy")
 
 from test_e2e_mavproxy import (MAVPROXY, TMUX, MavProxy, Observer, armed,  # noqa: E402
-                               from_vehicle, run_steps)
+                               StepResults, from_vehicle, run_steps)
 
 if not MAVPROXY.exists() or TMUX is None:
     pytest.skip("needs mavproxy.py next to the interpreter and tmux", allow_module_level=True)
 
-from e2e_helpers import (COMPANION_COMPID, LOCAL, PY, M, ProcessGroup,  # noqa: E402
+from e2e_helpers import (COMPANION_COMPID, LOCAL, PY, ProcessGroup,  # noqa: E402
                          free_udp_port, pid_str, run_cli)
 
 RIGHT, WRONG, EVIL, NEW = "qafttc-right", "qafttc-wrong", "qafttc-evil", "qafttc-rotated"
@@ -79,7 +79,7 @@ class SignedObserver(Observer):
 
 
 @dataclass
-class Session:
+class Session(StepResults):
     mavproxy: MavProxy
     observer: SignedObserver
     key_path: Path
@@ -87,14 +87,6 @@ class Session:
     results: dict = field(default_factory=dict)
     failed: tuple[str, str] | None = None
     wall_s: float = 0.0
-
-    def step(self, name: str) -> dict:
-        if name in self.results:
-            return self.results[name]
-        if self.failed and self.failed[0] == name:
-            pytest.fail(f"step {name!r} failed: {self.failed[1]}", pytrace=False)
-        why = f"step {self.failed[0]!r} failed before it" if self.failed else "not run"
-        pytest.fail(f"step {name!r} did not run: {why}", pytrace=False)
 
     def key(self) -> bytes:
         return bytes.fromhex(self.key_path.read_text().strip())

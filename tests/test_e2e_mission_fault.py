@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import math
 
-import numpy as np
 import pytest
 
 from e2e_helpers import (M, MavClient, ProcessGroup, free_udp_port, pid_str, start_companion,

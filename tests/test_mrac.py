@@ -9,7 +9,7 @@ from qafttc_mav.afttcs.compensation import CompensationConfig, compensate
 from qafttc_mav.afttcs.controller import design
 from qafttc_mav.afttcs.mrac import (AdaptationConfig, AdaptiveGains, feedforward_gain, lqr_gain,
                                    lyapunov_P)
-from qafttc_mav.afttcs.rbfnn import RBFNN, RBFNNConfig
+from qafttc_mav.afttcs.rbfnn import RBFNN
 from qafttc_mav.statevec import NA, NX, NY, OUTPUT_INDEX
 
 
