@@ -254,6 +254,25 @@ def test_mavlink_transport_rows_equal_the_in_process_ones(smoke_runs, tmp_path):
         if b["detection_delay_s"] is not None:
             assert a["detection_delay_s"] == pytest.approx(b["detection_delay_s"], abs=1e-9)
     assert s["run"]["transport"] == "mavlink"
+    # the pools' workers stop their pairs when they exit: no SITL or companion is left behind
+    deadline = time.monotonic() + 10.0
+    while _pair_processes():
+        assert time.monotonic() < deadline, f"pair processes left: {_pair_processes()}"
+        time.sleep(0.2)
+
+
+def _pair_processes() -> list[int]:
+    """Running companions started as a campaign pair's (their --max-idle 120 marks them)."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                cmd = open(f"/proc/{d}/cmdline", "rb").read().split(b"\0")
+            except OSError:
+                continue
+            if b"companion" in cmd and b"--max-idle" in cmd and cmd[cmd.index(b"--max-idle") + 1] == b"120":
+                out.append(int(d))
+    return out
 
 
 def test_cli_refuses_bad_options():

@@ -81,8 +81,12 @@ def _pair(controller: str):
     pair = _PAIRS.get(controller)
     if pair is None:
         import atexit
+        from multiprocessing import util
         from ..mavlink.pair import LockstepPair
         pair = _PAIRS[controller] = LockstepPair(controller)
+        # stopped when this worker exits: a process-pool worker runs multiprocessing's
+        # finalizers but not atexit; a Ray worker or the main process runs atexit
+        util.Finalize(pair, pair.close, exitpriority=10)
         atexit.register(pair.close)
     return pair
 
