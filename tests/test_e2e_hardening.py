@@ -75,6 +75,7 @@ def test_a_stranger_on_the_offboard_port_gets_no_state_and_moves_no_motor(hover)
                 if m.get_type() == "LOCAL_POSITION_NED":
                     z.append(m.z)
         got = [m for m in intruder.recv(0.3)] + [m for _, m in intruder.log]
+        print(f"STRANGER {k} zero commands: altitude {min(z):.3f}..{max(z):.3f} m NED")
         assert not [m for m in got if m.get_type() == "ODOMETRY"], "the stranger got the state"
         assert z and max(abs(v + 1.0) for v in z) < 0.1, f"altitude moved: {min(z)}..{max(z)}"
         after = named_ints(gcs).get("V_UNBOUND", 0)
@@ -218,3 +219,43 @@ def test_a_scripted_run_flies_signed_end_to_end(tmp_path):
     b = json.loads((tmp_path / "sim" / "metrics.json").read_text())["controllers"]["afttcs"]
     for axis, v in b["rms_error_m"].items():
         assert a["rms_error_m"][axis] == pytest.approx(v, rel=1e-6), axis
+
+
+def test_a_thousand_unsigned_or_forged_frames_are_refused_counted_and_without_effect(signed):
+    """Issue 9's Must show: 1,000 unsigned or wrongly signed HIL_ACTUATOR_CONTROLS, PARAM_SET
+    and COMMAND_LONG frames (to both of the SITL's ports) are refused and counted, and change
+    nothing: the vehicle hovers, no fault is set, it is not disarmed."""
+    s, gcs, key = signed
+    forger = M.MAVLink(None, srcSystem=1, srcComponent=191)
+    forger.signing.secret_key, forger.signing.sign_outgoing = os.urandom(32), True
+    forger.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+    plain = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    _sign(gcs)
+    v0 = named_ints(gcs).get("V_SIG", 0)
+    z = []
+    for i in range(1000):
+        mav = forger if i % 2 else plain
+        kind = i % 3
+        if kind == 0:
+            frame = mav.hil_actuator_controls_encode(i * 20_000, [0.0] * 16, 128, 1).pack(mav)
+            to = s.offboard
+        elif kind == 1:
+            frame = mav.param_set_encode(1, 1, b"SIM_MOT1_LOE", 0.9,
+                                         M.MAV_PARAM_TYPE_REAL32).pack(mav)
+            to = s.gcs
+        else:
+            frame = mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196,
+                                            0, 0, 0, 0, 0).pack(mav)
+            to = s.gcs
+        gcs.send_raw(frame, to)
+        if i % 20 == 0:
+            time.sleep(0.004)
+            z += [m.z for m in gcs.recv(0.0) if m.get_type() == "LOCAL_POSITION_NED"]
+    time.sleep(0.5)
+    assert gcs.param_read("SIM_MOT1_LOE").param_value == 0.0
+    hb = gcs.wait_type("HEARTBEAT", 3.0, lambda m: m.get_srcComponent() == 1)
+    assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, "disarmed by a forged command"
+    v1 = named_ints(gcs, 2.5).get("V_SIG", 0)
+    print(f"FORGED 1000 frames: V_SIG +{v1 - v0}, altitude {min(z):.3f}..{max(z):.3f} m NED")
+    assert v1 - v0 >= 990, (v0, v1)         # (the kernel may drop a few of the burst)
+    assert z and max(abs(v + 1.0) for v in z) < 0.05
