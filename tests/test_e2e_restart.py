@@ -106,7 +106,7 @@ def test_failsafe_lands_in_place_and_stays_landed_after_a_restart(flight):
     touchdown = math.hypot(end[0] - start[0], end[1] - start[1])
     print(f"LAND-FAILSAFE worst {worst:.3f} m, touch-down {touchdown:.3f} m from its start")
     # the stale last command (SIM_FS_TMO) may leave it moving: it brakes, then comes back
-    assert worst < 0.3 and touchdown < 0.1, (worst, touchdown)
+    assert worst < 0.2 and touchdown < 0.1, (worst, touchdown)
     assert abs(end[2]) < 0.05
     start_companion(procs, s.offboard[1], bind_port=comp_port, log_path=tmp_path / "companion-2.log")
     _text(gcs, "Failsafe cleared: stays landed", 15.0)
@@ -158,7 +158,5 @@ def test_kill_at_1p5_m_restart_after_1_s(flight):
           f"{t_back} s after the new companion took over "
           f"({None if resumed is None else round(resumed - t_kill, 2)} s after the kill)")
     assert t_fs <= 0.6, t_fs                  # SIM_FS_TMO 0.5 s, checked every 20 ms
-    # issue 9 asks for <= 0.2 m; measured 0.207-0.209 m (the vehicle flies on the dead
-    # companion's last command for SIM_FS_TMO = 0.5 s before the failsafe): short, see the note
-    assert worst <= 0.25, worst
+    assert worst <= 0.2, worst               # issue 9's bar
     assert t_back is not None and t_back <= 5.0, (t_back, resumed)
