@@ -234,6 +234,15 @@ COMPANION_CASES = {
         10 ** 12, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, NAN, 0.0, -1.0, [1.0, 0, 0, 0],
         0, 0, 0, 0, 0, 0, NAN21, NAN21, 0, M.MAV_ESTIMATOR_TYPE_MOCAP, 100)),
         "rejected ODOMETRY with non-finite fields"),
+    # finite but not a quadrotor's state (a float32 1e38 position, a zero quaternion)
+    "odometry_1e38": (lambda c: ("msg", c.tx.odometry_encode(
+        10 ** 12, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, 1e38, 0.0, -1.0, [1.0, 0, 0, 0],
+        0, 0, 0, 0, 0, 0, NAN21, NAN21, 0, M.MAV_ESTIMATOR_TYPE_MOCAP, 100)),
+        "rejected ODOMETRY out of range"),
+    "odometry_zero_quaternion": (lambda c: ("msg", c.tx.odometry_encode(
+        10 ** 12, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, 0.0, 0.0, -1.0, [0.0, 0, 0, 0],
+        0, 0, 0, 0, 0, 0, NAN21, NAN21, 0, M.MAV_ESTIMATOR_TYPE_MOCAP, 100)),
+        "rejected ODOMETRY out of range"),
     "hil_controls_nan": (lambda c: ("msg", c.tx.hil_actuator_controls_encode(
         0, [NAN] * 16, 0, 0)), None),
 }
@@ -262,8 +271,8 @@ def test_companion_drops_and_keeps_answering(companion, case):
     # the reference did not move: the command stays a hover command
     assert u == pytest.approx(hover, abs=0.05), f"{case} changed the command {hover} -> {u}"
     if log_text:
-        # logged (at most one line per reason per second: a case right after another of the
-        # same reason shows as "+N more" on the next line) and counted in the companion's
+        # logged (the first of a reason at once, then at most a line a second with the counts
+        # held back) and counted in the companion's
         # published counters (NAMED_VALUE_INT C_DROP, 1 Hz)
         deadline = time.monotonic() + 3.0
         while _log_count(state, log_text) <= n_log and time.monotonic() < deadline:

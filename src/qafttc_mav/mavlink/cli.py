@@ -146,7 +146,7 @@ def cmd_sitl(args) -> int:
                        hold_start=args.hold_start, seed=args.seed, gcs_bind=args.gcs_bind,
                        gcs_remote=args.gcs_remote, offboard_bind=args.offboard_bind,
                        offboard_remote=args.offboard_remote, failsafe_timeout_s=args.failsafe_timeout,
-                       max_time_s=args.max_time, stats_path=args.stats,
+                       max_time_s=args.max_time, stats_path=args.stats, counters_path=args.counters,
                        signing_key=args.signing_key, allow_unsafe_params=args.allow_unsafe_params,
                        **_scenario_vehicle_options(args))
     return Sitl(vcfg, opts).run()
@@ -160,7 +160,7 @@ def cmd_companion(args) -> int:
     ccfg = load_controller_config(args.controller_config) if args.controller_config else load_controller_config()
     opts = CompanionOptions(instance=args.instance, controller=args.controller, bind=args.bind,
                             remote=args.remote, max_idle_s=args.max_idle, stats_path=args.stats,
-                            loe_interval_s=args.loe_interval, signing_key=args.signing_key)
+                            counters_path=args.counters, loe_interval_s=args.loe_interval, signing_key=args.signing_key)
     return Companion(vcfg, ccfg, opts).run()
 
 
@@ -230,6 +230,8 @@ def add_commands(sub) -> None:
     s.add_argument("--max-time", type=MAX_TIME, metavar="S",
                    help="stop after S s (> 0, <= 1e6) of simulated time")
     s.add_argument("--stats", help="write timing statistics (JSON) here on exit")
+    s.add_argument("--counters", metavar="FILE", help="write every link's counters (JSON) here, "
+                   "once a second and on exit")
     s.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing on both links with "
                    "this key (qafttc-mav keygen FILE); unsigned frames are refused")
     s.add_argument("--allow-unsafe-params", action="store_true",
@@ -253,6 +255,8 @@ def add_commands(sub) -> None:
                    "time, 0.02..10 (default 0.1: 10 Hz; scripted runs use 0.02, every control "
                    "step)")
     c.add_argument("--stats", help="write timing statistics (JSON) here on exit")
+    c.add_argument("--counters", metavar="FILE", help="write the link's counters (JSON) here, "
+                   "once a second and on exit")
     c.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing with this key")
     c.set_defaults(func=cmd_companion)
 

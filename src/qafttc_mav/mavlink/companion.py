@@ -34,7 +34,7 @@ from ..afttcs.controller import ControllerConfig, TrackingController, design
 from ..params import VehicleConfig
 from ..afttcs.heading import wrap_angle
 from .frames import ned_to_model, reference_from_ned
-from .link import UdpLink, write_stats
+from .link import UdpLink, write_counters, write_stats
 
 log = logging.getLogger(__name__)
 M = mavlink2
@@ -61,12 +61,27 @@ class CompanionOptions:
     lockstep_flag: bool = True
     max_idle_s: float | None = None           # exit after this long without any state
     stats_path: str | None = None             # write step timing statistics here on exit
+    counters_path: str | None = None          # the link's counters (JSON), 1 Hz and on exit
     spin_s: float = 0.002                     # spin this long for the next state before sleeping
     signing_key: str | None = None            # MAVLink 2 signing (signing.py)
 
     @property
     def sysid(self) -> int:
         return 1 + self.instance
+
+
+# a state beyond these is not a quadrotor's: rejected, never flown on (e.g. 1e38 fields)
+STATE_MAX_POSITION_M, STATE_MAX_SPEED_MPS, STATE_MAX_RATE_RADPS = 1.0e4, 1.0e3, 1.0e3
+
+
+def _state_in_range(vals) -> bool:
+    """ODOMETRY fields (x y z, vx vy vz, p q r, q0..q3) within physical bounds, with a unit
+    quaternion (norm within 10 %)."""
+    pos, vel, rates, q = vals[0:3], vals[3:6], vals[6:9], vals[9:13]
+    qn = math.sqrt(sum(v * v for v in q))
+    return (all(abs(v) <= STATE_MAX_POSITION_M for v in pos) and
+            all(abs(v) <= STATE_MAX_SPEED_MPS for v in vel) and
+            all(abs(v) <= STATE_MAX_RATE_RADPS for v in rates) and 0.9 <= qn <= 1.1)
 
 
 class Companion:
@@ -116,6 +131,9 @@ class Companion:
                         M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
                         M.MAV_STATE_ACTIVE))
                     self._publish_counters()
+                    self.link.quiet.flush()
+                    if self.opts.counters_path:
+                        write_counters(self.opts.counters_path, (self.link,))
                 if self.signer is not None and now - self._key_check >= 0.1:
                     self._key_check = now        # follow a key changed by SETUP_SIGNING
                     self.signer.tick()
@@ -126,9 +144,21 @@ class Companion:
                 if not r:
                     self.link.flush()
                 if r:
+                    unbound_seen = None
                     for msg, _raw, peer in self.link.receive():
-                        if self.link.remote is None:
-                            self.link.remote = peer
+                        if self.link.remote is None and msg.get_srcComponent() == 1 and \
+                                msg.get_type() in ("HEARTBEAT", "ODOMETRY"):
+                            self.link.remote = peer      # bound to the first vehicle heard
+                            log.info("companion: bound to the vehicle at %s:%d", *peer)
+                        if peer != self.link.remote:
+                            # only the bound vehicle is read (counted once per datagram)
+                            if unbound_seen is not peer:
+                                unbound_seen = peer
+                                self.link.counters.count("unbound", "not the bound vehicle")
+                                self.link.quiet.warning("not the bound vehicle", "companion: dropped "
+                                                        "frames from %s, not the bound vehicle %s",
+                                                        peer, self.link.remote)
+                            continue
                         try:
                             self._handle(msg)
                         except Exception:
@@ -137,6 +167,8 @@ class Companion:
         finally:
             if self.signer is not None:
                 self.signer.persist()
+            if self.opts.counters_path:
+                write_counters(self.opts.counters_path, (self.link,))
             self.link.close()
             if self.opts.stats_path:
                 write_stats(self.opts.stats_path, {
@@ -251,6 +283,11 @@ class Companion:
         if not all(math.isfinite(v) for v in vals):
             self.link.counters.count("rejected", "non-finite state")
             self.link.quiet.warning("non-finite state", "rejected ODOMETRY with non-finite fields")
+            return
+        if not _state_in_range(vals):
+            self.link.counters.count("rejected", "state out of range")
+            self.link.quiet.warning("state out of range", "rejected ODOMETRY out of range: %s",
+                                    [round(v, 3) for v in vals])
             return
         if self.last_state_us is not None and t_us == self.last_state_us and self.last_answer is not None:
             self.link.send(self.last_answer)           # the SITL resent the state

@@ -21,6 +21,11 @@ log = logging.getLogger(__name__)
 
 PEER_TTL_S = 10.0
 MAX_DATAGRAM = 65535
+# a datagram longer than this is dropped unread ("oversized datagram"): ours and every ground
+# tool's stay under the 1500-byte MTU; a hostile 64 KiB one would cost a parse of 230 frames
+MAX_ACCEPT_DATAGRAM = 2048
+MAGIC = (b"\xfd", b"\xfe")
+MAX_READ_BATCH = 256            # datagrams read per receive() call     # MAVLink 2 and MAVLink 1 frame starts
 BATCH_BYTES = 1400        # queued frames share a datagram up to this size (no IP fragmentation)
 
 
@@ -110,6 +115,7 @@ class LinkCounters:
     bad_signature: int = 0
     unbound: int = 0
     dropped_datagrams: int = 0
+    v1_messages: int = 0          # decoded from MAVLink 1 frames (accepted, as PX4 does)
     sent: int = 0
     by_reason: dict = field(default_factory=dict)
     unknown_ids: dict = field(default_factory=dict)
@@ -130,6 +136,14 @@ class LinkCounters:
     def unknown_id(self, msgid: int) -> None:
         key = msgid if (msgid in self.unknown_ids or len(self.unknown_ids) < MAX_UNKNOWN_IDS) else "other"
         self.unknown_ids[key] = self.unknown_ids.get(key, 0) + 1
+
+    def snapshot(self) -> dict:
+        """The counters as plain JSON-able values (for the counters file)."""
+        return {"datagrams": self.datagrams, "messages": self.messages, "sent": self.sent,
+                "dropped_datagrams": self.dropped_datagrams, "v1_messages": self.v1_messages,
+                **{k: getattr(self, k) for k in KINDS},
+                "by_reason": dict(sorted(self.by_reason.items())),
+                "unknown_ids": {str(k): v for k, v in self.unknown_ids.items()}}
 
     def drop_rate(self, now: float | None = None) -> float:
         """Dropped / received datagrams over the last RATE_WINDOW_S (0..1)."""
@@ -153,7 +167,8 @@ REASONS = frozenset({
     "mission item outside an upload", "set-point frame not LOCAL_NED", "set-point frame not global",
     "set-point without position or yaw", "set-point yaw not finite or beyond 2 pi",
     "set-point refused", "set-point outside the envelope", "state time jump", "non-finite state",
-    "stale state", "SETUP_SIGNING refused", "other"})
+    "stale state", "SETUP_SIGNING refused", "oversized datagram", "not the bound vehicle",
+    "state out of range", "other"})
 
 
 def bad_data_reason(text: str, frame: bytes = b"") -> tuple[str, str]:
@@ -171,23 +186,52 @@ def bad_data_reason(text: str, frame: bytes = b"") -> tuple[str, str]:
 
 
 class QuietLog:
-    """At most one log line per reason per ``period_s``, with the count of the ones left out
-    (a hostile sender must not be able to fill the disk with log lines)."""
+    """Rate-limited warnings: a hostile sender must not be able to fill the disk with log lines.
+
+    The first time a reason comes up its line is written at once (the reasons are a closed set,
+    so that is bounded). After that at most one line per ``period_s`` is written for all
+    reasons together; the lines held back are counted per reason and their counts are added to
+    the next line written, or written by :meth:`flush` (called once a second by the owner)."""
 
     def __init__(self, logger, period_s: float = 1.0):
         self.log, self.period = logger, period_s
-        self._last: dict[str, tuple[float, int]] = {}
+        self._seen: set[str] = set()
+        self._last = -1e9
+        self._held: dict[str, int] = {}
 
     def warning(self, reason: str, fmt: str, *args) -> None:
         key = reason if reason in REASONS else "other"
         now = time.monotonic()
-        last, skipped = self._last.get(key, (-1e9, 0))
-        if now - last < self.period:
-            self._last[key] = (last, skipped + 1)
+        if key in self._seen and now - self._last < self.period:
+            self._held[key] = self._held.get(key, 0) + 1
             return
-        self._last[key] = (now, 0)
-        more = f" (+{skipped} more since)" if skipped else ""
-        self.log.warning(fmt + more, *args)
+        self._seen.add(key)
+        self._last = now
+        self.log.warning(fmt + self._held_text(), *args)
+
+    def flush(self) -> None:
+        """Write the counts held back, if any and if a line is due."""
+        now = time.monotonic()
+        if self._held and now - self._last >= self.period:
+            self._last = now
+            self.log.warning("%s", "held back" + self._held_text())
+
+    def _held_text(self) -> str:
+        if not self._held:
+            return ""
+        held, self._held = self._held, {}
+        return " (held back since the last line: " + ", ".join(
+            f"{n} {k}" for k, n in sorted(held.items())) + ")"
+
+
+def write_counters(path, links, extra: dict | None = None) -> None:
+    """Every link's counters as JSON, replaced atomically (``--counters FILE``)."""
+    import json
+    data = {"links": {ln.name: ln.counters.snapshot() for ln in links}, **(extra or {})}
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=1)
+    os.replace(tmp, path)
 
 
 class TlogWriter:
@@ -327,9 +371,11 @@ class UdpLink:
         return bool(r)
 
     def receive_raw(self) -> list:
-        """All datagrams waiting on the socket, undecoded: list of (bytes, peer)."""
+        """The datagrams waiting on the socket, undecoded: list of (bytes, peer). At most
+        MAX_READ_BATCH at a time: under a flood the caller's loop gets back to its clock (the
+        rest stay queued in the kernel for the next call)."""
         out = []
-        while True:
+        for _ in range(MAX_READ_BATCH):
             try:
                 data, peer = self.sock.recvfrom(MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
@@ -338,7 +384,15 @@ class UdpLink:
                 log.debug("%s: recv error %s", self.name, exc)
                 continue
             self.counters.datagrams += 1
+            if len(data) > MAX_ACCEPT_DATAGRAM:
+                self.counters.count("bad_data", "oversized datagram")
+                self.counters.dropped_datagrams += 1
+                self.quiet.warning("oversized datagram", "%s: dropped an oversized datagram "
+                                   "(%d bytes > %d) from %s", self.name, len(data),
+                                   MAX_ACCEPT_DATAGRAM, peer)
+                continue
             out.append((data, peer))
+        return out
 
     def decode(self, data: bytes, peer=None) -> list:
         """Decode one datagram robustly: its good messages; what is dropped is counted and
@@ -347,6 +401,13 @@ class UdpLink:
         if self.signing is not None:
             self.signing.before_receive(self.rx)
         dropped: dict[str, tuple[str, str]] = {}      # reason -> (kind, detail), once per datagram
+        if data[:1] not in MAGIC:
+            # what pymavlink's robust parser would report too, without its byte-by-byte walk
+            # (233 us for 1400 junk bytes): skip to the first frame start, if any
+            starts = [i for i in (data.find(b"\xfd"), data.find(b"\xfe")) if i >= 0]
+            dropped["bad prefix"] = ("bad_data", f"{len(data)} bytes without a frame start"
+                                     if not starts else f"{min(starts)} bytes before a frame start")
+            data = data[min(starts):] if starts else b""
         try:
             msgs = self.rx.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises on some malformed input even when robust
@@ -368,6 +429,8 @@ class UdpLink:
                 except ValueError:
                     self.counters.unknown_id(-1)
             else:
+                if m.get_msgbuf()[:1] == b"\xfe":
+                    self.counters.v1_messages += 1
                 good.append(m)
         for reason, (kind, detail) in dropped.items():
             self.counters.count(kind, reason)

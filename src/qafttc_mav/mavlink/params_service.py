@@ -37,6 +37,9 @@ def param_id(raw) -> str:
     return raw.split("\x00", 1)[0].strip()
 
 
+ANNOUNCE_BURST = 5         # rejections announced at once; then one a second
+
+
 class ParamService:
     """``params``: the table; ``on_set(name, value)`` applies an accepted value (it may raise
     ValueError: the old value is then restored); ``say(text, severity)`` sends a STATUSTEXT;
@@ -50,7 +53,7 @@ class ParamService:
         self.names = [p.name for p in params]
         self.on_set, self.say, self.links, self.clock = on_set, say, links, clock
         self._last_rejection: tuple[str, float, float] | None = None   # (name, value, time)
-        self._recent: list[float] = []
+        self._tokens, self._tokens_t = float(ANNOUNCE_BURST), None   # rejections announced
         self.rejections = 0
 
     def value(self, name: str) -> float:
@@ -141,10 +144,13 @@ class ParamService:
         self.say(text[:50], M.MAV_SEVERITY_WARNING)
 
     def _quiet_ok(self, now: float) -> bool:
-        """Distinct rejections are still announced at most 5 per second (a sender cycling
-        names must not flood the log or the GCS)."""
-        self._recent = [t for t in self._recent if now - t < 1.0]
-        if len(self._recent) >= 5:
+        """Distinct rejections are announced from a token bucket: a burst of ANNOUNCE_BURST
+        (a user's few mistakes all show), then one a second (a sender cycling names or values
+        must not flood the log or the GCS); all are counted."""
+        if self._tokens_t is not None:
+            self._tokens = min(float(ANNOUNCE_BURST), self._tokens + (now - self._tokens_t))
+        self._tokens_t = now
+        if self._tokens < 1.0:
             return False
-        self._recent.append(now)
+        self._tokens -= 1.0
         return True

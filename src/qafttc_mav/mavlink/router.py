@@ -26,7 +26,6 @@ from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import decode_custom_mode
 from ..autopilot.navigator import Refused
-from .link import QuietLog
 from .streams import global_to_ned
 
 log = logging.getLogger(__name__)
@@ -46,7 +45,7 @@ class Router:
         self.v = vehicle
         self.systems = {"gcs": set(), "offboard": set()}     # system ids heard on each link
         self.companion_heartbeat: float | None = None        # wall time of its last HEARTBEAT
-        self.quiet = QuietLog(log)
+        self.quiet = vehicle.gcs.quiet          # the vehicle's one rate-limited log
         self._last_routed_hil = -1
 
     # ------------------------------------------------------------------ input

@@ -87,6 +87,7 @@ class SitlOptions:
     failsafe_timeout_s: float = 0.5
     max_time_s: float | None = None
     stats_path: str | None = None          # write timing statistics here on exit
+    counters_path: str | None = None       # every link's counters (JSON), 1 Hz and on exit
     spin_s: float = 0.002                  # lockstep: spin this long for the answer before sleeping
     signing_key: str | None = None         # MAVLink 2 signing on both links (signing.py)
     allow_unsafe_params: bool = False      # let safety parameters change while flying
@@ -109,6 +110,9 @@ class Sitl:
         self.off = UdpLink("offboard", opts.offboard_bind or ("127.0.0.1", ports.offboard_local),
                            opts.offboard_remote or ("127.0.0.1", ports.companion), opts.sysid, COMPID,
                            learn_peers=False)
+        # one rate-limited log for the whole vehicle: a flood on every port still writes at
+        # most a line a second (plus each reason's first)
+        self.off.quiet = self.gcs.quiet
         self.signer = None
         if opts.signing_key:
             from .signing import Signer
@@ -404,6 +408,13 @@ class Sitl:
                     self.gcs.queue(m)
                 if self.signer is not None:
                     self.signer.tick()
+                self._once_a_second()
+
+    def _once_a_second(self) -> None:
+        self.gcs.quiet.flush()
+        if self.opts.counters_path:
+            from .link import write_counters
+            write_counters(self.opts.counters_path, (self.gcs, self.off))
 
     # ------------------------------------------------------------------ main loops
     def run(self) -> int:
@@ -417,6 +428,7 @@ class Sitl:
         finally:
             if self.signer is not None:
                 self.signer.persist()
+            self._once_a_second()
             self.gcs.close()
             self.off.close()
             if self.stats is not None:
