@@ -12,6 +12,9 @@ One session (module fixture) does the steps in this order, each test checks one 
     no_key_setup:  `signing setup EVIL` unsigned: the key does not change
     wrong_key:     `signing key WRONG`, `arm throttle`: no ACK, not armed, V_SIG grows
     right_key:     `signing key RIGHT`, `arm throttle` ACCEPTED + armed, `disarm` ACCEPTED
+    param:         `param fetch` with the right key; then `signing key WRONG` and
+                   `param set MIS_TAKEOFF_ALT 1.7`: no PARAM_VALUE 1.7, V_SIG grows; then
+                   `signing key RIGHT` and the same `param set`: the vehicle takes 1.7
     rotate:        `signing setup NEWTEXT` (MAVProxy signs the SETUP_SIGNING with its current
                    key, then switches: mavproxy_signing.cmd_signing_setup) -> "Signing key
                    changed", the key file holds SHA-256(NEWTEXT), the companion follows
@@ -168,6 +171,37 @@ def _right_key(s: Session) -> dict:
     return {"arm": a, "disarm": d, "sig0": sig0, "sig1": sig1}
 
 
+PARAM, PARAM_VALUE = "MIS_TAKEOFF_ALT", 1.7
+
+
+def _param_values(ob, t0: float) -> list:
+    return [round(m.param_value, 3) for _, m in ob.since(t0, "PARAM_VALUE")
+            if from_vehicle(m) and pid_str(m.param_id) == PARAM]
+
+
+def _param(s: Session) -> dict:
+    mp, ob = s.mavproxy, s.observer
+    off = mp.send("param fetch")
+    fetched = mp.wait(r"Received \d+ parameters", 20.0, off, "param fetch")
+    off = mp.send(f"signing key {WRONG}")
+    mp.wait(r"Setup signing key", 5.0, off, "signing key")
+    t0 = ob.now()
+    sig0 = ob.counter("V_SIG", t0)
+    mp.send(f"param set {PARAM} {PARAM_VALUE}")
+    time.sleep(NO_EFFECT_S)
+    wrong_values = _param_values(ob, t0)
+    sig1 = ob.counter("V_SIG", ob.now())
+    off = mp.send(f"signing key {RIGHT}")
+    mp.wait(r"Setup signing key", 5.0, off, "signing key")
+    t1 = ob.now()
+    mp.send(f"param set {PARAM} {PARAM_VALUE}")
+    deadline = time.monotonic() + 5.0
+    while PARAM_VALUE not in _param_values(ob, t1) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return {"fetched": fetched, "wrong_values": wrong_values, "sig0": sig0, "sig1": sig1,
+            "right_values": _param_values(ob, t1), "texts": ob.texts(t0)}
+
+
 def _rotate(s: Session) -> dict:
     mp, ob = s.mavproxy, s.observer
     t0 = ob.now()
@@ -217,7 +251,7 @@ def _remove(s: Session) -> dict:
 
 
 STEPS = [("no_key", _no_key), ("no_key_setup", _no_key_setup), ("wrong_key", _wrong_key),
-         ("right_key", _right_key), ("rotate", _rotate), ("remove", _remove)]
+         ("right_key", _right_key), ("param", _param), ("rotate", _rotate), ("remove", _remove)]
 
 
 @pytest.fixture(scope="module")
@@ -294,6 +328,19 @@ def test_right_key_nothing_is_dropped_for_its_signature(session):
     """With MAVProxy, the observer and the companion all signing with the key, V_SIG stands."""
     r = session.step("right_key")
     assert r["sig1"] == r["sig0"], r
+
+
+def test_wrong_key_param_set_has_no_effect_and_is_counted(session):
+    r = session.step("param")
+    print(f"MAVPROXY-PARAM wrong key: PARAM_VALUE {PARAM} seen {r['wrong_values']}, V_SIG "
+          f"{r['sig0']} -> {r['sig1']}; right key: seen {r['right_values']}")
+    assert PARAM_VALUE not in r["wrong_values"], r
+    assert r["sig1"] > r["sig0"], r
+
+
+def test_right_key_param_set_is_applied(session):
+    r = session.step("param")
+    assert PARAM_VALUE in r["right_values"], r
 
 
 def test_rotation_the_vehicle_accepts_the_new_key_and_stores_it(session):
