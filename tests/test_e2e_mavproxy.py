@@ -570,5 +570,8 @@ def test_mavproxy_sees_no_false_alarms(flight):
     out = flight.mavproxy.output()
     assert "fence breach" not in out
     assert "FTP: request timed out" not in out
-    assert "Received 25 parameters" in out
+    got = re.search(r"Received (\d+) parameters", out)
+    # all of them: the param_count the vehicle announces (the observer hears the answers too)
+    counts = {m.param_count for _, m in flight.observer.since(0.0, "PARAM_VALUE") if from_vehicle(m)}
+    assert got and counts == {int(got.group(1))}, (got, counts, out[-2000:])
     assert "fault cleared" not in out

@@ -89,10 +89,16 @@ def test_companion_killed_mid_flight_triggers_failsafe(flight):
     assert pv.param_value == pytest.approx(0.5)
     hb = gcs.wait_type("HEARTBEAT", 3.0, lambda m: m.get_srcComponent() == 1)
     assert hb.system_status == M.MAV_STATE_CRITICAL, "failsafe is a critical system state"
-    # the LAND failsafe descends (NED z grows towards 0) without crashing
+    # the failsafe holds the altitude for COM_FAIL_ACT_T (3 s), then lands: NED z grows to 0
+    assert pid_str(fs.text) == "Failsafe: offboard link lost; hold 3 s, land", pid_str(fs.text)
     z = [m.z for _, m in lp]
+    assert max(abs(v - z0) for v in z) < 0.1, f"not holding: z0={z0:.2f}, z={min(z):.2f}..{max(z):.2f}"
+    gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and pid_str(m.text) == "Failsafe: landing",
+             3.0, "STATUSTEXT 'Failsafe: landing' after the hold")
+    sample2 = gcs.collect(1.5)
+    z = [m.z for _, m in sample2 if m.get_type() == "LOCAL_POSITION_NED"]
     assert z[-1] > z0 + 0.2, f"not descending: z0={z0:.2f}, z={z[0]:.2f}..{z[-1]:.2f}"
-    texts = [pid_str(m.text) for _, m in sample if m.get_type() == "STATUSTEXT"]
+    texts = [pid_str(m.text) for _, m in sample + sample2 if m.get_type() == "STATUSTEXT"]
     assert not [t for t in texts if "CRASH" in t], texts
     assert s.proc.poll() is None, "the SITL exited after losing the companion"
     # a companion that comes back takes over again

@@ -2,10 +2,13 @@
 
 Real processes on free loopback ports. The vehicle hovers in GUIDED at a set-point; the
 companion is killed (SIGKILL) and started again on the same port:
-- killed long enough for the failsafe (SIM_FS_TMO 0.5 s) to start landing, but restarted while
-  the vehicle is still in the air: the vehicle goes back to GUIDED and its set-point;
-- killed for good: the LAND failsafe lands where it began (holding the horizontal position) and
-  disarms; a companion started afterwards leaves it landed and disarmed until commanded.
+- killed long enough for the failsafe (SIM_FS_TMO 0.5 s, then a COM_FAIL_ACT_T hold) to start
+  landing, but restarted while the vehicle is still in the air: the vehicle goes back to
+  GUIDED and its set-point;
+- killed and restarted 1 s later, within the hold: back at the hover point at once;
+- killed for good: the failsafe holds for COM_FAIL_ACT_T, then lands where it began (holding
+  the horizontal position) and disarms; a companion started afterwards leaves it landed and
+  disarmed until commanded.
 """
 
 from __future__ import annotations
@@ -74,6 +77,7 @@ def test_restarted_companion_returns_to_the_set_point(flight):
     _kill(c)
     _text(gcs, "Failsafe: offboard link lost", 3.0)
     start = _pos(gcs)
+    _text(gcs, "Failsafe: landing", 5.0)               # after the hold (COM_FAIL_ACT_T 3 s)
     c2 = start_companion(procs, s.offboard[1], bind_port=comp_port,
                          log_path=tmp_path / "companion-2.log")
     _text(gcs, "Failsafe cleared: back to GUIDED", 15.0)
@@ -119,8 +123,9 @@ def test_failsafe_lands_in_place_and_stays_landed_after_a_restart(flight):
 def test_kill_at_1p5_m_restart_after_1_s(flight):
     """Issue 9's Must show: companion SIGKILL in a real-time hover at 1.5 m; the failsafe starts
     within 0.6 s, horizontal drift stays within 0.2 m; a companion restarted 1 s after the kill
-    brings the vehicle back to the hover point, within 0.1 m, within 5 s (of the restart's
-    first command: the process itself takes a moment to start)."""
+    has the vehicle back at the hover point, within 0.1 m, within 5 s of the restart (the
+    failsafe holds it there for COM_FAIL_ACT_T = 3 s before landing; the new companion takes
+    over about 1.3 s after its start)."""
     s, c, gcs, procs, comp_port, tmp_path = flight
     hover = (0.0, 0.0, -1.5)
     mask = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
@@ -139,6 +144,7 @@ def test_kill_at_1p5_m_restart_after_1_s(flight):
     _text(gcs, "Failsafe: offboard link lost", 3.0)
     t_fs = time.monotonic() - t_kill
     time.sleep(max(0.0, 1.0 - (time.monotonic() - t_kill)))
+    t_restart = time.monotonic()
     start_companion(procs, s.offboard[1], bind_port=comp_port, log_path=tmp_path / "companion-2.log")
     worst = 0.0
     t_back = None
@@ -152,11 +158,11 @@ def test_kill_at_1p5_m_restart_after_1_s(flight):
             continue
         worst = max(worst, math.hypot(m.x - start[0], m.y - start[1]))
         if resumed is not None and math.dist((m.x, m.y, m.z), hover) <= 0.1:
-            t_back = time.monotonic() - resumed
+            t_back = time.monotonic() - t_restart
             break
-    print(f"KILL-RESTART failsafe after {t_fs:.2f} s, drift {worst:.3f} m, back within 0.1 m "
-          f"{t_back} s after the new companion took over "
-          f"({None if resumed is None else round(resumed - t_kill, 2)} s after the kill)")
+    print(f"KILL-RESTART failsafe after {t_fs:.2f} s, drift {worst:.3f} m, the new companion "
+          f"took over {None if resumed is None else round(resumed - t_restart, 2)} s after its "
+          f"start, back within 0.1 m {t_back} s after its start")
     assert t_fs <= 0.6, t_fs                  # SIM_FS_TMO 0.5 s, checked every 20 ms
     assert worst <= 0.2, worst               # issue 9's bar
     assert t_back is not None and t_back <= 5.0, (t_back, resumed)

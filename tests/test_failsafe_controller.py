@@ -15,7 +15,7 @@ import pytest
 from qafttc_mav.afttcs.controller import TrackingController, design, load_controller_config
 from qafttc_mav.mavlink.sitl import land_controller
 from qafttc_mav.params import load_vehicle_config
-from qafttc_mav.statevec import IX, IY, VehicleState
+from qafttc_mav.statevec import IX, IY, IZ, VehicleState
 from qafttc_mav.vehicle.plant import Plant
 
 VCFG = load_vehicle_config()
@@ -75,6 +75,21 @@ def test_failsafe_lands_near_its_start_with_a_motor_at_loe_0p3(afttcs_design):
     worst, end, plant = _take_over(0, 500, afttcs_design, loe=0.3)
     assert not plant.crashed and plant.on_ground
     assert worst < 0.3, worst
+
+
+def test_failsafe_hold_keeps_the_altitude_then_lands():
+    """COM_FAIL_ACT_T: the failsafe first holds (``hold_z``), then lands where it held."""
+    plant = Plant(VCFG, seed=3, initial=VehicleState.hover((0.0, 0.0, 1.5), P.hover_thrust_n))
+    zs = []
+    for _ in range(int(3.0 / P.dt_s)):
+        plant.step(land_controller(plant.measure(), plant.params, plant.on_ground, (0.0, 0.0),
+                                   hold_z=1.5))
+        zs.append(plant.x[IZ])
+    assert max(abs(z - 1.5) for z in zs) < 0.05, (min(zs), max(zs))
+    for _ in range(int(5.0 / P.dt_s)):
+        plant.step(land_controller(plant.measure(), plant.params, plant.on_ground, (0.0, 0.0)))
+    assert plant.on_ground and not plant.crashed
+    assert math.hypot(plant.x[IX], plant.x[IY]) < 0.05
 
 
 def test_failsafe_output_is_within_the_actuator_range_and_off_on_the_ground():

@@ -108,6 +108,26 @@ def test_discretize_matches_expm_of_augmented_matrix(p, which):
     np.testing.assert_allclose(Bd, Be, atol=1e-10)
 
 
+@pytest.mark.parametrize("which", ["actuator", "reference model", "random"])
+def test_discretize_is_scipy_signal_cont2discrete_zoh_bit_for_bit(p, which):
+    """discretize() does cont2discrete's computation without importing scipy.signal."""
+    from scipy.signal import cont2discrete
+    if which == "actuator":
+        m = actuator_model(p)
+        A, B = m.A, m.B
+    elif which == "reference model":
+        A = tracking_model(actuator_model(p)).A0
+        B = np.eye(A.shape[0])
+    else:
+        rng = np.random.default_rng(12)
+        A, B = rng.standard_normal((7, 7)), rng.standard_normal((7, 3))
+    n = A.shape[0]
+    Ad_ref, Bd_ref, *_ = cont2discrete((A, B, np.eye(n), np.zeros((n, B.shape[1]))), p.dt_s,
+                                       method="zoh")
+    Ad, Bd = discretize(A, B, p.dt_s)
+    assert np.array_equal(Ad, Ad_ref) and np.array_equal(Bd, Bd_ref)
+
+
 def test_fault_input_matrix_identity():
     """Eq. 10: B (I - Gamma) u == B u + E gamma with E = -B diag(u)."""
     rng = np.random.default_rng(5)

@@ -30,7 +30,6 @@ from time import perf_counter
 from typing import Callable
 
 import numpy as np
-from scipy.signal import cont2discrete
 
 from ..config import REPO_CONFIGS, from_mapping, load_yaml
 from ..model.linear import actuator_model, discretize, fault_input_matrix, tracking_model
@@ -220,8 +219,7 @@ def design(p: VehicleParams, cfg: ControllerConfig, kind: str) -> Design:
     Am_p = act.A + act.B @ K1[:, :NA]
     P = np.zeros((n, n))
     P[:NA, :NA] = lyapunov_P(Am_p, cfg.adaptation.lyapunov_q * np.eye(NA))
-    Amd, Bmd_mod, *_ = cont2discrete((Am, np.eye(n), np.eye(n), np.zeros((n, n))), p.dt_s,
-                                     method="zoh")
+    Amd, Bmd_mod = discretize(Am, np.eye(n), p.dt_s)
     Ad, Bd = discretize(act.A, act.B, p.dt_s)
     Cy = np.zeros((NP, NA))
     Cy[:, :NP] = np.eye(NP)

@@ -244,12 +244,14 @@ class Navigator:
         self.target = self.here(down=self.settings.land_depth_m, yaw=self._yaw())
 
     # ------------------------------------------------------------------ failsafe
-    def failsafe_land(self):
-        """The vehicle's LAND failsafe takes over (companion lost): LAND, remembering what it
+    def failsafe_land(self, hold: bool = False):
+        """The vehicle's failsafe takes over (companion lost): LAND, or first HOLD (``hold``:
+        the delay before the failsafe action, PX4's COM_FAIL_ACT_T), remembering what it
         interrupted. Returns that (mode, target, landed) for :meth:`resume_after_failsafe`."""
         saved = (self.mode, self.target, self.landed)
-        if self.flying and self.mode != Mode.LAND:
-            self._enter(Mode.LAND)
+        want = Mode.HOLD if hold else Mode.LAND
+        if self.flying and self.mode != want:
+            self._enter(want)
         return saved
 
     def resume_after_failsafe(self, saved) -> Mode | None:

@@ -21,9 +21,10 @@ ground, they idle; otherwise they take the companion's command (the AFTTCS flies
 
 Real time: the plant advances on the wall clock times ``--speed`` and applies the newest command.
 Until the first command a vehicle started in the air holds hover thrust; when commands stop for
-SIM_FS_TMO seconds the SITL applies its LAND failsafe (its own level-attitude, 0.5 m/s descent
-controller, motors off on touch-down), switches to LAND and says so in STATUSTEXT; commands
-arriving again resume control by the companion.
+SIM_FS_TMO seconds the SITL's own failsafe controller takes over and says so in STATUSTEXT: it
+holds the position (HOLD) for COM_FAIL_ACT_T seconds, as PX4 delays its failsafe action, then
+lands there (LAND: 0.5 m/s descent, motors off on touch-down); commands arriving again resume
+control by the companion, in the mode it had.
 """
 
 from __future__ import annotations
@@ -97,6 +98,12 @@ class SitlOptions:
         return 1 + self.instance
 
 
+# the failsafe's hold before it lands (PX4's COM_FAIL_ACT_T, whose default is 5 s): long enough
+# for a restarted companion (1.3 s to start) to take over where the vehicle was; shorter than
+# PX4's because the SITL's own controller has no integral action and does not know a fault
+FAILSAFE_HOLD_S = 3.0
+
+
 class Sitl:
     def __init__(self, vcfg: VehicleConfig, opts: SitlOptions):
         from .ports import instance_ports
@@ -166,7 +173,9 @@ class Sitl:
         self.command_step: int | None = None          # time_usec // dt_us of that command
         self.failsafe = False
         self._before_failsafe = None                  # (mode, target) the failsafe interrupted
-        self._failsafe_xy = None                      # where the LAND failsafe holds
+        self._failsafe_xy = None                      # where the failsafe holds
+        self._failsafe_z = None                       # the altitude it holds before landing
+        self._failsafe_t = 0.0                        # simulated time the failsafe began
         self.announced_crash = False
         self.started = False
         self._applied.clear()
@@ -199,6 +208,8 @@ class Sitl:
             Param("SIM_NOISE_RATE", n.rate_radps, 0.0, 1.0, "rate noise sigma rad/s", True),
             Param("SIM_FS_TMO", self.opts.failsafe_timeout_s, 0.05, 10.0,
                   "offboard link-loss failsafe timeout s (real time)", True),
+            Param("COM_FAIL_ACT_T", FAILSAFE_HOLD_S, 0.0, 25.0,
+                  "failsafe: hold this long (s) before landing", True),
             Param("MIS_TAKEOFF_ALT", s.takeoff_alt_m, s.alt_min_m, s.alt_max_m, "takeoff altitude m"),
             Param("RTL_RETURN_ALT", s.rtl_alt_m, s.alt_min_m, s.alt_max_m, "RTL altitude m"),
             Param("NAV_ACC_RAD", s.acceptance_radius_m, 0.05, 2.0, "waypoint acceptance radius m"),
@@ -220,7 +231,7 @@ class Sitl:
         if name in self.NAV_PARAMS:
             setattr(self.nav.settings, self.NAV_PARAMS[name], value)
             return
-        if name == "SIM_FS_TMO":              # read where it is used, not a plant parameter
+        if name in ("SIM_FS_TMO", "COM_FAIL_ACT_T"):   # read where used, not plant parameters
             return
         pv = {k: p.value for k, p in self.params.params.items()}
         v = self.plant.cfg.vehicle
@@ -545,7 +556,7 @@ class Sitl:
             if not self.nav.flying:
                 return np.zeros(4)
             if now - self.boot_wall > self.opts.startup_timeout_s:
-                return self._failsafe_input("no offboard commands since start")
+                return self._failsafe_input("no offboard commands")
             return np.full(4, p.hover_input)
         if now - self.last_command_wall > timeout and self.nav.flying:
             return self._failsafe_input("offboard link lost")
@@ -557,21 +568,31 @@ class Sitl:
         return self.command
 
     def _failsafe_input(self, why: str) -> np.ndarray:
+        hold_s = self.params.value("COM_FAIL_ACT_T")
+        y = self.plant.measure()
         if not self.failsafe:
             self.failsafe = True
-            self.say(f"Failsafe: {why}, landing", M.MAV_SEVERITY_CRITICAL)
-            log.warning("failsafe: %s, landing", why)
-            self._before_failsafe = self.nav.failsafe_land()
-            y = self.plant.measure()
+            then = f"hold {hold_s:g} s, land" if hold_s > 0 else "landing"
+            self.say(f"Failsafe: {why}; {then}", M.MAV_SEVERITY_CRITICAL)   # <= 50 chars
+            log.warning("failsafe: %s, %s", why, then)
+            self._before_failsafe = self.nav.failsafe_land(hold=hold_s > 0)
             self._failsafe_xy = (float(y[IX]), float(y[IY]))
-        return land_controller(self.plant.measure(), self.plant.params, self.plant.on_ground,
-                               self._failsafe_xy)
+            self._failsafe_z = float(y[IZ]) if hold_s > 0 else None
+            self._failsafe_t = self.plant.t
+        elif self._failsafe_z is not None and self.plant.t - self._failsafe_t >= hold_s:
+            self._failsafe_z = None                  # the hold is over: land where it is
+            self.say("Failsafe: landing", M.MAV_SEVERITY_CRITICAL)
+            self.nav.failsafe_land()
+        return land_controller(y, self.plant.params, self.plant.on_ground, self._failsafe_xy,
+                               hold_z=self._failsafe_z)
 
 
 def land_controller(y: np.ndarray, p, on_ground: bool,
-                    hold_xy: tuple[float, float] | None = None) -> np.ndarray:
-    """The SITL's own LAND failsafe: 0.5 m/s descent, yaw rate damping, motors off on the
-    ground, and the horizontal position where it began held by tilting (a PD on position gives
+                    hold_xy: tuple[float, float] | None = None,
+                    hold_z: float | None = None) -> np.ndarray:
+    """The SITL's own failsafe controller: 0.5 m/s descent (or, with ``hold_z``, that altitude
+    held), yaw rate damping, motors off on the ground, and the horizontal position where it
+    began held by tilting (a PD on position gives
     the tilt, limited to 0.25 rad; without ``hold_xy``, level attitude). A plain PD on the
     measured state with the allocation of eq. 2 inverted.
 
@@ -584,7 +605,9 @@ def land_controller(y: np.ndarray, p, on_ground: bool,
     with a motor at LOE 0.3 from 0.15 m instead of 1.43 m."""
     if on_ground:
         return np.zeros(4)
-    u1 = p.mass_kg * (p.gravity_mps2 + 2.0 * (-0.5 - y[IZD])) / max(math.cos(y[IPHI]) * math.cos(y[ITH]), 0.5)
+    # climb rate wanted: -0.5 m/s (landing), or back to ``hold_z`` (holding) at most 0.5 m/s
+    vz = -0.5 if hold_z is None else max(-0.5, min(0.5, 1.5 * (hold_z - y[IZ])))
+    u1 = p.mass_kg * (p.gravity_mps2 + 2.0 * (vz - y[IZD])) / max(math.cos(y[IPHI]) * math.cos(y[ITH]), 0.5)
     phi_d = theta_d = 0.0
     if hold_xy is not None:
         # model frame (z up): +theta accelerates +x, +phi accelerates -y (heading psi)

@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import cont2discrete
+from scipy.linalg import expm
 
 from ..params import VehicleParams
 from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IX, IXD, IY, IYD, IZ, IZD, NA,
@@ -101,7 +101,11 @@ def tracking_model(act: LinearModel) -> TrackingModel:
 
 
 def discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 12: zero-order-hold discretisation (scipy)."""
-    n = A.shape[0]
-    Ad, Bd, *_ = cont2discrete((A, B, np.eye(n), np.zeros((n, B.shape[1]))), dt, method="zoh")
-    return Ad, Bd
+    """Eq. 12: zero-order-hold discretisation. The computation of
+    ``scipy.signal.cont2discrete(..., method="zoh")`` (the exponential of [[A, B], [0, 0]] dt,
+    scipy.linalg.expm), bit for bit (tested), without importing scipy.signal: that import
+    pulls in scipy.stats and takes 1.3 s of every process start."""
+    n, m = A.shape[0], B.shape[1]
+    em = np.vstack((np.hstack((A, B)), np.zeros((m, n + m))))
+    ms = expm(dt * em)[:n, :]
+    return ms[:, :n], ms[:, n:]
