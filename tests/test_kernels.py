@@ -60,3 +60,34 @@ def test_controller_kernels_match_numpy_reference(vcfg, ccfg):
     assert np.abs(ref.rbfnn.W).max() > 1e-6
     assert np.abs(ref.gains.K1 - ref.gains.K1_nom).max() > 1e-9
     assert worst < 1e-10                   # same algebra, summation order may differ
+
+
+def test_jacobi_eigh_matches_lapack_and_reconstructs():
+    """atskf_kernel.eigh_jacobi (eq. 15's decomposition of the 4 x 4 P^gamma) against numpy's
+    LAPACK eigh: same eigenvalues, orthonormal vectors, P = V diag(w) V^T to rounding; also
+    for a diagonal matrix and repeated eigenvalues."""
+    from qafttc_mav.afttcs.atskf_kernel import eigh_jacobi
+    rng = np.random.default_rng(15)
+    cases = [np.diag([3e-3, 1e-4, 2e-2, 5e-5]), 0.01 * np.eye(4)]
+    for _ in range(50):
+        M = rng.normal(size=(4, 4))
+        cases.append(M @ M.T * 10.0 ** rng.uniform(-5, 0) + 1e-6 * np.eye(4))
+    for P in cases:
+        w, V = eigh_jacobi(P)
+        np.testing.assert_allclose(np.sort(w), np.linalg.eigvalsh(P), rtol=1e-12,
+                                   atol=1e-15 * np.abs(P).max())
+        np.testing.assert_allclose(V.T @ V, np.eye(4), atol=1e-13)
+        np.testing.assert_allclose((V * w) @ V.T, P, atol=1e-13 * np.abs(P).max())
+
+
+def test_cholesky_solve_matches_numpy_and_refuses_an_indefinite_matrix():
+    import pytest
+
+    from qafttc_mav.afttcs.atskf_kernel import cholesky_solve
+    rng = np.random.default_rng(16)
+    M = rng.normal(size=(12, 12))
+    S = M @ M.T + 0.1 * np.eye(12)
+    B = rng.normal(size=(12, 16))
+    np.testing.assert_allclose(cholesky_solve(S, B), np.linalg.solve(S, B), rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="positive definite"):
+        cholesky_solve(-S, B)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import atskf_step
+from .atskf_kernel import atskf_step
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ def adapt_covariance(P_gamma: np.ndarray, alpha_min: float, alpha_max: float) ->
 
 class ATSKF:
     """The filter state and its step. ``use_kernel`` (default True) runs the compiled core of
-    kernels.py when its structure applies (C = [I 0], Q^gamma = q I); the numpy code below is the
+    atskf_kernel.py when its structure applies (C = [I 0], Q^gamma = q I); the numpy code below is the
     general reference. After each step it keeps (filterpy habit) the residual
     ``r``, its covariance ``S`` (the fault filter's innovation covariance H P H^T + S-bar) and the
     gains ``K_x``, ``K_gamma``."""
@@ -170,13 +170,12 @@ class ATSKF:
         f = self._no_forcing if f is None else np.asarray(f, dtype=float)
         if (self.use_kernel and isinstance(sel, slice) and sel.start == 0
                 and self._qg_scalar is not None):
-            (self.x_bar, self.gamma, self.Px, self.Pg, self.V, self.r, self.S, self.K_x,
-             self.K_gamma) = atskf_step(np.ascontiguousarray(A), self.B, Q, self.R,
-                                        self._qg_scalar, self.cfg.adaptive, self.cfg.alpha_min,
-                                        self.cfg.alpha_max, self.x_bar, self.gamma, self.Px,
-                                        self.Pg, self.V, np.asarray(u, dtype=float),
-                                        np.asarray(y_next, dtype=float), np.asarray(E, dtype=float),
-                                        f)
+            # in place: the filter's arrays are its own (every path assigns fresh ones)
+            atskf_step(np.ascontiguousarray(A), self.B, Q, self.R, self._qg_scalar,
+                       self.cfg.adaptive, self.cfg.alpha_min, self.cfg.alpha_max, self.x_bar,
+                       self.gamma, self.Px, self.Pg, self.V, np.asarray(u, dtype=float),
+                       np.asarray(y_next, dtype=float), np.asarray(E, dtype=float), f, self.r,
+                       self.S, self.K_x, self.K_gamma)
             return
         self._reference_step(u, y_next, E, A, Q, f, sel)
 

@@ -36,6 +36,7 @@ def simulate_run(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig
     crash_t = None
     detections = []
     pending = sorted(scenario.faults, key=lambda f: f.t_s)
+    ref_times = sorted(s.t_s for s in scenario.reference.steps)
     for k in range(n_steps):
         t = k * p.dt_s
         while pending and pending[0].t_s <= t + 1e-9:
@@ -45,7 +46,10 @@ def simulate_run(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig
         y = plant.measure()
         if ctrl is None:
             ctrl = TrackingController(p, ccfg, kind, y, d=d)
-        r = scenario.reference_at(t)
+        if k == 0 or (ref_times and ref_times[0] <= t + 1e-9):
+            while ref_times and ref_times[0] <= t + 1e-9:
+                ref_times.pop(0)
+            r = scenario.reference_at(t)          # it changes only at its steps' times
         info = ctrl.step(y, r, [plant.u_applied] if k else None)  # the input it applied
         for text in info.events:
             ev = parse_detection(text)

@@ -122,8 +122,9 @@ class Plant:
         p = self.params
         umax = p.pwm_input_max
         # NaN -> 0 (motor off), then clamp to [0, u_max]; a crashed vehicle has its motors off
-        u = [0.0 if (v != v or self.crashed) else min(max(float(v), 0.0), umax) for v in u]
-        self.u_applied = np.array(u)
+        ua = np.asarray(u, dtype=float)
+        self.u_applied = np.zeros(ua.shape) if self.crashed else \
+            np.where(np.isnan(ua), 0.0, np.clip(ua, 0.0, umax))
         u_eff = apply_loe(self.u_applied, self.gamma)                     # eq. 8
         if self.kind == "nonlinear" and self.use_kernel:
             # compiled hot loop (kernels.py)

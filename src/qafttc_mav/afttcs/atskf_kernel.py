@@ -1,0 +1,263 @@
+"""Compiled (numba) ATSKF cycle, eq. 14-28, for the structure used here: the measurement selects
+the leading ``m`` state entries (C = [I 0]) and Q^gamma = q I. The numpy implementation in
+atskf.py is the general reference; tests check that both agree (tests/test_kernels.py).
+
+The matrices are small (16 states, 12 measured, 4 faults), so the cycle is written as loops
+rather than as calls into BLAS and LAPACK, whose per-call overhead (and numba's unpickling of
+their error objects, 9 per cycle) was most of its cost: 33 us a cycle, now a fraction of it.
+- eq. 15's eigen-decomposition of the 4 x 4 P^gamma is cyclic Jacobi (to machine precision);
+- the gains of eq. 16 and 21 are solved with a Cholesky factor of the innovation covariances
+  (symmetric positive definite: R > 0) instead of an explicit inverse;
+- products with A skip its zeros (78 of 256 entries are non-zero; the pattern is read from A at
+  every cycle, as A_k is scheduled on the heading).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+JACOBI_SWEEPS = 30           # 4 x 4: converges in 4-6 sweeps
+
+
+@njit(cache=True, fastmath=True)
+def eigh_jacobi(P):
+    """Eigen-decomposition of a small symmetric matrix: (w, V) with P = V diag(w) V^T."""
+    p = P.shape[0]
+    a = P.copy()
+    V = np.eye(p)
+    scale = 0.0
+    for i in range(p):
+        for j in range(p):
+            scale += a[i, j] * a[i, j]
+    for _ in range(JACOBI_SWEEPS):
+        off = 0.0
+        for i in range(p):
+            for j in range(i + 1, p):
+                off += a[i, j] * a[i, j]
+        if off <= 1e-34 * scale:
+            break
+        for i in range(p - 1):
+            for j in range(i + 1, p):
+                aij = a[i, j]
+                if aij == 0.0:
+                    continue
+                theta = (a[j, j] - a[i, i]) / (2.0 * aij)
+                t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                if theta < 0.0:
+                    t = -t
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(p):                    # A J
+                    aki, akj = a[k, i], a[k, j]
+                    a[k, i] = c * aki - s * akj
+                    a[k, j] = s * aki + c * akj
+                for k in range(p):                    # J^T (A J)
+                    aik, ajk = a[i, k], a[j, k]
+                    a[i, k] = c * aik - s * ajk
+                    a[j, k] = s * aik + c * ajk
+                for k in range(p):                    # V J
+                    vki, vkj = V[k, i], V[k, j]
+                    V[k, i] = c * vki - s * vkj
+                    V[k, j] = s * vki + c * vkj
+    w = np.empty(p)
+    for i in range(p):
+        w[i] = a[i, i]
+    return w, V
+
+
+@njit(cache=True, fastmath=True)
+def cholesky_solve(S, Bm):
+    """X with S X = Bm, S symmetric positive definite (Cholesky, S = L L^T)."""
+    n = S.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = S[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if d <= 0.0:
+            raise ValueError("innovation covariance not positive definite")
+        L[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            v = S[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / L[j, j]
+    X = Bm.copy()
+    q = Bm.shape[1]
+    for i in range(n):                                # L Z = Bm, row by row
+        for k in range(i):
+            lik = L[i, k]
+            for c in range(q):
+                X[i, c] -= lik * X[k, c]
+        d = 1.0 / L[i, i]
+        for c in range(q):
+            X[i, c] *= d
+    for i in range(n - 1, -1, -1):                    # L^T X = Z
+        for k in range(i + 1, n):
+            lki = L[k, i]
+            for c in range(q):
+                X[i, c] -= lki * X[k, c]
+        d = 1.0 / L[i, i]
+        for c in range(q):
+            X[i, c] *= d
+    return X
+
+
+@njit(cache=True, fastmath=True)
+def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
+               x_bar, gamma, Px, Pg, V, u, y, E, f, r_out, S_out, Kx_out, Kg_out):
+    """One ATSKF cycle (``f``: known forcing added to eq. 19's prediction). Updates the filter
+    state ``x_bar, gamma, Px, Pg, V`` in place (after every read of it) and writes the residual,
+    its covariance and the gains into ``r_out, S_out, Kx_out, Kg_out``: returning arrays would
+    cost numba a boxing each (and an unpickling of its type), 5 us a cycle for nine."""
+    n, m, p, nu = A.shape[0], y.shape[0], gamma.shape[0], u.shape[0]
+    # A's non-zero pattern, row by row
+    nz = np.empty((n, n), dtype=np.int64)
+    cnt = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        for k in range(n):
+            if A[i, k] != 0.0:
+                nz[i, cnt[i]] = k
+                cnt[i] += 1
+    # eq. 15 (eigenvalue floor) and the inverse of P^gamma_{k+1|k}
+    alpha, vecs = eigh_jacobi(Pg)
+    for i in range(p):
+        if adaptive and alpha[i] <= alpha_max:
+            alpha[i] = alpha_min + alpha[i] * (alpha_max - alpha_min) / alpha_max
+        alpha[i] += q_gamma
+    Pg_pred = np.zeros((p, p))
+    Pg_pred_inv = np.zeros((p, p))
+    for i in range(p):
+        for j in range(p):
+            a_, b_ = 0.0, 0.0
+            for k in range(p):
+                vv = vecs[i, k] * vecs[j, k]
+                a_ += vv * alpha[k]
+                b_ += vv / alpha[k]
+            Pg_pred[i, j] = a_
+            Pg_pred_inv[i, j] = b_
+    # eq. 24-26: W = A V + E, V_pred = W Pg Pg_pred^-1, H = C V_pred
+    W = E.copy()
+    for i in range(n):
+        for t in range(cnt[i]):
+            k = nz[i, t]
+            a_ik = A[i, k]
+            for j in range(p):
+                W[i, j] += a_ik * V[k, j]
+    WPg = np.zeros((n, p))
+    for i in range(n):
+        for j in range(p):
+            v = 0.0
+            for k in range(p):
+                v += W[i, k] * Pg[k, j]
+            WPg[i, j] = v
+    V_pred = np.zeros((n, p))
+    for i in range(n):
+        for j in range(p):
+            v = 0.0
+            for k in range(p):
+                v += WPg[i, k] * Pg_pred_inv[k, j]
+            V_pred[i, j] = v
+    # eq. 19-20
+    x_pred = np.empty(n)
+    for i in range(n):
+        v = f[i]
+        for t in range(cnt[i]):
+            k = nz[i, t]
+            v += A[i, k] * x_bar[k]
+        for k in range(nu):
+            v += B[i, k] * u[k]
+        for k in range(p):
+            v += (W[i, k] - V_pred[i, k]) * gamma[k]
+        x_pred[i] = v
+    AP = np.zeros((n, n))
+    for i in range(n):
+        for t in range(cnt[i]):
+            k = nz[i, t]
+            a_ik = A[i, k]
+            for j in range(n):
+                AP[i, j] += a_ik * Px[k, j]
+    Px_pred = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            v = Q[i, j]
+            for k in range(n):                          # dense: contiguous, vectorised
+                v += AP[i, k] * A[j, k]
+            for k in range(p):
+                v += (W[i, k] - V_pred[i, k]) * WPg[j, k]
+            Px_pred[i, j] = v
+            Px_pred[j, i] = v
+    # eq. 21-23 (S_bar = C Px_pred C^T + R; K_x = Px_pred C^T S_bar^-1)
+    S_bar = np.empty((m, m))
+    for i in range(m):
+        for j in range(m):
+            S_bar[i, j] = Px_pred[i, j] + R[i, j]
+    CP = np.ascontiguousarray(Px_pred[:m])
+    K_xT = cholesky_solve(S_bar, CP)                  # S_bar^-1 C Px_pred  (m x n)
+    K_x = np.ascontiguousarray(K_xT.T)
+    r = np.empty(m)
+    for i in range(m):
+        r[i] = y[i] - x_pred[i]
+    x_new = x_pred.copy()
+    for i in range(n):
+        for k in range(m):
+            x_new[i] += K_x[i, k] * r[k]
+    # eq. 23: K_x C Px_pred = Px_pred C^T S_bar^-1 C Px_pred is symmetric: one triangle
+    Px_new = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            v = Px_pred[i, j]
+            for k in range(m):
+                v -= K_xT[k, i] * CP[k, j]
+            Px_new[i, j] = Px_new[j, i] = v
+    # eq. 16-18
+    H = np.ascontiguousarray(V_pred[:m])
+    HPg = np.zeros((m, p))
+    for i in range(m):
+        for j in range(p):
+            v = 0.0
+            for k in range(p):
+                v += H[i, k] * Pg_pred[k, j]
+            HPg[i, j] = v
+    S = S_bar.copy()
+    for i in range(m):
+        for j in range(m):
+            v = 0.0
+            for k in range(p):
+                v += HPg[i, k] * H[j, k]
+            S[i, j] += v
+    K_gT = cholesky_solve(S, HPg)                     # S^-1 H Pg_pred  (m x p)
+    K_g = np.ascontiguousarray(K_gT.T)
+    innov = r.copy()
+    for i in range(m):
+        for k in range(p):
+            innov[i] -= H[i, k] * gamma[k]
+    g_new = gamma.copy()
+    for i in range(p):
+        for k in range(m):
+            g_new[i] += K_g[i, k] * innov[k]
+    Pg_new = np.empty((p, p))
+    for i in range(p):
+        for j in range(i, p):
+            a_, b_ = Pg_pred[i, j], Pg_pred[j, i]
+            for k in range(m):
+                a_ -= K_g[i, k] * HPg[k, j]
+                b_ -= K_g[j, k] * HPg[k, i]
+            Pg_new[i, j] = Pg_new[j, i] = 0.5 * (a_ + b_)
+    V_new = V_pred.copy()                             # eq. 27
+    for i in range(n):
+        for j in range(p):
+            for k in range(m):
+                V_new[i, j] -= K_x[i, k] * H[k, j]
+    x_bar[:] = x_new
+    gamma[:] = g_new
+    Px[:, :] = Px_new
+    Pg[:, :] = Pg_new
+    V[:, :] = V_new
+    r_out[:] = r
+    S_out[:, :] = S
+    Kx_out[:, :] = K_x
+    Kg_out[:, :] = K_g
