@@ -280,3 +280,24 @@ def test_cli_refuses_bad_options():
                           "--workers", "0"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "--workers" in res.stderr
     assert os.path.exists(SMOKE)
+
+
+def test_progress_redraws_on_a_terminal_and_writes_lines_to_a_log():
+    import io
+
+    from qafttc_mav.campaign.runner import Progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    log, tty = io.StringIO(), Tty()
+    for stream in (log, tty):
+        p = Progress(5, 0, stream)
+        for _ in range(5):
+            p.step()
+        p.finish()
+    # a log gets whole lines only (no carriage returns): the first and the last, 10 s apart at most
+    assert "\r" not in log.getvalue() and log.getvalue().count("\n") == 2
+    assert log.getvalue().splitlines()[-1].strip().startswith("[" + "#" * 30 + "] 5/5 flights")
+    assert tty.getvalue().startswith("\r") and tty.getvalue().endswith("\n")

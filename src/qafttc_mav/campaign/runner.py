@@ -102,11 +102,14 @@ class Progress:
         self.t0 = time.monotonic()
         self.stream = stream
         self._last = 0.0
+        # a terminal gets a bar redrawn in place; a log file or pipe a line every 10 s
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self._every = 0.2 if self.tty else 10.0
 
     def step(self, n: int = 1) -> None:
         self.done += n
         now = time.monotonic()
-        if now - self._last < 0.2 and self.done < self.total:
+        if now - self._last < self._every and self.done < self.total:
             return
         self._last = now
         rate = (self.done - self.done0) / max(now - self.t0, 1e-9)
@@ -114,11 +117,13 @@ class Progress:
         eta = f"{int(left // 60)}m{int(left % 60):02d}s" if np.isfinite(left) else "--"
         width = 30
         fill = int(width * self.done / max(self.total, 1))
-        print(f"\r  [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} flights "
-              f"{rate * 60:.0f}/min ETA {eta}   ", end="", file=self.stream, flush=True)
+        print(f"{chr(13) if self.tty else ''}  [{'#' * fill}{'.' * (width - fill)}] {self.done}/"
+              f"{self.total} flights {rate * 60:.0f}/min ETA {eta}   ", end="" if self.tty else "\n",
+              file=self.stream, flush=True)
 
     def finish(self) -> None:
-        print("", file=self.stream, flush=True)
+        if self.tty:
+            print("", file=self.stream, flush=True)
 
 
 # ------------------------------------------------------------------ engines
