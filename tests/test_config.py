@@ -74,6 +74,9 @@ VEHICLE_CASES = [
     ("noise.position_m", -0.1, "noise.position_m"),
     ("home.lat_deg", 95.0, "home.lat_deg"),
     ("vehicle.mass_kg", float("nan"), "vehicle.mass_kg"),            # not finite
+    ("vehicle.control_rate_hz", 0.001, "vehicle.control_rate_hz"),   # sizes a machine can run
+    ("vehicle.control_rate_hz", 1e6, "vehicle.control_rate_hz"),
+    ("vehicle.physics_substeps", 1000000, "vehicle.physics_substeps"),
 ]
 
 
@@ -97,6 +100,7 @@ CONTROLLER_CASES = [
     ("compensation.gamma_max", 1.5, "compensation.gamma_max"),        # out of range
     ("atskf.q_state", [1e-8] * 15, "atskf.q_state"),                  # wrong length
     ("rbfnn.width", 0.0, "rbfnn.width"),
+    ("rbfnn.centers_per_input", 100, "rbfnn.centers_per_input"),      # 100^4 centres
     ("detect_threshold", 0.01, "detect_threshold"),                   # below clear_threshold
 ]
 

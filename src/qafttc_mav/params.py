@@ -15,6 +15,10 @@ from .model.battery import BatteryParams
 DEFAULT_VEHICLE_CONFIG = REPO_CONFIGS / "qballx4.yaml"
 
 
+CONTROL_RATE_RANGE_HZ = (10.0, 1000.0)
+MAX_PHYSICS_SUBSTEPS = 100
+
+
 @dataclass(frozen=True)
 class VehicleParams:
     """Parameters of eq. 1, 2, 5, 6 (units in names)."""
@@ -44,6 +48,13 @@ class VehicleParams:
                          "izz_kgm2", "thrust_gain_n", "motor_bandwidth_radps", "pwm_input_max",
                          "thrust_max_n", "thrust_rate_max_nps", "control_rate_hz",
                          "physics_substeps", "crash_speed_mps", "crash_tilt_rad")
+        # bounds a machine can run (a 0.001 Hz rate or 10^6 RK4 substeps would look like a hang)
+        if not CONTROL_RATE_RANGE_HZ[0] <= self.control_rate_hz <= CONTROL_RATE_RANGE_HZ[1]:
+            raise ValueError("control_rate_hz", f"must be within {CONTROL_RATE_RANGE_HZ} Hz, got "
+                             f"{self.control_rate_hz}")
+        if self.physics_substeps > MAX_PHYSICS_SUBSTEPS:
+            raise ValueError("physics_substeps", f"must be at most {MAX_PHYSICS_SUBSTEPS}, got "
+                             f"{self.physics_substeps}")
         if self.thrust_rate_min_nps >= 0:
             raise ValueError("thrust_rate_min_nps", "must be < 0")
         if 4 * self.thrust_max_n <= self.mass_kg * self.gravity_mps2:

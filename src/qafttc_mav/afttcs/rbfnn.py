@@ -23,6 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 
 
+MAX_CENTERS = 4096           # a grid of centres the 50 Hz step can afford (the default: 3^4 = 81)
+
+
 @dataclass(frozen=True)
 class RBFNNConfig:
     input_index: tuple[int, ...]
@@ -41,6 +44,10 @@ class RBFNNConfig:
             raise ValueError("input_scale", "entries must be > 0")
         if self.centers_per_input < 1:
             raise ValueError("centers_per_input", "must be >= 1")
+        n = self.centers_per_input ** len(self.input_index)
+        if n > MAX_CENTERS:
+            raise ValueError("centers_per_input", f"gives {self.centers_per_input}^"
+                             f"{len(self.input_index)} = {n} centres, more than {MAX_CENTERS}")
         for n in ("width", "w_max"):
             if getattr(self, n) <= 0:
                 raise ValueError(n, "must be > 0")
