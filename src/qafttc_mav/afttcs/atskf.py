@@ -151,6 +151,12 @@ class ATSKF:
             self._qg_scalar = float(q) if np.array_equal(self.Qg, q * np.eye(self.p)) else None
         return sel
 
+    def compiled_ok(self) -> bool:
+        """Whether the compiled cycle applies (C = [I 0], Q^gamma = q I, use_kernel)."""
+        sel = self._selection()
+        return (self.use_kernel and isinstance(sel, slice) and sel.start == 0
+                and self._qg_scalar is not None)
+
     def step(self, u: np.ndarray, y_next: np.ndarray, E: np.ndarray, A: np.ndarray | None = None,
              Q: np.ndarray | None = None, f: np.ndarray | None = None) -> None:
         """One cycle: predict with the input ``u`` applied over [k, k+1] and its fault matrix

@@ -19,6 +19,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .kernels import heading_model, model_terms
+
 JACOBI_SWEEPS = 30           # 4 x 4: converges in 4-6 sweeps
 
 
@@ -261,3 +263,25 @@ def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
     S_out[:, :] = S
     Kx_out[:, :] = K_x
     Kg_out[:, :] = K_g
+
+
+@njit(cache=True)
+def estimate_step(Ad, c, s, xa, u, u0, known, unmodelled, q0, fdd, Bd, B, R, q_gamma, adaptive,
+                  alpha_min, alpha_max, x_bar, gamma, Px, Pg, V, y, r_out, S_out, Kx_out, Kg_out):
+    """The controller's estimate for one period whose state arrived (its common case), in one
+    compiled call: A_k at the heading (kernels.heading_model), Q^x_k and the forcing f_k
+    (kernels.model_terms, which updates ``unmodelled``), E_k = -B diag(u) (eq. 10) and the ATSKF
+    cycle with the deviation input u - u0. The same calls as TrackingController._estimate makes
+    one by one; together they save the boxing of A, Q, f and E and three dispatches."""
+    A = heading_model(Ad, c, s)
+    Q, f = model_terms(xa, gamma, u, unmodelled, known, c, s, q0, fdd)
+    n, nu = Bd.shape
+    E = np.empty((n, nu))
+    for i in range(n):
+        for j in range(nu):
+            E[i, j] = -Bd[i, j] * u[j]
+    du = np.empty(nu)
+    for j in range(nu):
+        du[j] = u[j] - u0
+    atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max, x_bar, gamma, Px, Pg, V, du,
+               y, E, f, r_out, S_out, Kx_out, Kg_out)

@@ -38,6 +38,7 @@ from ..params import VehicleParams
 from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IX, IXD, IY, IYD, IZ, IZD, NA,
                         NP, NY, OUTPUT_INDEX)
 from .atskf import ATSKF, ATSKFConfig
+from .atskf_kernel import estimate_step
 from .compensation import CompensationConfig, compensate
 from .heading import PAIRS_X, rotate, to_heading, wrap_angle
 from .kernels import control_law, heading_model, model_terms
@@ -421,6 +422,16 @@ class TrackingController:
         periods = list(applied) if applied is not None and len(applied) else [self.u_prev]
         xa = self._xa                                    # the last estimate
         c, s = math.cos(xa[IPSI]), math.sin(xa[IPSI])
+        flt = self.filter
+        if len(periods) == 1 and self.path is KERNEL and flt.compiled_ok():
+            # the common case in one compiled call: the same steps as the loop below
+            known = periods[0] is not None
+            u = np.asarray(periods[0], dtype=float) if known else self.u_prev
+            estimate_step(self.d.Ad, c, s, xa, u, self.u0, known, self.unmodelled, self._q0,
+                          self._fdd_params, self.d.Bd, flt.B, flt.R, flt._qg_scalar,
+                          flt.cfg.adaptive, flt.cfg.alpha_min, flt.cfg.alpha_max, flt.x_bar,
+                          flt.gamma, flt.Px, flt.Pg, flt.V, y, flt.r, flt.S, flt.K_x, flt.K_gamma)
+            return
         A = heading_model(self.d.Ad, c, s)               # heading.scheduled, compiled
         guess = self.u_prev
         for j, u in enumerate(periods):
@@ -570,6 +581,7 @@ class TrackingController:
         ``clear_threshold``."""
         events = []
         th = self.cfg.detect_threshold
+        g = g.tolist()                       # Python floats: the same values, faster to compare
         for i in range(4):
             if self.detected[i] and g[i] < self.cfg.clear_threshold:
                 self.detected[i] = False
