@@ -70,12 +70,21 @@ def _deriv(s, kwu, P, hc, out):
 
 
 @njit(cache=True)
-def control_period(x, u_eff, P, hc, h, n, crashed):
-    """Advance ``x`` (16, in place) by ``n`` RK4 steps of ``h``. Returns (event, value, on_ground):
-    event 0 none, 1 tilt crash (value = tilt), 2 touch-down crash (value = speed)."""
+def control_period(x, u, gamma, umax, u_applied, P, hc, h, n, crashed):
+    """Advance ``x`` (16, in place) by ``n`` RK4 steps of ``h`` with the PWM inputs ``u`` held.
+    The inputs are taken as Plant.step's reference path takes them, and written to
+    ``u_applied``: NaN -> 0 (motor off), clamped to [0, umax], all 0 when ``crashed``; each motor
+    receives (1 - gamma) u (eq. 8). Returns (event, value, on_ground): event 0 none, 1 tilt
+    crash (value = tilt), 2 touch-down crash (value = speed)."""
     kwu = np.empty(4)
     for i in range(4):
-        kwu[i] = P[P_KW] * u_eff[i]
+        v = u[i]
+        if crashed or v != v:
+            v = 0.0
+        else:
+            v = min(max(v, 0.0), umax)
+        u_applied[i] = v
+        kwu[i] = P[P_KW] * ((1.0 - gamma[i]) * v)
     k1 = np.empty(16)
     k2 = np.empty(16)
     k3 = np.empty(16)

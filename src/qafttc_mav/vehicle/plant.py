@@ -121,18 +121,17 @@ class Plant:
         """Advance one control period (``physics_substeps`` RK4 steps) with inputs ``u`` held."""
         p = self.params
         umax = p.pwm_input_max
-        # NaN -> 0 (motor off), then clamp to [0, u_max]; a crashed vehicle has its motors off
         ua = np.asarray(u, dtype=float)
-        self.u_applied = np.zeros(ua.shape) if self.crashed else \
-            np.where(np.isnan(ua), 0.0, np.clip(ua, 0.0, umax))
-        u_eff = apply_loe(self.u_applied, self.gamma)                     # eq. 8
+        if ua.shape != (4,):
+            raise ValueError(f"expected 4 motor inputs, got shape {ua.shape}")
         if self.kind == "nonlinear" and self.use_kernel:
-            # compiled hot loop (kernels.py)
+            # compiled hot loop (kernels.py), the inputs' clamp and eq. 8 included
             if self._packed is None:
                 self._packed = pack_params(p, self.horizontal_coupling)
+            self.u_applied = np.empty(4)
             event, value, self.on_ground = control_period(
-                self.x, u_eff, self._packed, self.horizontal_coupling, self._h,
-                p.physics_substeps, self.crashed)
+                self.x, ua, self.gamma, umax, self.u_applied, self._packed,
+                self.horizontal_coupling, self._h, p.physics_substeps, self.crashed)
             self.t += p.physics_substeps * self._h
             if event == 1:
                 self._crash(f"tilt {math.degrees(value):.0f} deg")
@@ -141,6 +140,10 @@ class Plant:
         else:
             # the reference loop (pure functions of dynamics.py); the kernel above is the same
             # computation bit for bit for the nonlinear plant (tests check it)
+            # NaN -> 0 (motor off), then clamp to [0, u_max]; a crashed vehicle's motors are off
+            self.u_applied = np.zeros(ua.shape) if self.crashed else \
+                np.where(np.isnan(ua), 0.0, np.clip(ua, 0.0, umax))
+            u_eff = apply_loe(self.u_applied, self.gamma)                 # eq. 8
             if self.kind == "nonlinear":
                 f, args = state_derivative, (u_eff, p, self.horizontal_coupling)
             else:
