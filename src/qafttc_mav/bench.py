@@ -120,24 +120,34 @@ def bench_instances(scenario, path, ns=(1, 2, 4)) -> dict:
     return out
 
 
-def bench_campaign(tmp: Path, limit: int = 8) -> dict:
-    """Campaign throughput (configs/campaigns/smoke.yaml, the first ``limit`` cases, both
-    controllers and their twins): flights per minute for 1 and 2 workers in-process, and over
-    MAVLink with each worker's persistent lockstep pair (whose start-up, ~3.5 s per controller
-    and worker, is in the wall time). Per-flight overhead over MAVLink, measured apart on one
-    warm pair: wall time per flight minus the flight itself."""
+# what bench_campaign flies: in process, the first 128 envelope cases (256 flights of 30 s and
+# their twins); over MAVLink, whose flights are ten times slower, smoke's first 8 (20 of 14 s)
+CAMPAIGN_RUNS = {"inprocess": ("envelope.yaml", 128), "mavlink": ("smoke.yaml", 8)}
+
+
+def bench_campaign(tmp: Path) -> dict:
+    """Campaign throughput, flights per minute for 1 and 2 workers and both transports, over the
+    campaign's flying phase: the pool's start-up (and each worker's persistent lockstep pair
+    over MAVLink, ~3.5 s per controller and worker) included, the results' writing and plots
+    after it not. A campaign must be long enough for the speed-up of 2 workers to show: at
+    ~600 times real time, smoke's 20 flights take 0.4 s, less than the pool's start. Per-flight
+    overhead over MAVLink, measured apart on one warm pair: wall time per flight minus the
+    flight itself."""
     from .campaign.runner import run_campaign
     from .config import REPO_CONFIGS
-    path = REPO_CONFIGS / "campaigns" / "smoke.yaml"
     out = {}
-    for transport in ("inprocess", "mavlink"):
+    for transport, (name, limit) in CAMPAIGN_RUNS.items():
+        path = REPO_CONFIGS / "campaigns" / name
         for workers in (1, 2):
             t0 = time.perf_counter()
             s = run_campaign(path, tmp / f"{transport}-{workers}", workers=workers,
                              limit=limit, transport=transport, stream=open(os.devnull, "w"))
-            wall = time.perf_counter() - t0
-            out[f"{transport}_{workers}"] = {"flights": s["run"]["flights_flown"], "wall_s": wall,
-                                             "flights_per_min": 60.0 * s["run"]["flights_flown"] / wall}
+            total = time.perf_counter() - t0
+            flying = s["run"]["wall_s"]
+            out[f"{transport}_{workers}"] = {
+                "campaign": name, "cases": limit, "flights": s["run"]["flights_flown"],
+                "wall_s": flying, "total_s": total,
+                "flights_per_min": 60.0 * s["run"]["flights_flown"] / flying}
     pair = _mavlink_overhead()
     out["mavlink_flight_overhead_s"] = pair
     return out
@@ -207,9 +217,10 @@ def format_bench(r: dict) -> str:
         f"N={n}: aggregate RTF {f(v['aggregate_rtf'])}" for n, v in r["instances"].items()))
     c = r.get("campaign")
     if c:
-        L.append("campaign smoke (first 8 cases, both controllers + twins), flights/min: " + ", ".join(
-            f"{k.replace('_', ' x')}: {f(v['flights_per_min'])}" for k, v in c.items()
-            if isinstance(v, dict) and "flights_per_min" in v))
+        L.append("campaign throughput, flights/min over the flying phase (in-process: envelope's "
+                 "first 128 cases, 256 flights + twins; mavlink: smoke's first 8): " + ", ".join(
+                     f"{k.replace('_', ' x')}: {f(v['flights_per_min'])}" for k, v in c.items()
+                     if isinstance(v, dict) and "flights_per_min" in v))
         if c.get("inprocess_1") and c.get("inprocess_2"):
             L.append(f"  in-process speed-up 2 workers / 1: "
                      f"{c['inprocess_2']['flights_per_min'] / c['inprocess_1']['flights_per_min']:.2f}")

@@ -256,11 +256,12 @@ def run_campaign(campaign_path: str | Path, out: str | Path, workers: int | None
                 twin_errors[key] = payload
             flown += 1
             prog.step()
-        items = []
+        items, twins = [], {}           # each twin read once (cases share a few twins)
         for t in todo:
             tkey = Task(campaign_path, None, t.controller, t.twin_key, transport).key
-            tw = journal.load_twin(tkey) if journal.has_twin(tkey) else None
-            items.append((t, tw))
+            if tkey not in twins:
+                twins[tkey] = journal.load_twin(tkey) if journal.has_twin(tkey) else None
+            items.append((t, twins[tkey]))
         for t, (kind, key, row) in eng.map(items):
             journal.add(key, row)
             flown += 1
