@@ -1,6 +1,7 @@
 """``qafttc-mav bench``: one table of the product's speed, measured in one run on one machine.
 
-- in-process ``simulate`` of scenario 2: real-time factor (simulated s / wall s) per controller;
+- in-process ``simulate`` of scenario 2: real-time factor (simulated s / wall s) per controller,
+  the best of 3 runs after a warm-up (and the slowest of them);
 - lockstep over UDP (SITL and companion as processes), scenario 2, 100 s: real-time factor per
   controller (the flight, from the first released step to the last; process start-up apart);
 - companion compute per control step (state in -> command out), split into ATSKF, MRAC and
@@ -40,6 +41,9 @@ def _stats_us(xs) -> dict:
     return {"median_us": _pct(xs, 50), "p99_us": _pct(xs, 99), "n": len(xs)}
 
 
+INPROCESS_REPEATS = 3      # single runs vary by a quarter on a shared 2-vCPU machine
+
+
 def bench_inprocess(scenario, vcfg, ccfg) -> dict:
     from .afttcs.controller import design
     from .sim.simulate import simulate_run
@@ -47,10 +51,14 @@ def bench_inprocess(scenario, vcfg, ccfg) -> dict:
     for kind in ("afttcs", "mrac"):
         d = design(vcfg.vehicle, ccfg, kind)
         simulate_run(scenario, vcfg, ccfg, kind, d=d)           # warm-up (compiled kernels)
-        t0 = time.perf_counter()
-        simulate_run(scenario, vcfg, ccfg, kind, d=d)
-        wall = time.perf_counter() - t0
-        out[kind] = {"wall_s": wall, "rtf": scenario.duration_s / wall}
+        walls = []
+        for _ in range(INPROCESS_REPEATS):                       # best of N, as timeit reports
+            t0 = time.perf_counter()
+            simulate_run(scenario, vcfg, ccfg, kind, d=d)
+            walls.append(time.perf_counter() - t0)
+        wall = min(walls)
+        out[kind] = {"wall_s": wall, "rtf": scenario.duration_s / wall,
+                     "rtf_worst": scenario.duration_s / max(walls), "repeats": len(walls)}
     return out
 
 
@@ -197,8 +205,11 @@ def format_bench(r: dict) -> str:
     L.append(f"qafttc-mav bench  ({r['machine'].get('cpu', '?')}, {r['machine']['cpus']} cores, "
              f"Python {r['machine']['python']}, {r['machine'].get('git', '')})")
     L.append(f"{'measure':52s}{'afttcs':>12s}{'mrac':>12s}")
-    L.append(f"{'in-process simulate scenario2, real-time factor':52s}"
+    L.append(f"{'in-process simulate scenario2, real-time factor (best of 3)':52s}"
              f"{f(r['inprocess']['afttcs']['rtf']):>12s}{f(r['inprocess']['mrac']['rtf']):>12s}")
+    if "rtf_worst" in r["inprocess"]["afttcs"]:
+        L.append(f"{'  the slowest of the 3':52s}{f(r['inprocess']['afttcs']['rtf_worst']):>12s}"
+                 f"{f(r['inprocess']['mrac']['rtf_worst']):>12s}")
     L.append(f"{'lockstep over UDP scenario2 100 s, real-time factor':52s}"
              f"{f(r['lockstep']['afttcs']['rtf']):>12s}{f(r['lockstep']['mrac']['rtf']):>12s}")
     for part in ("step",) + PARTS:
