@@ -247,7 +247,8 @@ def add_commands(sub) -> None:
     c.add_argument("--controller", choices=LazyChoices(_controller_kinds), default="afttcs",
                    metavar="KIND", help="%(choices)s (default %(default)s)")
     c.add_argument("--bind", type=_addr, help="listen address (default 127.0.0.1:14540+i)")
-    c.add_argument("--remote", type=_addr, help="SITL address (default: learnt)")
+    c.add_argument("--remote", type=_addr, help="SITL address; only it is read (default: the "
+                   "first vehicle heard, by its HEARTBEAT or ODOMETRY)")
     c.add_argument("--max-idle", type=MAX_IDLE, metavar="S",
                    help="exit after S s (> 0, <= 1e6) without a state")
     c.add_argument("--loe-interval", type=LOE_INTERVAL, default=0.1, metavar="S",
