@@ -21,10 +21,15 @@ from numba import njit
 
 from .kernels import heading_model, model_terms
 
+FMA = {"contract"}
 JACOBI_SWEEPS = 30           # 4 x 4: converges in 4-6 sweeps
+# fused multiply-adds only: full fastmath (reassociation) vectorises the reductions with a
+# split that depends on the arrays' alignment, so the same flight gave results differing in
+# the last bit from one process to another (campaign tables must be equal whatever the
+# worker count); it was 1 us a cycle faster
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FMA)
 def eigh_jacobi(P):
     """Eigen-decomposition of a small symmetric matrix: (w, V) with P = V diag(w) V^T."""
     p = P.shape[0]
@@ -70,7 +75,7 @@ def eigh_jacobi(P):
     return w, V
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FMA)
 def cholesky_solve(S, Bm):
     """X with S X = Bm, S symmetric positive definite (Cholesky, S = L L^T)."""
     n = S.shape[0]
@@ -108,7 +113,7 @@ def cholesky_solve(S, Bm):
     return X
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FMA)
 def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
                x_bar, gamma, Px, Pg, V, u, y, E, f, r_out, S_out, Kx_out, Kg_out):
     """One ATSKF cycle (``f``: known forcing added to eq. 19's prediction). Updates the filter
