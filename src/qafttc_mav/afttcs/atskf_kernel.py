@@ -21,12 +21,12 @@ from numba import njit
 
 from .kernels import heading_model, model_terms
 
-FMA = {"contract"}
-JACOBI_SWEEPS = 30           # 4 x 4: converges in 4-6 sweeps
 # fused multiply-adds only: full fastmath (reassociation) vectorises the reductions with a
 # split that depends on the arrays' alignment, so the same flight gave results differing in
 # the last bit from one process to another (campaign tables must be equal whatever the
 # worker count); it was 1 us a cycle faster
+FMA = {"contract"}
+JACOBI_SWEEPS = 30           # 4 x 4: converges in 4-6 sweeps
 
 
 @njit(cache=True, fastmath=FMA)
