@@ -114,6 +114,31 @@ def cholesky_solve(S, Bm):
 
 
 @njit(cache=True, fastmath=FMA)
+def matmul(X, Y):
+    """X Y for small dense matrices (loops: no BLAS call)."""
+    r, q, c = X.shape[0], X.shape[1], Y.shape[1]
+    out = np.zeros((r, c))
+    for i in range(r):
+        for j in range(c):
+            v = 0.0
+            for k in range(q):
+                v += X[i, k] * Y[k, j]
+            out[i, j] = v
+    return out
+
+
+@njit(cache=True, fastmath=FMA)
+def add_sparse_product(out, A, nz, cnt, X):
+    """out += A X, reading only A's non-zeros (row i: columns nz[i, :cnt[i]])."""
+    for i in range(A.shape[0]):
+        for t in range(cnt[i]):
+            k = nz[i, t]
+            a_ik = A[i, k]
+            for j in range(X.shape[1]):
+                out[i, j] += a_ik * X[k, j]
+
+
+@njit(cache=True, fastmath=FMA)
 def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
                x_bar, gamma, Px, Pg, V, u, y, E, f, r_out, S_out, Kx_out, Kg_out):
     """One ATSKF cycle (``f``: known forcing added to eq. 19's prediction). Updates the filter
@@ -148,26 +173,10 @@ def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
             Pg_pred_inv[i, j] = b_
     # eq. 24-26: W = A V + E, V_pred = W Pg Pg_pred^-1, H = C V_pred
     W = E.copy()
-    for i in range(n):
-        for t in range(cnt[i]):
-            k = nz[i, t]
-            a_ik = A[i, k]
-            for j in range(p):
-                W[i, j] += a_ik * V[k, j]
-    WPg = np.zeros((n, p))
-    for i in range(n):
-        for j in range(p):
-            v = 0.0
-            for k in range(p):
-                v += W[i, k] * Pg[k, j]
-            WPg[i, j] = v
-    V_pred = np.zeros((n, p))
-    for i in range(n):
-        for j in range(p):
-            v = 0.0
-            for k in range(p):
-                v += WPg[i, k] * Pg_pred_inv[k, j]
-            V_pred[i, j] = v
+    add_sparse_product(W, A, nz, cnt, V)
+    WPg = matmul(W, Pg)
+    V_pred = matmul(WPg, Pg_pred_inv)
+    WmV = W - V_pred
     # eq. 19-20
     x_pred = np.empty(n)
     for i in range(n):
@@ -178,15 +187,10 @@ def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
         for k in range(nu):
             v += B[i, k] * u[k]
         for k in range(p):
-            v += (W[i, k] - V_pred[i, k]) * gamma[k]
+            v += WmV[i, k] * gamma[k]
         x_pred[i] = v
     AP = np.zeros((n, n))
-    for i in range(n):
-        for t in range(cnt[i]):
-            k = nz[i, t]
-            a_ik = A[i, k]
-            for j in range(n):
-                AP[i, j] += a_ik * Px[k, j]
+    add_sparse_product(AP, A, nz, cnt, Px)
     Px_pred = np.empty((n, n))
     for i in range(n):
         for j in range(i, n):
@@ -194,7 +198,7 @@ def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
             for k in range(n):                          # dense: contiguous, vectorised
                 v += AP[i, k] * A[j, k]
             for k in range(p):
-                v += (W[i, k] - V_pred[i, k]) * WPg[j, k]
+                v += WmV[i, k] * WPg[j, k]
             Px_pred[i, j] = v
             Px_pred[j, i] = v
     # eq. 21-23 (S_bar = C Px_pred C^T + R; K_x = Px_pred C^T S_bar^-1)
@@ -222,13 +226,7 @@ def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
             Px_new[i, j] = Px_new[j, i] = v
     # eq. 16-18
     H = np.ascontiguousarray(V_pred[:m])
-    HPg = np.zeros((m, p))
-    for i in range(m):
-        for j in range(p):
-            v = 0.0
-            for k in range(p):
-                v += H[i, k] * Pg_pred[k, j]
-            HPg[i, j] = v
+    HPg = matmul(H, Pg_pred)
     S = S_bar.copy()
     for i in range(m):
         for j in range(m):
