@@ -393,6 +393,14 @@ def proc_children(pid: int) -> list[int]:
     return out
 
 
+def rss_kb(pid: int) -> int:
+    """The resident set size of process ``pid`` (kB, /proc)."""
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise AssertionError("no VmRSS")
+
+
 def proc_alive(pid: int) -> bool:
     """The process exists and is not a zombie."""
     try:

@@ -33,7 +33,7 @@ import pytest
 from pymavlink.dialects.v10 import common as M1
 
 from e2e_helpers import (M, MavClient, ProcessGroup, corrupt_crc, free_udp_port, read_log,
-                         start_companion, start_sitl, wait_sitl_heartbeat)
+                         rss_kb, start_companion, start_sitl, wait_sitl_heartbeat)
 
 TOTAL = 100_000
 # per port: datagrams of each class (the GCS port gets the odd 1,000 more)
@@ -48,13 +48,6 @@ PLAN = {
 BAD_VALUES = (math.nan, math.inf, -math.inf, 1e38)
 QUEUE_LIMIT = 256 * 1024          # bytes waiting at a receiver before the sender waits
 RATE = 4000.0                     # datagrams per second, all ports together (at most)
-
-
-def rss_kb(pid: int) -> int:
-    for line in open(f"/proc/{pid}/status"):
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1])
-    raise AssertionError("no VmRSS")
 
 
 def udp_sockets() -> dict:

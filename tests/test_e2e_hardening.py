@@ -20,7 +20,7 @@ import time
 import pytest
 
 from e2e_helpers import (M, PY, MavClient, ProcessGroup, free_udp_port, pid_str, read_log,
-                         start_companion, start_sitl, wait_sitl_heartbeat)
+                         rss_kb, start_companion, start_sitl, wait_sitl_heartbeat)
 
 KEY_TEXT = "hardening-test"
 
@@ -31,13 +31,6 @@ def named_ints(client: MavClient, seconds: float = 1.3) -> dict:
     for _, m in client.collect(seconds, lambda m: m.get_type() == "NAMED_VALUE_INT"):
         out[pid_str(m.name)] = m.value
     return out
-
-
-def rss_kb(pid: int) -> int:
-    for line in open(f"/proc/{pid}/status"):
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1])
-    raise AssertionError("no VmRSS")
 
 
 @pytest.fixture

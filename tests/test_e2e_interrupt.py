@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from e2e_helpers import proc_alive, proc_children
+from e2e_helpers import proc_alive, proc_children, wait_for
 
 
 
@@ -28,10 +28,8 @@ def test_run_stops_its_processes_on_signal(tmp_path, sig):
         rc = proc.wait(timeout=20)
         assert rc == 130
         assert b"interrupted" in proc.stderr.read()
-        deadline = time.monotonic() + 5
-        while any(proc_alive(k) for k in kids) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not any(proc_alive(k) for k in kids), "a child process outlived the run"
+        wait_for(lambda: not any(proc_alive(k) for k in kids), 5.0,
+                 "the children to end (a child process outlived the run)")
     finally:
         if proc.poll() is None:
             proc.kill()

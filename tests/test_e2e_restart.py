@@ -54,16 +54,21 @@ def _text(gcs, prefix, timeout):
                     timeout, f"STATUSTEXT {prefix!r}")
 
 
-def _fly_to_target(gcs):
+def _fly_to(gcs, target, within: float, timeout: float):
+    """A position set-point (NED, yaw 0) to the companion; wait until the vehicle is there."""
     mask = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
             M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE |
             M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE |
             M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
     gcs.send(gcs.tx.set_position_target_local_ned_encode(0, 1, 191, M.MAV_FRAME_LOCAL_NED, mask,
-                                                         *TARGET, 0, 0, 0, 0, 0, 0, 0.0, 0))
-    deadline = time.monotonic() + 12.0
-    while math.dist(_pos(gcs), TARGET) > 0.1:
-        assert time.monotonic() < deadline, f"never reached {TARGET}: at {_pos(gcs)}"
+                                                         *target, 0, 0, 0, 0, 0, 0, 0.0, 0))
+    deadline = time.monotonic() + timeout
+    while math.dist(_pos(gcs), target) > within:
+        assert time.monotonic() < deadline, f"never reached {target}: at {_pos(gcs)}"
+
+
+def _fly_to_target(gcs):
+    _fly_to(gcs, TARGET, 0.1, 12.0)
 
 
 def _kill(c):
@@ -128,15 +133,7 @@ def test_kill_at_1p5_m_restart_after_1_s(flight):
     over about 1.3 s after its start)."""
     s, c, gcs, procs, comp_port, tmp_path = flight
     hover = (0.0, 0.0, -1.5)
-    mask = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
-            M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE |
-            M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE |
-            M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
-    gcs.send(gcs.tx.set_position_target_local_ned_encode(0, 1, 191, M.MAV_FRAME_LOCAL_NED, mask,
-                                                         *hover, 0, 0, 0, 0, 0, 0, 0.0, 0))
-    deadline = time.monotonic() + 10.0
-    while math.dist(_pos(gcs), hover) > 0.05:
-        assert time.monotonic() < deadline, f"never hovered at {hover}: {_pos(gcs)}"
+    _fly_to(gcs, hover, 0.05, 10.0)
     time.sleep(1.0)
     start = _pos(gcs)
     t_kill = time.monotonic()

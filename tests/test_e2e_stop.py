@@ -13,7 +13,7 @@ import time
 import pytest
 
 from e2e_helpers import (PY, MavClient, ProcessGroup, proc_alive, proc_children,
-                         start_companion, start_sitl, wait_sitl_heartbeat, write_scenario)
+                         start_companion, start_sitl, wait_for, wait_sitl_heartbeat, write_scenario)
 from qafttc_mav import cli
 
 STOP_WITHIN_S = 1.0
@@ -135,10 +135,8 @@ def test_simulate_jobs_stops_within_1s(tmp_path):
         assert proc.returncode == 130
         assert dt <= STOP_WITHIN_S, f"simulate --jobs 2 took {dt:.2f} s to stop"
         assert "Traceback" not in proc.stderr.read()
-        deadline = time.monotonic() + 2.0
-        while any(proc_alive(k) for k in kids) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not any(proc_alive(k) for k in kids), "a worker outlived simulate"
+        wait_for(lambda: not any(proc_alive(k) for k in kids), 2.0,
+                 "the workers to end (a worker outlived simulate)")
     finally:
         if proc.poll() is None:
             proc.kill()
