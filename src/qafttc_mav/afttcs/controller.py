@@ -423,29 +423,31 @@ class TrackingController:
         xa = self._xa                                    # the last estimate
         c, s = math.cos(xa[IPSI]), math.sin(xa[IPSI])
         flt = self.filter
-        if len(periods) == 1 and self.path is KERNEL and flt.compiled_ok():
-            # the common case in one compiled call: the same steps as the loop below
-            known = periods[0] is not None
-            u = np.asarray(periods[0], dtype=float) if known else self.u_prev
-            estimate_step(self.d.Ad, c, s, xa, u, self.u0, known, self.unmodelled, self._q0,
-                          self._fdd_params, self.d.Bd, flt.B, flt.R, flt._qg_scalar,
-                          flt.cfg.adaptive, flt.cfg.alpha_min, flt.cfg.alpha_max, flt.x_bar,
-                          flt.gamma, flt.Px, flt.Pg, flt.V, y, flt.r, flt.S, flt.K_x, flt.K_gamma)
-            return
-        A = heading_model(self.d.Ad, c, s)               # heading.scheduled, compiled
+        # the full step with this state as one compiled call (estimate_step: the same A_k,
+        # Q^x_k and f_k, E_k and cycle as the path's separate calls below)
+        compiled = self.path is KERNEL and flt.compiled_ok()
+        last = len(periods) - 1
+        A = heading_model(self.d.Ad, c, s) if last or not compiled else None   # heading.scheduled
         guess = self.u_prev
         for j, u in enumerate(periods):
             known = u is not None
             u = np.asarray(u, dtype=float) if known else guess   # unknown: the vehicle holds
             guess = u                                           # the last command it had
             if j:
-                xa = self.filter.x
+                xa = flt.x
+            if j == last and compiled:
+                estimate_step(self.d.Ad, c, s, xa, u, self.u0, known, self.unmodelled,
+                              self._q0, self._fdd_params, self.d.Bd, flt.B, flt.R,
+                              flt._qg_scalar, flt.cfg.adaptive, flt.cfg.alpha_min,
+                              flt.cfg.alpha_max, flt.x_bar, flt.gamma, flt.Px, flt.Pg, flt.V, y,
+                              flt.r, flt.S, flt.K_x, flt.K_gamma)
+                return
             Q, f = self.path.model(self, xa, u, known, c, s)
             E = fault_input_matrix(self.d.Bd, u)                    # eq. 10
-            if j < len(periods) - 1:
-                self.filter.predict(u - self.u0, E, A, Q, f)
+            if j < last:
+                flt.predict(u - self.u0, E, A, Q, f)
             else:
-                self.path.atskf(self.filter, u - self.u0, y, E, A, Q, f)
+                self.path.atskf(flt, u - self.u0, y, E, A, Q, f)
 
     def _pack_fdd_params(self) -> np.ndarray:
         """The nominal parameters of :meth:`_model_terms` in kernels.model_terms' layout."""
