@@ -40,6 +40,7 @@ from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IX, IXD, IY, IY
 from .atskf import ATSKF, ATSKFConfig
 from .atskf_kernel import estimate_step
 from .compensation import CompensationConfig, compensate
+from . import fused as F
 from .heading import PAIRS_X, rotate, to_heading, wrap_angle
 from .kernels import control_law, heading_model, model_terms
 from .mrac import AdaptationConfig, AdaptiveGains, lqr_gain, lyapunov_P, reference_model
@@ -346,14 +347,21 @@ class TrackingController:
         self.xm = np.zeros(self.n)                 # reference model, error coordinates, world
         self.u_prev: np.ndarray | None = None
         self.r_shaped: np.ndarray | None = None
-        self._ramping = np.zeros(NY, dtype=bool)
-        self.detected = np.zeros(4, dtype=bool)
+        # flags and counts are float64 (0/1, small integers): they live in the fused step's
+        # state buffer with the rest of the state
+        self._ramping = np.zeros(NY)
+        self.detected = np.zeros(4)
         self.announced = np.zeros(4)               # gamma-hat of each motor's last detection
-        self.unmodelled = np.zeros(4, dtype=int)   # periods left with a rate-limited motor
+        self.unmodelled = np.zeros(4)              # periods left with a rate-limited motor
         self.steps = 0
         self.path: Path | TimedPath = KERNEL
         self._r_step = np.array(cfg.reference_rate_limit) * self.dt
         self._out = list(OUTPUT_INDEX)
+        # the fused step (fused.py): its buffers, built at its first period
+        self.fused = self.filter.compiled_ok()     # False: every period step by step
+        self._S: F.Buffer | None = None
+        self._C: F.Buffer | None = None
+        self._packed = False
 
     # -- the algorithm ---------------------------------------------------------------------
     def step(self, y: np.ndarray, r: np.ndarray, applied=None) -> StepInfo:
@@ -363,6 +371,12 @@ class TrackingController:
         [x, y, z, psi]. ``applied``: the PWM inputs the vehicle applied in each period since the
         previous state, oldest first (more than one when states were lost; an entry None where
         that period's input is not known); None means the controller's own last command, once."""
+        if self.u_prev is not None and self.fused and self.path is KERNEL and self.filter.use_kernel:
+            u_in = (self.u_prev if applied is None or len(applied) == 0
+                    else applied[0] if len(applied) == 1 else None)
+            if u_in is not None:                 # the common period: one compiled call
+                return self._fused_step(y, r, u_in)
+        self._packed = False                     # the step by step path may assign new arrays
         r = np.asarray(r, dtype=float)
         if self.r_shaped is None:
             self.r_shaped = r.copy()
@@ -380,6 +394,90 @@ class TrackingController:
         return StepInfo(u, gamma_hat, x_abs, e_norm,
                         bool(self.rbfnn is not None and self.rbfnn.applied),
                         self._detections(gamma_hat))
+
+    # -- the same period in one compiled call (fused.py) -------------------------------------
+    def _fused_step(self, y, r, u_in) -> StepInfo:
+        if not self._packed:
+            self._pack()
+        y = np.asarray(y, dtype=float)
+        r = np.asarray(r, dtype=float)
+        u_in = np.asarray(u_in, dtype=float)
+        if y.shape != (NP,) or r.shape != (NY,) or u_in.shape != (4,):
+            raise ValueError(f"step: y, r and the applied input must have {NP}, {NY} and 4 "
+                             f"entries, got {y.shape}, {r.shape}, {u_in.shape}")
+        out = F.fused_step(self._S.data, self._S.layout, self._C.data, self._C.layout, y, r, u_in)
+        u = out[F.O_U:F.O_U + 4]
+        self.u_prev = u
+        self.steps += 1
+        g = self.gains
+        g.active = out[F.O_ACTIVE] != 0.0
+        g.bound_hits += int(out[F.O_CLIPPED])
+        x_abs = out[F.O_XABS:F.O_XABS + NA]
+        e_norm = float(out[F.O_ENORM])
+        if self.kind == "mrac":
+            return StepInfo(u, None, x_abs, e_norm, False, ())
+        applied = out[F.O_APPLIED] != 0.0
+        if self.rbfnn is not None:
+            self.rbfnn.applied = applied
+        gamma_hat = out[F.O_GAMMA:F.O_GAMMA + 4]
+        events = ()
+        if out[F.O_NEVENTS]:
+            ev, g_ = out[F.O_EVENTS:F.O_EVENTS + 4].tolist(), gamma_hat.tolist()
+            events = tuple(f"FDD: motor {i + 1} fault cleared" if ev[i] < 0
+                           else f"FDD: motor {i + 1} LOE {g_[i]:.2f}"
+                           for i in range(4) if ev[i])
+        return StepInfo(u, gamma_hat, x_abs, e_norm, bool(self.rbfnn is not None and applied),
+                        events)
+
+    def _state_slots(self) -> list[tuple[object, str]]:
+        """(object, attribute) of each slot of the fused step's state buffer, in F.S_* order."""
+        flt = self.filter
+        return [(flt, "x_bar"), (flt, "gamma"), (flt, "Px"), (flt, "Pg"), (flt, "V"), (flt, "r"),
+                (flt, "S"), (flt, "K_x"), (flt, "K_gamma"), (self, "_xa"), (self, "xm"),
+                (self, "e1"), (self, "r_shaped"), (self, "_ramping"), (self.gains, "K1"),
+                (self._nn_args, "W"), (self, "unmodelled"), (self, "detected"),
+                (self, "announced")]
+
+    def _pack(self) -> None:
+        """Copy the state into the fused step's buffer and make the attributes its views (after
+        the first period, and again after any period taken step by step, which may have
+        assigned new arrays)."""
+        slots = self._state_slots()
+        if self._S is None:
+            self._S = F.Buffer([np.shape(getattr(o, a)) for o, a in slots])
+            self._C = self._constants()
+        for i, (o, a) in enumerate(slots):
+            v = self._S.view(i)
+            v[...] = getattr(o, a)
+            setattr(o, a, v)
+        self._packed = True
+
+    def _constants(self) -> F.Buffer:
+        """The fused step's constants, in F.C_* and F.K_* order."""
+        d, flt, g, nn, cfg = self.d, self.filter, self.gains, self._nn_args, self.cfg
+        scal = np.zeros(F.N_SCALARS)
+        for i, v in ((F.K_QG, flt._qg_scalar), (F.K_ADAPTIVE, flt.cfg.adaptive),
+                     (F.K_AMIN, flt.cfg.alpha_min), (F.K_AMAX, flt.cfg.alpha_max),
+                     (F.K_U0, self.u0), (F.K_RATE, g.cfg.rate_k1),
+                     (F.K_DEADZONE, g.cfg.dead_zone), (F.K_DT, self.dt),
+                     (F.K_NADAPT, g.n_adapt), (F.K_INV2B2, nn._inv2b2), (F.K_TAU, nn.cfg.tau),
+                     (F.K_WMAX, nn.cfg.w_max), (F.K_THRESHOLD, nn.cfg.threshold),
+                     (F.K_GMAX, cfg.compensation.gamma_max),
+                     (F.K_DEADBAND, cfg.compensation.deadband),
+                     (F.K_UMAX, self.p.pwm_input_max), (F.K_LIMIT, cfg.integral_limit),
+                     (F.K_GATE, cfg.integral_gate), (F.K_INTEGRAL, self.features.integral),
+                     (F.K_RBFNN, self.rbfnn is not None),
+                     (F.K_COMP, self.features.compensation), (F.K_F0, self.F0),
+                     (F.K_DETECT, cfg.detect_threshold), (F.K_CLEAR, cfg.clear_threshold),
+                     (F.K_FDD, self.kind != "mrac")):
+            scal[i] = float(v)
+        arrays = [d.Ad, d.Bd, flt.B, flt.R, self._q0, self._fdd_params, g.P, g.BtP, g.lo, g.hi,
+                  nn.centers, nn._cc, nn.in_idx, nn.in_scale, nn.out_idx, d.Amd, d.Bmd_mod,
+                  self._r_step, scal]
+        buf = F.Buffer([np.shape(a) for a in arrays])
+        for i, a in enumerate(arrays):
+            buf.view(i)[...] = a
+        return buf
 
     # -- its parts ---------------------------------------------------------------------------
     def _law(self, xa: np.ndarray, r: np.ndarray, gamma_hat: np.ndarray):
