@@ -18,7 +18,10 @@ tracking error x-tilde = T(psi)^T (x - S r) (heading.py, mrac.py): u = u0 + K-ha
 The algorithm reads once, in :meth:`TrackingController.step` (estimation) and
 :meth:`TrackingController._law` (the control law). Its numeric steps go through a :class:`Path`:
 ``NUMPY`` (these methods, the reference) or ``KERNEL`` (kernels.py, compiled, the same algebra,
-tested equal); timing wraps a path from outside (:class:`TimedPath`).
+tested equal); timing wraps a path from outside (:class:`TimedPath`). On the ``KERNEL`` path a
+period whose state arrived after a known input (every period of a flight without lost packets)
+is one compiled call instead (fused.py, bit-identical to the step-by-step calls, tested); the
+controller's arrays are then views of that call's state buffer.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from .atskf_kernel import estimate_step
 from .compensation import CompensationConfig, compensate
 from . import fused as F
 from .heading import PAIRS_X, rotate, to_heading, wrap_angle
-from .kernels import control_law, heading_model, model_terms
+from .kernels import control_law_into, heading_model_into, model_terms_into
 from .mrac import AdaptationConfig, AdaptiveGains, lqr_gain, lyapunov_P, reference_model
 from .rbfnn import RBFNN, RBFNNConfig
 
@@ -240,14 +243,16 @@ def _law_numpy(ctrl, xa, r, gamma_hat):
 def _law_kernel(ctrl, xa, r, gamma_hat):
     g, nn, d, cc = ctrl.gains, ctrl._nn_args, ctrl.d, ctrl.cfg.compensation
     f = ctrl.features
-    u, ctrl.xm, g.active, clipped, applied, e_norm = control_law(
+    u, xm = np.empty(4), np.empty(ctrl.n)
+    g.active, clipped, applied, e_norm = control_law_into(
         xa, r, ctrl.r_shaped, ctrl._r_step, ctrl.xm, ctrl.e1, ctrl._ramping, ctrl.steps == 0,
         gamma_hat, f.integral,
         ctrl.rbfnn is not None, f.compensation, g.K1, g.lo, g.hi, g.P, g.BtP, g.cfg.rate_k1,
         g.cfg.dead_zone, ctrl.dt, ctrl.u0, g.n_adapt, nn.centers, nn._cc, nn.in_idx,
         nn.in_scale, nn.out_idx, nn.W, nn._inv2b2, nn.cfg.tau, nn.cfg.w_max, nn.cfg.threshold,
         d.Amd, d.Bmd_mod, cc.gamma_max, cc.deadband, ctrl.p.pwm_input_max,
-        ctrl.cfg.integral_limit, ctrl.cfg.integral_gate)
+        ctrl.cfg.integral_limit, ctrl.cfg.integral_gate, u, xm)
+    ctrl.xm = xm
     g.bound_hits += int(clipped)
     if ctrl.rbfnn is not None:
         ctrl.rbfnn.applied = applied
@@ -269,8 +274,10 @@ def _model_numpy(ctrl, xa, u, known, c, s):
 
 
 def _model_kernel(ctrl, xa, u, known, c, s):
-    return model_terms(xa, ctrl.filter.gamma, u, ctrl.unmodelled, known, c, s, ctrl._q0,
-                       ctrl._fdd_params)
+    Q, f = np.empty((NA, NA)), np.empty(NA)
+    model_terms_into(xa, ctrl.filter.gamma, u, ctrl.unmodelled, known, c, s, ctrl._q0,
+                     ctrl._fdd_params, Q, f)
+    return Q, f
 
 
 @dataclass(frozen=True)
@@ -405,7 +412,8 @@ class TrackingController:
         if y.shape != (NP,) or r.shape != (NY,) or u_in.shape != (4,):
             raise ValueError(f"step: y, r and the applied input must have {NP}, {NY} and 4 "
                              f"entries, got {y.shape}, {r.shape}, {u_in.shape}")
-        out = F.fused_step(self._S.data, self._S.layout, self._C.data, self._C.layout, y, r, u_in)
+        out = np.empty(F.N_OUT)
+        F.fused_step(self._S.data, self._S.layout, self._C.data, self._C.layout, y, r, u_in, out)
         u = out[F.O_U:F.O_U + 4]
         self.u_prev = u
         self.steps += 1
@@ -419,15 +427,41 @@ class TrackingController:
         applied = out[F.O_APPLIED] != 0.0
         if self.rbfnn is not None:
             self.rbfnn.applied = applied
-        gamma_hat = out[F.O_GAMMA:F.O_GAMMA + 4]
-        events = ()
-        if out[F.O_NEVENTS]:
-            ev, g_ = out[F.O_EVENTS:F.O_EVENTS + 4].tolist(), gamma_hat.tolist()
-            events = tuple(f"FDD: motor {i + 1} fault cleared" if ev[i] < 0
-                           else f"FDD: motor {i + 1} LOE {g_[i]:.2f}"
-                           for i in range(4) if ev[i])
-        return StepInfo(u, gamma_hat, x_abs, e_norm, bool(self.rbfnn is not None and applied),
-                        events)
+        return StepInfo(u, out[F.O_GAMMA:F.O_GAMMA + 4], x_abs, e_norm,
+                        bool(self.rbfnn is not None and applied), self._events(out))
+
+    @staticmethod
+    def _events(out: np.ndarray) -> tuple[str, ...]:
+        """The texts of :meth:`_detections` from a fused output's event entries."""
+        if not out[F.O_NEVENTS]:
+            return ()
+        ev, g = out[F.O_EVENTS:F.O_EVENTS + 4].tolist(), out[F.O_GAMMA:F.O_GAMMA + 4].tolist()
+        return tuple(f"FDD: motor {i + 1} fault cleared" if ev[i] < 0
+                     else f"FDD: motor {i + 1} LOE {g[i]:.2f}" for i in range(4) if ev[i])
+
+    # -- the compiled flight loop (sim/loop.py) ---------------------------------------------
+    def stretch_args(self) -> tuple | None:
+        """The fused step's buffers (state, its layout, constants, their layout) when the next
+        period can be fused with the state that arrives after the plant's applied input (see
+        :meth:`step`), else None."""
+        if self.u_prev is None or not self.fused or self.path is not KERNEL \
+                or not self.filter.use_kernel:
+            return None
+        if not self._packed:
+            self._pack()
+        return self._S.data, self._S.layout, self._C.data, self._C.layout
+
+    def after_stretch(self, periods: int, clipped: int, active: bool, applied: bool,
+                      out: np.ndarray) -> tuple[str, ...]:
+        """The bookkeeping of :meth:`_fused_step` for ``periods`` fused periods flown by the
+        compiled loop (``out``: the last one's output); returns its event texts."""
+        self.u_prev = out[F.O_U:F.O_U + 4]
+        self.steps += periods
+        self.gains.active = active
+        self.gains.bound_hits += clipped
+        if self.rbfnn is not None:
+            self.rbfnn.applied = applied
+        return () if self.kind == "mrac" else self._events(out)
 
     def _state_slots(self) -> list[tuple[object, str]]:
         """(object, attribute) of each slot of the fused step's state buffer, in F.S_* order."""
@@ -525,7 +559,10 @@ class TrackingController:
         # Q^x_k and f_k, E_k and cycle as the path's separate calls below)
         compiled = self.path is KERNEL and flt.compiled_ok()
         last = len(periods) - 1
-        A = heading_model(self.d.Ad, c, s) if last or not compiled else None   # heading.scheduled
+        A = None
+        if last or not compiled:                         # heading.scheduled
+            A = np.empty_like(self.d.Ad)
+            heading_model_into(self.d.Ad, c, s, A)
         guess = self.u_prev
         for j, u in enumerate(periods):
             known = u is not None

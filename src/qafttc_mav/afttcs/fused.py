@@ -80,10 +80,14 @@ def _mat(buf, L, i):
 
 
 @njit(cache=True)
-def fused_step(S, LS, C, LC, y_meas, r_cmd, u_in):
+def fused_step(S, LS, C, LC, y_meas, r_cmd, u_in, out):
     """One period (see the module's docstring): TrackingController.step's estimate and law for a
     state that arrived after a period with the known input ``u_in``. Updates the state buffer
-    ``S`` in place; returns the output vector (O_* entries)."""
+    ``S`` in place and writes the output vector ``out`` (O_* entries).
+
+    It returns nothing on purpose: numba boxes a returned array through a Python call (the
+    unpickling of its type), where a pending SIGINT/SIGTERM handler raises, and numba then
+    crashes the process (a segmentation fault, seen as `simulate` was stopped)."""
     k = _vec(C, LC, C_SCAL)
     xa = _vec(S, LS, S_XA)                       # the last estimate (eq. 28)
     x_bar, gamma = _vec(S, LS, S_XBAR), _vec(S, LS, S_GAMMA)
@@ -101,7 +105,7 @@ def fused_step(S, LS, C, LC, y_meas, r_cmd, u_in):
                   _mat(S, LS, S_PX), _mat(S, LS, S_PG), V, y, _vec(S, LS, S_RES),
                   _mat(S, LS, S_SCOV), _mat(S, LS, S_KX), _mat(S, LS, S_KG))
     xa[:] = x_bar + V @ gamma                    # eq. 28 (ATSKF.x)
-    out = np.zeros(N_OUT)
+    out[:] = 0.0
     gh = out[O_GAMMA:O_GAMMA + 4]
     gh[:] = gamma
     # TrackingController._law (kernels.control_law)
@@ -140,4 +144,3 @@ def fused_step(S, LS, C, LC, y_meas, r_cmd, u_in):
                 ann[i] = g
                 out[O_EVENTS + i] = 1.0                      # detected (again)
                 out[O_NEVENTS] += 1.0
-    return out

@@ -229,3 +229,40 @@ def control_law(xa, r_cmd, r_shaped, r_step, xm_w, e1, ramping, first, gamma_hat
                 xm_next[16 + i] = min(max(xm_next[16 + i], -limit), limit)
     _rotate_pairs(xm_next, c, s, integral)
     return u, xm_next, active, clipped, applied, np.sqrt(e @ e)
+
+
+# -- the entry points called from Python -------------------------------------------------------
+# They return no array: numba boxes a returned array through a Python call (the unpickling of
+# its type), in which a pending SIGINT/SIGTERM handler raises, and numba then crashes the process
+# (fused.fused_step's docstring). Each writes into arrays it is given instead.
+
+@njit(cache=True)
+def heading_model_into(A, c, s, out):
+    """heading_model(A, c, s) written into ``out``."""
+    out[:, :] = heading_model(A, c, s)
+
+
+@njit(cache=True)
+def model_terms_into(xa, gamma, u, unmodelled, known, c, s, q0, P, Q_out, f_out):
+    """model_terms(...) written into ``Q_out, f_out``."""
+    Q, f = model_terms(xa, gamma, u, unmodelled, known, c, s, q0, P)
+    Q_out[:, :] = Q
+    f_out[:] = f
+
+
+@njit(cache=True)
+def control_law_into(xa, r_cmd, r_shaped, r_step, xm_w, e1, ramping, first, gamma_hat, integral,
+                     use_rbfnn, compensation, K1, lo, hi, P, BtP, rate, dead_zone, dt, u0,
+                     n_adapt, centers, cc, in_idx, in_scale, out_idx, W, inv2b2, tau, w_max,
+                     threshold, Amd, Bmd, gamma_max, deadband, u_max, limit, gate, u_out,
+                     xm_out):
+    """control_law(...) with u and the next reference-model state written into ``u_out`` and
+    ``xm_out``; returns (active, clipped, applied, |e|)."""
+    u, xm_next, active, clipped, applied, e_norm = control_law(
+        xa, r_cmd, r_shaped, r_step, xm_w, e1, ramping, first, gamma_hat, integral, use_rbfnn,
+        compensation, K1, lo, hi, P, BtP, rate, dead_zone, dt, u0, n_adapt, centers, cc, in_idx,
+        in_scale, out_idx, W, inv2b2, tau, w_max, threshold, Amd, Bmd, gamma_max, deadband,
+        u_max, limit, gate)
+    u_out[:] = u
+    xm_out[:] = xm_next
+    return active, clipped, applied, e_norm

@@ -8,6 +8,7 @@ controller answers with u_k, and the plant advances to t + dt with u_k held.
 from __future__ import annotations
 
 import logging
+import math
 from typing import Callable
 
 import numpy as np
@@ -17,6 +18,9 @@ from ..params import VehicleConfig
 from ..scenario import Scenario
 from ..statevec import VehicleState
 from ..vehicle.plant import Plant
+from ..afttcs.fused import N_OUT
+from .loop import (N_RES, R_ACTIVE, R_APPLIED, R_CLIPPED, R_EVENT, R_K, R_ON_GROUND, R_VALUE,
+                   STRETCH, fly_stretch)
 from .runlog import RunLog, RunRecorder, parse_detection
 
 log = logging.getLogger(__name__)
@@ -24,44 +28,84 @@ log = logging.getLogger(__name__)
 
 def simulate_run(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig, kind: str,
                  seed: int = 0, progress: Callable[[float], None] | None = None,
-                 d: Design | None = None) -> RunLog:
+                 d: Design | None = None, compiled_loop: bool = True) -> RunLog:
+    """One flight. ``compiled_loop``: fly the stretches between scheduled events in sim/loop.py's
+    compiled loop (the same flight bit for bit; False: every period in Python)."""
     p = vcfg.vehicle
     plant = Plant(vcfg, delta_a=scenario.delta_a, kind=scenario.plant, seed=seed,
                   initial=VehicleState.hover(scenario.initial_position_m,
                                              p.hover_thrust_n))
     n_steps = int(round(scenario.duration_s / p.dt_s))
     rec = RunRecorder(kind, n_steps, p.pwm_input_max)
+    noise = plant.noise(n_steps)                  # what plant.measure() would draw, step by step
+    plant_args = plant.stretch_args() if compiled_loop else None
     ctrl = None
     onsets = []
     crash_t = None
     detections = []
     pending = sorted(scenario.faults, key=lambda f: f.t_s)
     ref_times = sorted(s.t_s for s in scenario.reference.steps)
-    for k in range(n_steps):
+    k = 0
+    while k < n_steps:
         t = k * p.dt_s
         while pending and pending[0].t_s <= t + 1e-9:
             f = pending.pop(0)
             plant.set_loe(f.motor, f.loe)
             onsets.append((t, f.motor, f.loe))
-        y = plant.measure()
-        if ctrl is None:
-            ctrl = TrackingController(p, ccfg, kind, y, d=d)
         if k == 0 or (ref_times and ref_times[0] <= t + 1e-9):
             while ref_times and ref_times[0] <= t + 1e-9:
                 ref_times.pop(0)
-            r = scenario.reference_at(t)          # it changes only at its steps' times
-        info = ctrl.step(y, r, [plant.u_applied] if k else None)  # the input it applied
-        for text in info.events:
-            ev = parse_detection(text)
-            if ev is not None:
-                detections.append((t, *ev))
-        rec.add(t, r, plant.x, info.u, plant.gamma, info.gamma_hat)
-        plant.step(info.u)
+            r = np.asarray(scenario.reference_at(t), dtype=float)   # it changes only here
+        ctrl_args = ctrl.stretch_args() if ctrl is not None and plant_args is not None else None
+        if ctrl_args is not None:
+            # up to the next scheduled event, in one compiled call (sim/loop.py)
+            end = min([n_steps] + [_first_step_at(x, p.dt_s) for x in
+                                   (pending[0].t_s if pending else None,
+                                    ref_times[0] if ref_times else None) if x is not None])
+            end = min(end, (k // STRETCH + 1) * STRETCH)   # Python again every 10 ms or so
+            res, out = np.empty(N_RES), np.empty(N_OUT)
+            fly_stretch(k, max(end, k + 1), p.dt_s, r, plant.x, plant.gamma, plant.u_applied,
+                        noise, *plant_args, plant.crashed, *ctrl_args, rec.t, rec.r, rec.x,
+                        rec.u, rec.gamma, rec.gamma_hat, kind != "mrac", res, out)
+            k_next = int(res[R_K])
+            rec.k = k_next
+            events = ctrl.after_stretch(k_next - k, int(res[R_CLIPPED]), bool(res[R_ACTIVE]),
+                                        bool(res[R_APPLIED]), out)
+            for text in events:
+                ev = parse_detection(text)
+                if ev is not None:
+                    detections.append(((k_next - 1) * p.dt_s, *ev))
+            plant.after_stretch(k_next - k, int(res[R_EVENT]), float(res[R_VALUE]),
+                                bool(res[R_ON_GROUND]))
+        else:
+            y = plant.measured(noise[k])
+            if ctrl is None:
+                ctrl = TrackingController(p, ccfg, kind, y, d=d)
+            info = ctrl.step(y, r, [plant.u_applied] if k else None)  # the input it applied
+            for text in info.events:
+                ev = parse_detection(text)
+                if ev is not None:
+                    detections.append((t, *ev))
+            rec.add(t, r, plant.x, info.u, plant.gamma, info.gamma_hat)
+            plant.step(info.u)
+            k_next = k + 1
         if plant.crashed and crash_t is None:
             crash_t = plant.t
-        if progress is not None and k % 500 == 0:
-            progress(k / n_steps)
+        if progress is not None:
+            for m in range(-(-k // 500) * 500, k_next, 500):
+                progress(m / n_steps)
+        k = k_next
     return rec.finish(plant.crashed, crash_t, plant.crash_reason, onsets, detections)
+
+
+def _first_step_at(t_s: float, dt: float) -> int:
+    """The first step k whose time k dt reaches t_s (the loop's test: t_s <= k dt + 1e-9)."""
+    k = max(0, math.ceil((t_s - 1e-9) / dt))
+    while k > 0 and t_s <= (k - 1) * dt + 1e-9:
+        k -= 1
+    while not t_s <= k * dt + 1e-9:
+        k += 1
+    return k
 
 
 def simulate_with_twins(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig,

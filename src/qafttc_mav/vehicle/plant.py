@@ -186,6 +186,41 @@ class Plant:
         """The measured 12-state x_p (eq. 4 ordering) with white noise as configured."""
         return self.x[:NP] + self._sigma * self._rng.standard_normal(NP)
 
+    def noise(self, n: int) -> np.ndarray:
+        """The measurement noise of the next ``n`` measurements, drawn at once (the same numbers
+        as ``n`` calls of :meth:`measure` draw; :meth:`measured` adds one row)."""
+        return self._sigma * self._rng.standard_normal((n, NP))
+
+    def measured(self, noise_row: np.ndarray) -> np.ndarray:
+        """:meth:`measure` with its noise drawn before (a row of :meth:`noise`)."""
+        return self.x[:NP] + noise_row
+
+    # -- the compiled flight loop (sim/loop.py) ----------------------------------------------
+    def stretch_args(self) -> tuple | None:
+        """The arguments of vehicle.kernels.control_period after x, u, gamma and u_applied
+        (umax, parameters, coupling, h, substeps), or None when the plant has no compiled
+        period (the linear plant, or the reference loop chosen)."""
+        if self.kind != "nonlinear" or not self.use_kernel:
+            return None
+        p = self.params
+        if self._packed is None:
+            self._packed = pack_params(p, self.horizontal_coupling)
+        return (p.pwm_input_max, self._packed, self.horizontal_coupling, self._h,
+                p.physics_substeps)
+
+    def after_stretch(self, periods: int, event: int, value: float, on_ground: bool) -> None:
+        """The bookkeeping of :meth:`step` for ``periods`` periods flown by the compiled loop,
+        the last one's crash event (control_period's) included."""
+        p = self.params
+        self.on_ground = on_ground
+        self.t = (self.step_count + periods - 1) * p.dt_s + p.physics_substeps * self._h
+        if event == 1:
+            self._crash(f"tilt {math.degrees(value):.0f} deg")
+        elif event == 2:
+            self._crash(f"touch-down at {value:.2f} m/s")
+        self.step_count += periods
+        self.t = self.step_count * p.dt_s
+
     def truth(self) -> VehicleState:
         return VehicleState.from_array(self.x)
 

@@ -1,0 +1,64 @@
+"""sim/loop.py's compiled flight loop against simulate_run's Python loop: the same flight, bit
+for bit, through fault onsets, reference changes, FDD events, a crash and a linear plant."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from qafttc_mav.faults import Fault
+from qafttc_mav.scenario import load_scenario
+from qafttc_mav.sim.simulate import _first_step_at, simulate_run
+from qafttc_mav.vehicle.plant import Plant
+
+
+def _same_flight(a, b):
+    for f in ("t", "r", "x", "u", "gamma", "gamma_hat"):
+        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
+    assert a.detections == b.detections
+    assert (a.crashed, a.crash_time_s, a.crash_reason) == (b.crashed, b.crash_time_s,
+                                                          b.crash_reason)
+    assert a.fault_onsets == b.fault_onsets
+
+
+@pytest.mark.parametrize("kind", ["afttcs", "mrac"])
+def test_the_compiled_loop_flies_scenario2_as_the_python_loop(vcfg, ccfg, kind):
+    sc = replace(load_scenario("scenario2"), duration_s=40.0)
+    ticks = {True: [], False: []}
+    runs = {c: simulate_run(sc, vcfg, ccfg, kind, seed=3, compiled_loop=c,
+                            progress=ticks[c].append) for c in (True, False)}
+    _same_flight(runs[True], runs[False])
+    assert ticks[True] == ticks[False] and len(ticks[True]) == 4
+    if kind == "afttcs":                       # the stretches stopped at FDD events
+        assert len(runs[True].detections) >= 2
+
+
+def test_the_compiled_loop_crashes_as_the_python_loop(vcfg, ccfg):
+    sc = replace(load_scenario("scenario1"), duration_s=12.0, faults=(Fault(3.0, 2, 0.95),))
+    a = simulate_run(sc, vcfg, ccfg, "mrac", compiled_loop=True)
+    b = simulate_run(sc, vcfg, ccfg, "mrac", compiled_loop=False)
+    assert a.crashed and a.crash_reason
+    _same_flight(a, b)
+
+
+def test_the_linear_plant_takes_the_python_loop(vcfg, ccfg):
+    sc = replace(load_scenario("scenario1"), duration_s=4.0, plant="linear")
+    _same_flight(simulate_run(sc, vcfg, ccfg, "afttcs"),
+                 simulate_run(sc, vcfg, ccfg, "afttcs", compiled_loop=False))
+
+
+def test_noise_drawn_at_once_is_the_noise_drawn_step_by_step(vcfg):
+    a, b = Plant(vcfg, seed=8), Plant(vcfg, seed=8)
+    block = a.noise(50)
+    for k in range(50):
+        assert np.array_equal(a.measured(block[k]), b.measure())
+    assert np.array_equal(a.measure(), b.measure())      # both generators at the same place
+
+
+@pytest.mark.parametrize("t_s", [0.0, 0.02, 1.0, 25.0, 25.01, 7.3333, 1e-10])
+def test_first_step_at_matches_the_loops_test(t_s):
+    dt = 0.02
+    k = _first_step_at(t_s, dt)
+    assert t_s <= k * dt + 1e-9 and (k == 0 or not t_s <= (k - 1) * dt + 1e-9)
