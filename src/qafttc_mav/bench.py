@@ -138,7 +138,7 @@ def bench_campaign(tmp: Path) -> dict:
     campaign's flying phase: the pool's start-up (and each worker's persistent lockstep pair
     over MAVLink, ~3.5 s per controller and worker) included, the results' writing and plots
     after it not. A campaign must be long enough for the speed-up of 2 workers to show: at
-    ~600 times real time, smoke's 20 flights take 0.4 s, less than the pool's start. Per-flight
+    ~1000 times real time, smoke's 20 flights take 0.2 s, less than the pool's start. Per-flight
     overhead over MAVLink, measured apart on one warm pair: wall time per flight minus the
     flight itself."""
     from .campaign.runner import run_campaign
