@@ -207,7 +207,7 @@ def test_local_engine_survives_a_dead_pool():
 
 
 def test_ctrl_c_keeps_finished_rows_and_a_rerun_completes(tmp_path):
-    # smoke with 240 s flights (~8 s for the 32 on 2 cores): its 14 s ones all finish in under
+    # smoke with 240 s flights (about 6 s for the 36 on 2 cores): its 14 s ones all finish in under
     # a second, before a SIGINT "halfway" could arrive
     slow = tmp_path / "slow.yaml"
     slow.write_text(SMOKE.read_text().replace("duration_s: 14.0", "duration_s: 240.0"))

@@ -14,16 +14,17 @@ from typing import Callable
 import numpy as np
 
 from ..afttcs.controller import ControllerConfig, Design, TrackingController, design
+from ..afttcs.fused import N_OUT
 from ..params import VehicleConfig
 from ..scenario import Scenario
 from ..statevec import VehicleState
 from ..vehicle.plant import Plant
-from ..afttcs.fused import N_OUT
 from .loop import (N_RES, R_ACTIVE, R_APPLIED, R_CLIPPED, R_EVENT, R_K, R_ON_GROUND, R_VALUE,
                    STRETCH, fly_stretch)
 from .runlog import RunLog, RunRecorder, parse_detection
 
 log = logging.getLogger(__name__)
+PROGRESS_EVERY = 500            # periods between progress calls
 
 
 def simulate_run(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig, kind: str,
@@ -91,8 +92,8 @@ def simulate_run(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig
             k_next = k + 1
         if plant.crashed and crash_t is None:
             crash_t = plant.t
-        if progress is not None:
-            for m in range(-(-k // 500) * 500, k_next, 500):
+        if progress is not None:                  # after every 500th period, as before
+            for m in range(-(-k // PROGRESS_EVERY) * PROGRESS_EVERY, k_next, PROGRESS_EVERY):
                 progress(m / n_steps)
         k = k_next
     return rec.finish(plant.crashed, crash_t, plant.crash_reason, onsets, detections)
