@@ -10,8 +10,26 @@ import pytest
 
 from qafttc_mav.faults import Fault
 from qafttc_mav.scenario import load_scenario
-from qafttc_mav.sim.simulate import _first_step_at, simulate_run
+from qafttc_mav.sim.simulate import _first_step_at, simulate_flight, simulate_run
 from qafttc_mav.vehicle.plant import Plant
+
+
+def _same_end(fa, fb):
+    """Two flights (simulate_flight) ended in the same plant and controller state."""
+    _same_flight(fa.log, fb.log)
+    pa, pb, ca, cb = fa.plant, fb.plant, fa.ctrl, fb.ctrl
+    assert (pa.t, pa.step_count, pa.on_ground, pa.crashed) == (pb.t, pb.step_count,
+                                                              pb.on_ground, pb.crashed)
+    assert np.array_equal(pa.x, pb.x) and np.array_equal(pa.u_applied, pb.u_applied)
+    assert (ca.steps, ca.gains.bound_hits, bool(ca.gains.active)) == (
+        cb.steps, cb.gains.bound_hits, bool(cb.gains.active))
+    assert np.array_equal(ca.u_prev, cb.u_prev)
+    for name in ("x_bar", "gamma", "Px", "Pg", "V"):
+        assert np.array_equal(getattr(ca.filter, name), getattr(cb.filter, name)), name
+    for name in ("xm", "e1", "r_shaped", "unmodelled", "detected", "announced"):
+        assert np.array_equal(getattr(ca, name), getattr(cb, name)), name
+    assert np.array_equal(ca.gains.K1, cb.gains.K1)
+    assert np.array_equal(ca._nn_args.W, cb._nn_args.W)
 
 
 def _same_flight(a, b):
@@ -23,24 +41,28 @@ def _same_flight(a, b):
     assert a.fault_onsets == b.fault_onsets
 
 
-@pytest.mark.parametrize("kind", ["afttcs", "mrac"])
-def test_the_compiled_loop_flies_scenario2_as_the_python_loop(vcfg, ccfg, kind):
+@pytest.mark.parametrize("kind,tight", [("afttcs", False), ("mrac", False), ("afttcs", True)])
+def test_the_compiled_loop_flies_scenario2_as_the_python_loop(vcfg, ccfg, kind, tight):
     sc = replace(load_scenario("scenario2"), duration_s=40.0)
+    if tight:                                  # the gains' projection clips: bound_hits counts
+        ccfg = replace(ccfg, adaptation=replace(ccfg.adaptation, bound_rel=0.0, bound_abs=1e-4))
     ticks = {True: [], False: []}
-    runs = {c: simulate_run(sc, vcfg, ccfg, kind, seed=3, compiled_loop=c,
-                            progress=ticks[c].append) for c in (True, False)}
-    _same_flight(runs[True], runs[False])
+    runs = {c: simulate_flight(sc, vcfg, ccfg, kind, seed=3, compiled_loop=c,
+                               progress=ticks[c].append) for c in (True, False)}
+    _same_end(runs[True], runs[False])
     assert ticks[True] == ticks[False] and len(ticks[True]) == 4
+    if tight:
+        assert runs[True].ctrl.gains.bound_hits > 0
     if kind == "afttcs":                       # the stretches stopped at FDD events
-        assert len(runs[True].detections) >= 2
+        assert len(runs[True].log.detections) >= 2
 
 
 def test_the_compiled_loop_crashes_as_the_python_loop(vcfg, ccfg):
     sc = replace(load_scenario("scenario1"), duration_s=12.0, faults=(Fault(3.0, 2, 0.95),))
-    a = simulate_run(sc, vcfg, ccfg, "mrac", compiled_loop=True)
-    b = simulate_run(sc, vcfg, ccfg, "mrac", compiled_loop=False)
-    assert a.crashed and a.crash_reason
-    _same_flight(a, b)
+    a = simulate_flight(sc, vcfg, ccfg, "mrac", compiled_loop=True)
+    b = simulate_flight(sc, vcfg, ccfg, "mrac", compiled_loop=False)
+    assert a.log.crashed and a.log.crash_reason and a.plant.on_ground
+    _same_end(a, b)
 
 
 def test_the_linear_plant_takes_the_python_loop(vcfg, ccfg):
@@ -62,3 +84,22 @@ def test_first_step_at_matches_the_loops_test(t_s):
     dt = 0.02
     k = _first_step_at(t_s, dt)
     assert t_s <= k * dt + 1e-9 and (k == 0 or not t_s <= (k - 1) * dt + 1e-9)
+
+
+def test_numba_caches_in_a_directory_named_by_the_kernel_sources():
+    """A kernel compiled into another (fused_step, fly_stretch) must not outlive an edit of it
+    in numba's cache: the cache directory is named by a hash of every kernel source."""
+    import hashlib
+    import os
+    from pathlib import Path
+
+    import numba.core.config
+    import qafttc_mav
+    here = Path(qafttc_mav.__file__).parent
+    h = hashlib.sha1()
+    for rel in ("afttcs/kernels.py", "afttcs/atskf_kernel.py", "afttcs/fused.py",
+                "vehicle/kernels.py", "sim/loop.py"):
+        h.update((here / rel).read_bytes())
+    want = f"numba-{h.hexdigest()[:12]}"
+    assert Path(os.environ["NUMBA_CACHE_DIR"]).name == want
+    assert Path(numba.core.config.CACHE_DIR).name == want

@@ -14,3 +14,33 @@ Layout (the controller side never imports :mod:`qafttc_mav.vehicle`):
 """
 
 __version__ = "0.1.0"
+
+
+def _numba_cache_dir() -> None:
+    """Point numba's on-disk cache at a directory named by a hash of every kernel source.
+
+    numba keys a cached function on its own file only, and fused.fused_step and
+    sim/loop.fly_stretch compile in kernels from other files: an edit of kernels.py would leave
+    their cached machine code stale (the old control law inside the new one). One directory per
+    version of the kernel sources rules that out. A NUMBA_CACHE_DIR set by the user is kept as the
+    parent. Set before numba is imported (numba reads it then), or on its config if it was."""
+    import hashlib
+    import os
+    import sys
+    from pathlib import Path
+    here = Path(__file__).parent
+    h = hashlib.sha1()
+    for rel in ("afttcs/kernels.py", "afttcs/atskf_kernel.py", "afttcs/fused.py",
+                "vehicle/kernels.py", "sim/loop.py"):
+        h.update((here / rel).read_bytes())
+    base = os.environ.get("QAFTTC_NUMBA_CACHE_BASE") or os.environ.get("NUMBA_CACHE_DIR")
+    if not base:
+        base = str(here / "__pycache__")
+    os.environ["QAFTTC_NUMBA_CACHE_BASE"] = base          # children see the same parent
+    path = str(Path(base) / f"numba-{h.hexdigest()[:12]}")
+    os.environ["NUMBA_CACHE_DIR"] = path
+    if "numba.core.config" in sys.modules:
+        sys.modules["numba.core.config"].CACHE_DIR = path
+
+
+_numba_cache_dir()

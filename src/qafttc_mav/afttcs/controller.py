@@ -377,17 +377,26 @@ class TrackingController:
         ``y``: the measured x_p (eq. 4) at this step, world frame. ``r``: the set-point
         [x, y, z, psi]. ``applied``: the PWM inputs the vehicle applied in each period since the
         previous state, oldest first (more than one when states were lost; an entry None where
-        that period's input is not known); None means the controller's own last command, once."""
+        that period's input is not known); None means the controller's own last command, once.
+        Wrong sizes are a ValueError: the compiled code reads them unchecked."""
+        y = np.asarray(y, dtype=float)
+        r = np.asarray(r, dtype=float)
+        if applied is not None:
+            applied = [None if u is None else np.asarray(u, dtype=float) for u in applied]
+        if y.shape != (NP,) or r.shape != (NY,) or any(
+                u is not None and u.shape != (4,) for u in applied or ()):
+            raise ValueError(f"step: y, r and each applied input must have {NP}, {NY} and 4 "
+                             f"entries, got {y.shape}, {r.shape} and "
+                             f"{[None if u is None else u.shape for u in applied or ()]}")
         if self.u_prev is not None and self.fused and self.path is KERNEL and self.filter.use_kernel:
             u_in = (self.u_prev if applied is None or len(applied) == 0
                     else applied[0] if len(applied) == 1 else None)
             if u_in is not None:                 # the common period: one compiled call
                 return self._fused_step(y, r, u_in)
         self._packed = False                     # the step by step path may assign new arrays
-        r = np.asarray(r, dtype=float)
         if self.r_shaped is None:
             self.r_shaped = r.copy()
-        y = self._unwrap_heading(np.asarray(y, dtype=float))
+        y = self._unwrap_heading(y)
         self._estimate(y, applied)                                   # eq. 12-29
         xa = self._xa = self.filter.x                                # eq. 28
         gamma_hat = self.filter.gamma.copy()
@@ -406,12 +415,6 @@ class TrackingController:
     def _fused_step(self, y, r, u_in) -> StepInfo:
         if not self._packed:
             self._pack()
-        y = np.asarray(y, dtype=float)
-        r = np.asarray(r, dtype=float)
-        u_in = np.asarray(u_in, dtype=float)
-        if y.shape != (NP,) or r.shape != (NY,) or u_in.shape != (4,):
-            raise ValueError(f"step: y, r and the applied input must have {NP}, {NY} and 4 "
-                             f"entries, got {y.shape}, {r.shape}, {u_in.shape}")
         out = np.empty(F.N_OUT)
         F.fused_step(self._S.data, self._S.layout, self._C.data, self._C.layout, y, r, u_in, out)
         u = out[F.O_U:F.O_U + 4]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -30,8 +31,24 @@ PROGRESS_EVERY = 500            # periods between progress calls
 def simulate_run(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig, kind: str,
                  seed: int = 0, progress: Callable[[float], None] | None = None,
                  d: Design | None = None, compiled_loop: bool = True) -> RunLog:
-    """One flight. ``compiled_loop``: fly the stretches between scheduled events in sim/loop.py's
-    compiled loop (the same flight bit for bit; False: every period in Python)."""
+    """One flight's record. ``compiled_loop``: fly the stretches between scheduled events in
+    sim/loop.py's compiled loop (the same flight bit for bit; False: every period in Python)."""
+    return simulate_flight(scenario, vcfg, ccfg, kind, seed, progress, d, compiled_loop).log
+
+
+@dataclass(frozen=True)
+class Flight:
+    """A flight's record, and its plant and controller as they ended."""
+
+    log: RunLog
+    plant: Plant
+    ctrl: TrackingController
+
+
+def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig, kind: str,
+                    seed: int = 0, progress: Callable[[float], None] | None = None,
+                    d: Design | None = None, compiled_loop: bool = True) -> Flight:
+    """:func:`simulate_run`, keeping the plant and the controller."""
     p = vcfg.vehicle
     plant = Plant(vcfg, delta_a=scenario.delta_a, kind=scenario.plant, seed=seed,
                   initial=VehicleState.hover(scenario.initial_position_m,
@@ -57,6 +74,9 @@ def simulate_run(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig
             while ref_times and ref_times[0] <= t + 1e-9:
                 ref_times.pop(0)
             r = np.asarray(scenario.reference_at(t), dtype=float)   # it changes only here
+            if r.shape != (4,):                   # the compiled loop reads it unchecked
+                raise ValueError(f"{scenario.name}: the reference at {t:.2f} s has shape "
+                                 f"{r.shape}, not (4,)")
         ctrl_args = ctrl.stretch_args() if ctrl is not None and plant_args is not None else None
         if ctrl_args is not None:
             # up to the next scheduled event, in one compiled call (sim/loop.py)
@@ -96,7 +116,8 @@ def simulate_run(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerConfig
             for m in range(-(-k // PROGRESS_EVERY) * PROGRESS_EVERY, k_next, PROGRESS_EVERY):
                 progress(m / n_steps)
         k = k_next
-    return rec.finish(plant.crashed, crash_t, plant.crash_reason, onsets, detections)
+    return Flight(rec.finish(plant.crashed, crash_t, plant.crash_reason, onsets, detections),
+                  plant, ctrl)
 
 
 def _first_step_at(t_s: float, dt: float) -> int:
@@ -126,4 +147,4 @@ def simulate_with_twins(scenario: Scenario, vcfg: VehicleConfig, ccfg: Controlle
     return runs, twins
 
 
-__all__ = ["simulate_run", "simulate_with_twins", "RunLog", "np"]
+__all__ = ["simulate_run", "simulate_flight", "Flight", "simulate_with_twins", "RunLog", "np"]
