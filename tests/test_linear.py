@@ -89,17 +89,23 @@ def _zoh_expm(A, B, dt):
     return E[:n, :n], E[:n, n:]
 
 
+def _system(p, which, seed, n, m):
+    """(A, B) of the named model, or a random pair with n states and m inputs from ``seed``."""
+    if which == "random":
+        rng = np.random.default_rng(seed)
+        return rng.standard_normal((n, n)), rng.standard_normal((n, m))
+    act = actuator_model(p)
+    if which == "actuator":
+        return act.A, act.B
+    tm = tracking_model(act)
+    if which == "tracking":
+        return tm.A0, tm.B
+    return tm.A0, np.eye(tm.A0.shape[0])              # "reference model": B = I
+
+
 @pytest.mark.parametrize("which", ["actuator", "tracking", "random"])
 def test_discretize_matches_expm_of_augmented_matrix(p, which):
-    if which == "actuator":
-        m = actuator_model(p)
-        A, B = m.A, m.B
-    elif which == "tracking":
-        tm = tracking_model(actuator_model(p))
-        A, B = tm.A0, tm.B
-    else:
-        rng = np.random.default_rng(11)
-        A, B = rng.standard_normal((6, 6)), rng.standard_normal((6, 2))
+    A, B = _system(p, which, 11, 6, 2)
     Ad, Bd = discretize(A, B, p.dt_s)
     Ae, Be = _zoh_expm(A, B, p.dt_s)
     # both are Pade/scaling-and-squaring expm of the same matrix: agree to rounding (entries
@@ -112,15 +118,7 @@ def test_discretize_matches_expm_of_augmented_matrix(p, which):
 def test_discretize_is_scipy_signal_cont2discrete_zoh_bit_for_bit(p, which):
     """discretize() does cont2discrete's computation without importing scipy.signal."""
     from scipy.signal import cont2discrete
-    if which == "actuator":
-        m = actuator_model(p)
-        A, B = m.A, m.B
-    elif which == "reference model":
-        A = tracking_model(actuator_model(p)).A0
-        B = np.eye(A.shape[0])
-    else:
-        rng = np.random.default_rng(12)
-        A, B = rng.standard_normal((7, 7)), rng.standard_normal((7, 3))
+    A, B = _system(p, which, 12, 7, 3)
     n = A.shape[0]
     Ad_ref, Bd_ref, *_ = cont2discrete((A, B, np.eye(n), np.zeros((n, B.shape[1]))), p.dt_s,
                                        method="zoh")

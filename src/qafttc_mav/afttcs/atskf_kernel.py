@@ -128,6 +128,14 @@ def matmul(X, Y):
 
 
 @njit(cache=True, fastmath=FMA)
+def add_product(out, M, v):
+    """out += M v (loops: no BLAS call; each entry summed in column order)."""
+    for i in range(M.shape[0]):
+        for k in range(M.shape[1]):
+            out[i] += M[i, k] * v[k]
+
+
+@njit(cache=True, fastmath=FMA)
 def add_sparse_product(out, A, nz, cnt, X):
     """out += A X, reading only A's non-zeros (row i: columns nz[i, :cnt[i]])."""
     for i in range(A.shape[0]):
@@ -213,9 +221,7 @@ def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
     for i in range(m):
         r[i] = y[i] - x_pred[i]
     x_new = x_pred.copy()
-    for i in range(n):
-        for k in range(m):
-            x_new[i] += K_x[i, k] * r[k]
+    add_product(x_new, K_x, r)
     # eq. 23: K_x C Px_pred = Px_pred C^T S_bar^-1 C Px_pred is symmetric: one triangle
     Px_new = np.empty((n, n))
     for i in range(n):
@@ -241,9 +247,7 @@ def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
         for k in range(p):
             innov[i] -= H[i, k] * gamma[k]
     g_new = gamma.copy()
-    for i in range(p):
-        for k in range(m):
-            g_new[i] += K_g[i, k] * innov[k]
+    add_product(g_new, K_g, innov)
     Pg_new = np.empty((p, p))
     for i in range(p):
         for j in range(i, p):
