@@ -316,6 +316,14 @@ class TimedPath:
 
 # ---------------------------------------------------------------------------------------------
 
+def _fdd_text(motor: int, gamma_hat: float | None) -> str:
+    """An FDD event's text (runlog.parse_detection reads it back): motor 0-based, gamma-hat of
+    the detection, None for a clearing."""
+    if gamma_hat is None:
+        return f"FDD: motor {motor + 1} fault cleared"
+    return f"FDD: motor {motor + 1} LOE {gamma_hat:.2f}"
+
+
 @dataclass
 class StepInfo:
     """What one control step produced (for logs, telemetry and MAVLink)."""
@@ -388,7 +396,7 @@ class TrackingController:
             raise ValueError(f"step: y, r and each applied input must have {NP}, {NY} and 4 "
                              f"entries, got {y.shape}, {r.shape} and "
                              f"{[None if u is None else u.shape for u in applied or ()]}")
-        if self.u_prev is not None and self.fused and self.path is KERNEL and self.filter.use_kernel:
+        if self._fusable():
             u_in = (self.u_prev if applied is None or len(applied) == 0
                     else applied[0] if len(applied) == 1 else None)
             if u_in is not None:                 # the common period: one compiled call
@@ -417,21 +425,15 @@ class TrackingController:
             self._pack()
         out = np.empty(F.N_OUT)
         F.fused_step(self._S.data, self._S.layout, self._C.data, self._C.layout, y, r, u_in, out)
-        u = out[F.O_U:F.O_U + 4]
-        self.u_prev = u
-        self.steps += 1
-        g = self.gains
-        g.active = out[F.O_ACTIVE] != 0.0
-        g.bound_hits += int(out[F.O_CLIPPED])
+        applied = out[F.O_APPLIED] != 0.0
+        events = self.after_stretch(1, int(out[F.O_CLIPPED]), out[F.O_ACTIVE] != 0.0, applied,
+                                    out)
         x_abs = out[F.O_XABS:F.O_XABS + NA]
         e_norm = float(out[F.O_ENORM])
         if self.kind == "mrac":
-            return StepInfo(u, None, x_abs, e_norm, False, ())
-        applied = out[F.O_APPLIED] != 0.0
-        if self.rbfnn is not None:
-            self.rbfnn.applied = applied
-        return StepInfo(u, out[F.O_GAMMA:F.O_GAMMA + 4], x_abs, e_norm,
-                        bool(self.rbfnn is not None and applied), self._events(out))
+            return StepInfo(self.u_prev, None, x_abs, e_norm, False, ())
+        return StepInfo(self.u_prev, out[F.O_GAMMA:F.O_GAMMA + 4], x_abs, e_norm,
+                        bool(self.rbfnn is not None and applied), events)
 
     @staticmethod
     def _events(out: np.ndarray) -> tuple[str, ...]:
@@ -439,16 +441,20 @@ class TrackingController:
         if not out[F.O_NEVENTS]:
             return ()
         ev, g = out[F.O_EVENTS:F.O_EVENTS + 4].tolist(), out[F.O_GAMMA:F.O_GAMMA + 4].tolist()
-        return tuple(f"FDD: motor {i + 1} fault cleared" if ev[i] < 0
-                     else f"FDD: motor {i + 1} LOE {g[i]:.2f}" for i in range(4) if ev[i])
+        return tuple(_fdd_text(i, None if ev[i] < 0 else g[i]) for i in range(4) if ev[i])
+
+    def _fusable(self) -> bool:
+        """Whether a period with a known input can take the fused step (not the first period,
+        fusing on, the compiled path chosen for the law and for the filter)."""
+        return (self.u_prev is not None and self.fused and self.path is KERNEL
+                and self.filter.use_kernel)
 
     # -- the compiled flight loop (sim/loop.py) ---------------------------------------------
     def stretch_args(self) -> tuple | None:
         """The fused step's buffers (state, its layout, constants, their layout) when the next
         period can be fused with the state that arrives after the plant's applied input (see
         :meth:`step`), else None."""
-        if self.u_prev is None or not self.fused or self.path is not KERNEL \
-                or not self.filter.use_kernel:
+        if not self._fusable():
             return None
         if not self._packed:
             self._pack()
@@ -456,8 +462,9 @@ class TrackingController:
 
     def after_stretch(self, periods: int, clipped: int, active: bool, applied: bool,
                       out: np.ndarray) -> tuple[str, ...]:
-        """The bookkeeping of :meth:`_fused_step` for ``periods`` fused periods flown by the
-        compiled loop (``out``: the last one's output); returns its event texts."""
+        """The bookkeeping after ``periods`` fused periods (one from :meth:`_fused_step`, or a
+        stretch of the compiled loop; ``out``: the last one's output); returns its event
+        texts."""
         self.u_prev = out[F.O_U:F.O_U + 4]
         self.steps += periods
         self.gains.active = active
@@ -725,11 +732,11 @@ class TrackingController:
         for i in range(4):
             if self.detected[i] and g[i] < self.cfg.clear_threshold:
                 self.detected[i] = False
-                events.append(f"FDD: motor {i + 1} fault cleared")
+                events.append(_fdd_text(i, None))
             elif g[i] > th and (not self.detected[i] or abs(g[i] - self.announced[i]) > th):
                 self.detected[i] = True
                 self.announced[i] = g[i]
-                events.append(f"FDD: motor {i + 1} LOE {g[i]:.2f}")
+                events.append(_fdd_text(i, g[i]))
         return tuple(events)
 
     # -- compatibility switches -------------------------------------------------------------
