@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import math
@@ -342,6 +343,7 @@ def _error(args, exc: BaseException, text: str, rc: int = 2) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    own_process = argv is None      # the command line of this process, not a call from a test
     argv = list(sys.argv[1:] if argv is None else argv)
     driver = sys.modules.get("qafttc_mav.mavlink.driver")
     if driver is not None:          # (an earlier interrupted main() in this process)
@@ -363,6 +365,18 @@ def main(argv: list[str] | None = None) -> int:
         if saved is not None:
             signal.signal(signal.SIGINT, saved[0])
             signal.signal(signal.SIGTERM, saved[1])
+        if own_process:
+            _quick_exit_gc()
+
+
+def _quick_exit_gc() -> None:
+    """The process is about to exit: move every object out of the cyclic collector's reach.
+    With numba's compiled kernels loaded, the interpreter's last collections walk hundreds of
+    thousands of objects (0.2 s of a stop that must take under 1 s, measured: 0.20 s exit
+    before, 0.04 s after). Objects are still freed by reference counting; only cyclic garbage
+    is left to the operating system, and every file is closed by its ``with`` before this."""
+    gc.collect()     # whatever finalizers are pending run now, as they would have at exit
+    gc.freeze()
 
 
 def _dispatch(args) -> int:
