@@ -39,6 +39,7 @@ NUMERIC = [
     (["sitl"], "--instance", ["-1", "100", "50000", "x"], "99"),
     (["companion"], "--loe-interval", ["0", "0.01", "11", "nan"], "0.02"),
     (["companion"], "--max-idle", ["0", "-5", "inf", "nan"], "0.5"),
+    (["companion"], "--predict", ["-1", "4", "1.5", "nan"], "3"),
     (["run"], "--seeds", ["0", "1001", "2.0"], "1000"),
     (["run"], "--seed", ["-1", "4294967296"], "0"),
     (["simulate", "scenario2"], "--seeds", ["0", "1001"], "1"),
@@ -50,7 +51,7 @@ NUMERIC = [
 UNITS = {"--speed": "times real time", "--failsafe-timeout": "seconds", "--max-time": "seconds",
          "--loe-interval": "seconds", "--max-idle": "seconds", "--realtime-seconds": "seconds",
          "--seeds": "seeds", "--jobs": "worker processes", "--seed": "seed", "--motor": "motor",
-         "--loe": "loss-of-effectiveness", "--instance": "instance"}
+         "--loe": "loss-of-effectiveness", "--instance": "instance", "--predict": "periods"}
 
 
 @pytest.mark.parametrize("prefix,opt,bad,good", NUMERIC, ids=lambda v: v if isinstance(v, str) else None)

@@ -301,6 +301,7 @@ def fly_through_proxy(tmp_path, loss: float, seed: int, jitter_ms: float = JITTE
         if name == "sitl":
             fig["sitl_ticks"] = int(st.get("ticks", [0])[0])
             fig["sitl_missed_answers"] = int(st.get("missed", [0])[0])
+            fig["sitl_held_ticks"] = int(st.get("held", [0])[0])   # missed, and no prediction left
             lat = st.get("latency_s") or []
             if lat:
                 fig["sitl_answer_latency_ms_p50_p99_max"] = [

@@ -435,6 +435,37 @@ class TrackingController:
         return StepInfo(self.u_prev, out[F.O_GAMMA:F.O_GAMMA + 4], x_abs, e_norm,
                         bool(self.rbfnn is not None and applied), events)
 
+    def predicted_inputs(self, u: np.ndarray, r: np.ndarray, n: int) -> list[np.ndarray]:
+        """The inputs this law would command over the next ``n`` periods if no state came,
+        after a :meth:`step` towards reference ``r`` that commanded ``u`` (packetized predictive
+        control for a lossy link; not in the paper). The estimate x-hat_k is carried forward
+        with the filter's own model (A_k at the predicted heading, B_d, eq. 10's E gamma-hat
+        with gamma-hat held), each period driven by the input before it, and the shaped
+        reference moves on towards ``r`` as :meth:`_shape` moves it. At each predicted state
+        the law is eq. 34 with the present gains and e1, then eq. 51 and the input limits.
+        Nothing of the controller changes: the gains, the RBFNN, the reference model and the
+        integral adapt only on measured states. Entry j is the input for period k+1+j."""
+        xa = np.array(self.filter.x, dtype=float)
+        gam = np.array(self.filter.gamma, dtype=float)
+        r = np.asarray(r, dtype=float)
+        rs = np.array(self.r_shaped if self.r_shaped is not None else r, dtype=float)
+        u = np.array(u, dtype=float)
+        A = np.empty_like(self.d.Ad)
+        out = []
+        for _ in range(n):
+            heading_model_into(self.d.Ad, math.cos(xa[IPSI]), math.sin(xa[IPSI]), A)
+            xa = A @ xa + self.d.Bd @ (u - self.u0) + fault_input_matrix(self.d.Bd, u) @ gam
+            want = r - rs
+            want[3] = wrap_angle(want[3])
+            rs = rs + np.clip(want, -self._r_step, self._r_step)
+            x = self._tracking_error(xa, rs, math.cos(xa[IPSI]), math.sin(xa[IPSI]))
+            u = self.gains.control(x, self.u0)                        # eq. 34
+            if self.features.compensation:
+                u = compensate(u, gam, self.cfg.compensation)         # eq. 51
+            u = np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
+            out.append(u)
+        return out
+
     @staticmethod
     def _events(out: np.ndarray) -> tuple[str, ...]:
         """The texts of :meth:`_detections` from a fused output's event entries."""

@@ -9,10 +9,14 @@ from pathlib import Path
 
 from ..cli import LazyChoices, add_seed_options, controller_set_choices, controller_sets
 from ..cli import (FAILSAFE_TIMEOUT, LOE, LOE_INTERVAL, MAX_IDLE, MAX_TIME, MOTOR, SEED, SPEED,
-                   RunStatus, check_seed_range)
+                   RunStatus, check_seed_range, number)
 from ..errors import UsageError
 
 log = logging.getLogger(__name__)
+
+# companion --predict: 0..frames.PREDICTED_BLOCKS (kept numpy-free here; a test ties the two)
+PREDICTED_BLOCKS = 3
+_predicted_blocks = number("number of periods", 0, PREDICTED_BLOCKS, integer=True)
 
 
 def _controller_kinds() -> tuple[str, ...]:
@@ -160,7 +164,8 @@ def cmd_companion(args) -> int:
     ccfg = load_controller_config(args.controller_config) if args.controller_config else load_controller_config()
     opts = CompanionOptions(instance=args.instance, controller=args.controller, bind=args.bind,
                             remote=args.remote, max_idle_s=args.max_idle, stats_path=args.stats,
-                            counters_path=args.counters, loe_interval_s=args.loe_interval, signing_key=args.signing_key)
+                            counters_path=args.counters, loe_interval_s=args.loe_interval,
+                            signing_key=args.signing_key, predicted_blocks=args.predict)
     return Companion(vcfg, ccfg, opts).run()
 
 
@@ -255,6 +260,11 @@ def add_commands(sub) -> None:
                    help="send gamma-hat (NAMED_VALUE_FLOAT LOE1..4) every S seconds of vehicle "
                    "time, 0.02..10 (default 0.1: 10 Hz; scripted runs use 0.02, every control "
                    "step)")
+    c.add_argument("--predict", type=_predicted_blocks, default=PREDICTED_BLOCKS, metavar="N",
+                   help="with each command, the inputs predicted for the next N periods (0..%d, "
+                   "default %d), which a real-time vehicle flies on while answers are late or "
+                   "lost; a lockstep vehicle uses none (scripted lockstep runs pass 0)"
+                   % (PREDICTED_BLOCKS, PREDICTED_BLOCKS))
     c.add_argument("--stats", help="write timing statistics (JSON) here on exit")
     c.add_argument("--counters", metavar="FILE", help="write the link's counters (JSON) here, "
                    "once a second and on exit")

@@ -394,6 +394,8 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
                  "--loe-interval", "0.02"]
     if controller_config:
         comp_argv += ["--controller-config", controller_config]
+    if not realtime:
+        comp_argv += ["--predict", "0"]      # a lockstep vehicle flies every command it waits for
     comp_argv += list(companion_args) + sign_args
     link = UdpLink("driver", ("127.0.0.1", ports.driver), ("127.0.0.1", ports.sitl_gcs),
                    DRIVER_SYSID, DRIVER_COMPID, learn_peers=False)

@@ -18,6 +18,14 @@ import numpy as np
 
 from ..statevec import NP
 
+# HIL_ACTUATOR_CONTROLS from the companion (DESIGN section 2): controls[0:4] are the inputs for
+# the period after the state of time_usec. With this flags bit (beside MAVLink's LOCKSTEP bit 1)
+# controls[4 j:4 j + 4], j = 1..PREDICTED_BLOCKS, are the inputs the companion predicts for the
+# j-th period after that one, for a real-time vehicle to apply while answers are late or lost
+# (packetized predictive control) instead of holding the last input.
+HIL_FLAG_PREDICTED = 2
+PREDICTED_BLOCKS = 3
+
 
 def euler_rates_to_body(phi, theta, phid, thetad, psid):
     """ZYX Euler rates -> body rates (p, q, r) in the same convention."""

@@ -52,7 +52,7 @@ class LockstepPair:
         comp = _py() + ["companion", "--controller", controller,
                         "--bind", f"127.0.0.1:{ports.companion}",
                         "--remote", f"127.0.0.1:{ports.sitl_offboard}", "--max-idle", "120",
-                        "--loe-interval", "0.02"]
+                        "--loe-interval", "0.02", "--predict", "0"]
         self.link = UdpLink("driver", ("127.0.0.1", ports.driver), ("127.0.0.1", ports.sitl_gcs),
                             DRIVER_SYSID, DRIVER_COMPID, learn_peers=False)
         try:

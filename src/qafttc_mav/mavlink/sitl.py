@@ -49,7 +49,7 @@ from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IX, IXD, IY, IY
 from ..vehicle.plant import Plant
 from .clock import Clock
 from .commands import CommandService
-from .frames import model_to_ned
+from .frames import HIL_FLAG_PREDICTED, PREDICTED_BLOCKS, model_to_ned
 from .link import UdpLink
 from .missions import MissionService
 from .params_service import Param, ParamService
@@ -171,6 +171,8 @@ class Sitl:
         """What one flight accumulates (at start, and again at a reset_flight)."""
         self.command: np.ndarray | None = None        # last valid command (PWM inputs)
         self.command_step: int | None = None          # time_usec // dt_us of that command
+        self.plan: list[np.ndarray] = []              # the command and its predicted inputs
+        self.held = 0                                 # real time: missed ticks past the plan
         self.failsafe = False
         self._before_failsafe = None                  # (mode, target) the failsafe interrupted
         self._failsafe_xy = None                      # where the failsafe holds
@@ -377,10 +379,37 @@ class Sitl:
             c = [min(max(v, 0.0), 1.0) for v in c]
         self.command = np.array(c) * umax
         self.command_step = int(round(msg.time_usec / self.dt_us))
+        self.plan = [self.command] + self._predicted(link, msg, umax)
         sent = self._sent_at.pop(self.command_step, None)
         if sent is not None and self.command_step > 50:
             self._stat("latency_s", time.perf_counter() - sent)
         self.last_command_wall = time.monotonic()
+
+    def _predicted(self, link, msg, umax: float) -> list[np.ndarray]:
+        """The inputs a command predicts for the periods after its own (frames.py), clamped to
+        [0, 1] like the command; none when the flag is not set or one is not finite (counted)."""
+        if not int(msg.flags) & HIL_FLAG_PREDICTED:
+            return []
+        p = list(msg.controls[4:4 + 4 * PREDICTED_BLOCKS])
+        if not all(math.isfinite(v) for v in p):
+            link.counters.count("rejected", "non-finite predicted controls")
+            self.router.quiet.warning("non-finite predicted controls", "ignored the predicted "
+                                      "inputs of a HIL_ACTUATOR_CONTROLS: not finite")
+            return []
+        if not all(0.0 <= v <= 1.0 for v in p):
+            link.counters.count("rejected", "predicted controls out of [0, 1] (clamped)")
+            p = [min(max(v, 0.0), 1.0) for v in p]
+        return [np.array(p[4 * j:4 * j + 4]) * umax for j in range(PREDICTED_BLOCKS)]
+
+    def _planned_input(self) -> np.ndarray:
+        """Real time: the input for the coming period from the newest command. Its entry j is
+        for the j-th period after its state's; this tick's is usually j = 1 (the answer to the
+        previous state). Past its last entry (answers late or lost), the vehicle holds that
+        one. A command without predictions has one entry: it is held, as before."""
+        j = self.k - self.command_step
+        if j >= max(2, len(self.plan)):
+            self.held += 1              # the previous answer is missing and nothing is planned
+        return self.plan[min(max(j, 0), len(self.plan) - 1)]
 
     # ------------------------------------------------------------------ the step
     def _motors(self, u) -> np.ndarray:
@@ -445,6 +474,7 @@ class Sitl:
             if self.stats is not None:
                 from .link import write_stats
                 write_stats(self.opts.stats_path, {**self.stats, "missed": [self.missed],
+                                                   "held": [self.held],
                                                    "ticks": [len(self.stats["tick_late_s"])]})
 
     def poll(self, timeout: float, spin_s: float = 0.0) -> None:
@@ -565,7 +595,7 @@ class Sitl:
             resumed = self.nav.resume_after_failsafe(self._before_failsafe)
             self.say("Failsafe cleared: " + (f"back to {resumed.value}" if resumed else
                                              "stays landed until commanded"), M.MAV_SEVERITY_NOTICE)
-        return self.command
+        return self._planned_input()
 
     def _failsafe_input(self, why: str) -> np.ndarray:
         hold_s = self.params.value("COM_FAIL_ACT_T")

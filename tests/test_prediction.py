@@ -1,0 +1,99 @@
+"""The inputs a controller predicts for the periods after its command (packetized predictive
+control, frames.HIL_FLAG_PREDICTED), and how a real-time SITL flies on them."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from qafttc_mav.afttcs.controller import TrackingController, design
+from qafttc_mav.mavlink.sitl import Sitl
+from qafttc_mav.vehicle.plant import Plant
+
+
+def _flight(vcfg, ccfg, kind, steps, predict_every=0, seed=3, delta_a=-0.2, fault_at=300):
+    """A flight with a z step, a yaw turn and a fault; with ``predict_every``, the controller's
+    predictions are asked for after every such step. Returns (commands, predictions, ctrl)."""
+    p = vcfg.vehicle
+    plant = Plant(vcfg, delta_a=delta_a, seed=seed)
+    ctrl = TrackingController(p, ccfg, kind, plant.measure(), d=design(p, ccfg, kind))
+    us, preds = [], []
+    for k in range(steps):
+        if k == fault_at:
+            plant.set_loe(2, 0.3)
+        r = np.array([1.0 * (k > 50), 0.0, 1.0 + 0.5 * (k > 150), 1.0 * (k > 200)])
+        info = ctrl.step(plant.measure(), r, [plant.u_applied.copy()] if k else None)
+        us.append(info.u.copy())
+        if predict_every and k % predict_every == 0:
+            preds.append((k, ctrl.predicted_inputs(info.u, r, 3)))
+        plant.step(info.u)
+    return np.array(us), preds, ctrl
+
+
+@pytest.mark.parametrize("kind", ["afttcs", "mrac"])
+def test_predicting_changes_nothing_of_the_controller(vcfg, ccfg, kind):
+    """Asked for every period, the predictions leave the flight bit for bit as it was."""
+    plain, _, c1 = _flight(vcfg, ccfg, kind, 450)
+    asked, preds, c2 = _flight(vcfg, ccfg, kind, 450, predict_every=1)
+    assert np.array_equal(plain, asked)
+    for a, b in ((c1.filter.Px, c2.filter.Px), (c1.gains.K1, c2.gains.K1), (c1.xm, c2.xm),
+                 (c1.e1, c2.e1), (c1._nn_args.W, c2._nn_args.W), (c1.filter.gamma, c2.filter.gamma)):
+        assert np.array_equal(a, b)
+    umax = vcfg.vehicle.pwm_input_max
+    for _, blocks in preds:
+        assert len(blocks) == 3
+        for u in blocks:
+            assert u.shape == (4,) and np.all(np.isfinite(u)) and np.all((0 <= u) & (u <= umax))
+
+
+def test_on_the_nominal_model_the_prediction_is_closer_to_the_next_commands_than_holding(
+        vcfg, ccfg):
+    """Without noise, uncertainty or fault (where the filter's model is the plant's
+    linearisation), through an x step, a z step and a yaw turn: the input predicted for period
+    k+j is nearer the command the controller really gives at k+j than the command of period k
+    that a vehicle would otherwise hold."""
+    quiet = replace(vcfg, noise=replace(vcfg.noise, position_m=0.0, velocity_mps=0.0,
+                                        attitude_rad=0.0, rate_radps=0.0))
+    us, preds, _ = _flight(quiet, ccfg, "afttcs", 420, predict_every=1, delta_a=0.0,
+                           fault_at=-1)
+    err_pred, err_hold = np.zeros(3), np.zeros(3)
+    for k, blocks in preds:
+        for j, u in enumerate(blocks, start=1):
+            if k + j < len(us):
+                err_pred[j - 1] += np.abs(u - us[k + j]).sum()
+                err_hold[j - 1] += np.abs(us[k] - us[k + j]).sum()
+    # measured: 0.34-0.37 of holding's error for j = 1..3 (with the default noise about 0.9:
+    # the noise of the next state is what neither can predict)
+    assert np.all(err_pred < 0.5 * err_hold), (err_pred, err_hold)
+
+
+def _plan_vehicle(k, command_step, plan):
+    return SimpleNamespace(k=k, command_step=command_step, plan=plan, held=0)
+
+
+def test_a_real_time_vehicle_flies_the_block_of_its_period_then_holds_the_last():
+    plan = [np.full(4, float(j)) for j in range(4)]      # block j = j
+    for k, want, held in ((10, 1.0, 0),                  # the answer to the previous state
+                          (11, 2.0, 0), (12, 3.0, 0),    # its answers lost: the predictions
+                          (13, 3.0, 1), (20, 3.0, 1)):   # past them: the last one is held
+        v = _plan_vehicle(k, 9, plan)
+        assert np.array_equal(Sitl._planned_input(v), np.full(4, want)), k
+        assert v.held == held, k
+    # a command without predictions (another companion) is held, as before
+    v = _plan_vehicle(12, 9, plan[:1])
+    assert np.array_equal(Sitl._planned_input(v), plan[0]) and v.held == 1
+    v = _plan_vehicle(10, 9, plan[:1])
+    assert np.array_equal(Sitl._planned_input(v), plan[0]) and v.held == 0
+    # a command newer than the tick (a reset): its own block
+    assert np.array_equal(Sitl._planned_input(_plan_vehicle(3, 9, plan)), plan[0])
+
+
+def test_the_companion_option_matches_the_wire_format():
+    from qafttc_mav.mavlink import cli as mcli
+    from qafttc_mav.mavlink.frames import PREDICTED_BLOCKS
+    assert mcli.PREDICTED_BLOCKS == PREDICTED_BLOCKS
+    # 4 inputs a period: the command and its predictions fill HIL_ACTUATOR_CONTROLS' 16
+    assert 4 * (1 + PREDICTED_BLOCKS) == 16
