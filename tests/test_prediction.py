@@ -97,3 +97,58 @@ def test_the_companion_option_matches_the_wire_format():
     assert mcli.PREDICTED_BLOCKS == PREDICTED_BLOCKS
     # 4 inputs a period: the command and its predictions fill HIL_ACTUATOR_CONTROLS' 16
     assert 4 * (1 + PREDICTED_BLOCKS) == 16
+
+
+# ------------------------------------------------------------------ a lossy real-time link
+def _lossy_hover(vcfg, ccfg, drops_seed: int, loss: float, predict: bool, flight_s: float):
+    """The real-time loop of tests/test_e2e_lossy.py in one process, deterministic: at tick k
+    the SITL measures state k, which is lost with probability ``loss``; the companion answers a
+    state it gets, and the answer is lost with the same probability; a delivered answer to
+    state k is first flown at tick k+1 (one period of transport), through the SITL's own
+    :meth:`Sitl._planned_input`. Returns (crashed, max deviation from the hover point)."""
+    from collections import deque
+    from qafttc_mav.statevec import VehicleState
+    p = vcfg.vehicle
+    plant = Plant(vcfg, seed=0, initial=VehicleState.hover((0.0, 0.0, 1.0), p.hover_thrust_n))
+    ab = np.random.default_rng([drops_seed, 1])
+    ba = np.random.default_rng([drops_seed, 2])
+    r = np.array([0.0, 0.0, 1.0, 0.0])
+    applied = deque(maxlen=8)                  # ACTUATOR_OUTPUT_STATUS: the last 8 periods
+    sitl = SimpleNamespace(k=0, command_step=-1, plan=[np.full(4, p.hover_input)], held=0)
+    ctrl, last, arrived, dev = None, None, None, 0.0
+    for k in range(int(flight_s / p.dt_s)):
+        sitl.k = k
+        if arrived is not None:                # the answer to the previous state
+            sitl.command_step, sitl.plan = arrived
+            arrived = None
+        y = plant.measure()
+        if ab.random() >= loss:
+            if ctrl is None:
+                ctrl = TrackingController(p, ccfg, "afttcs", y, d=design(p, ccfg, "afttcs"))
+                periods = None
+            else:
+                gap = min(k - last, len(applied))
+                periods = [a.copy() for a in list(applied)[len(applied) - gap:]]
+            last = k
+            info = ctrl.step(y, r, periods)
+            plan = [info.u] + (ctrl.predicted_inputs(info.u, r, 3) if predict else [])
+            if ba.random() >= loss:
+                arrived = (k, plan)
+        plant.step(Sitl._planned_input(sitl))
+        applied.append(plant.u_applied.copy())
+        if plant.crashed:
+            return True, dev
+        if k * p.dt_s >= 2.0:
+            dev = max(dev, float(np.linalg.norm(plant.x[[0, 2, 4]] - r[:3])))
+    return False, dev
+
+
+def test_over_40pct_loss_each_way_predictions_fly_the_drop_patterns_that_holding_crashes(
+        vcfg, ccfg):
+    """Two of the 7 drop patterns (of 200, 30 s each) that crashed the hover while the vehicle
+    held its last command: each crashes again that way, and stays within 0.1 m on the
+    companion's predictions (measured: 0 of the 200 crashed, deviation p95 0.07 m)."""
+    for seed, flight_s in ((113, 16.0), (70, 21.0)):
+        assert _lossy_hover(vcfg, ccfg, seed, 0.4, predict=False, flight_s=flight_s)[0], seed
+        crashed, dev = _lossy_hover(vcfg, ccfg, seed, 0.4, predict=True, flight_s=flight_s)
+        assert not crashed and dev < 0.1, (seed, dev)
