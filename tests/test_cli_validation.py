@@ -318,3 +318,19 @@ def test_stop_all_groups_stops_children_of_other_threads(monkeypatch):
     driver.allow_new_groups()
     for t in threads:
         t.join(5)
+
+
+def test_only_a_command_run_as_its_own_process_freezes_the_collector(tmp_path):
+    """main() as the process's command line freezes the cyclic collector before exit (a fast
+    stop); called with arguments, as from a test or a library, it leaves it alone."""
+    import gc
+    import subprocess
+    import sys
+    assert cli.main(["keygen", str(tmp_path / "a.key")]) == 0
+    assert gc.get_freeze_count() == 0
+    code = ("import gc, sys; from qafttc_mav.cli import main; "
+            "sys.argv = ['qafttc-mav', 'keygen', sys.argv[1]]; rc = main(); "
+            "print(rc, gc.get_freeze_count() > 0)")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "b.key")], check=True,
+                         capture_output=True, text=True).stdout.split()
+    assert out[-2:] == ["0", "True"], out

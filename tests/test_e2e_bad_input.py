@@ -19,7 +19,7 @@ import pytest
 from e2e_helpers import (M, MavClient, ProcessGroup, corrupt_crc,
                          patch_msgid, pid_str, read_log, start_companion, start_sitl,
                          wait_sitl_heartbeat)
-from qafttc_mav.mavlink.frames import HIL_FLAG_PREDICTED, PREDICTED_BLOCKS
+from qafttc_mav.mavlink.frames import PREDICTED_BLOCKS, PREDICTED_SHIFT, predicted_count
 
 NAN = math.nan
 NAN21 = [NAN] + [0.0] * 20
@@ -92,7 +92,7 @@ def _companion_answers(veh: MavClient, state) -> list:
     u = list(m.controls[:4])
     assert all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in u), u
     # and the inputs it predicts for the next periods (frames.py), on the same scale
-    assert m.flags & HIL_FLAG_PREDICTED, m.flags
+    assert predicted_count(m.flags) == PREDICTED_BLOCKS, m.flags
     pred = list(m.controls[4:4 + 4 * PREDICTED_BLOCKS])
     assert all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in pred), pred
     return u
@@ -135,13 +135,13 @@ SITL_CASES = {
     "hil_controls_out_of_range": (lambda c: ("msg", c.tx.hil_actuator_controls_encode(
         0, [1.7, -0.5, 0.5, 0.5] + [0.0] * 12, M.MAV_MODE_FLAG_SAFETY_ARMED, 0)), "offboard",
         REJECTED),
-    # the predicted inputs after a valid command (frames.HIL_FLAG_PREDICTED)
+    # the predicted inputs after a valid command (frames.encode_plan)
     "hil_predicted_nan": (lambda c: ("msg", c.tx.hil_actuator_controls_encode(
         0, [0.5] * 4 + [0.5, NAN, 0.5, 0.5] + [0.5] * 8, M.MAV_MODE_FLAG_SAFETY_ARMED,
-        HIL_FLAG_PREDICTED)), "offboard", REJECTED),
+        3 << PREDICTED_SHIFT)), "offboard", REJECTED),
     "hil_predicted_out_of_range": (lambda c: ("msg", c.tx.hil_actuator_controls_encode(
         0, [0.5] * 4 + [0.5] * 7 + [1e30] + [0.5] * 4, M.MAV_MODE_FLAG_SAFETY_ARMED,
-        HIL_FLAG_PREDICTED)), "offboard", REJECTED),
+        3 << PREDICTED_SHIFT)), "offboard", REJECTED),
 }
 
 

@@ -440,8 +440,9 @@ class TrackingController:
         after a :meth:`step` towards reference ``r`` that commanded ``u`` (packetized predictive
         control for a lossy link; not in the paper). The estimate x-hat_k is carried forward
         with the filter's own model (A_k at the predicted heading, B_d, eq. 10's E gamma-hat
-        with gamma-hat held), each period driven by the input before it, and the shaped
-        reference moves on towards ``r`` as :meth:`_shape` moves it. At each predicted state
+        with gamma-hat held, and eq. 1's remainder f_k of :meth:`_model_terms`), each period
+        driven by the input before it, and the shaped reference moves on towards ``r`` as
+        :meth:`_shape` moves it. At each predicted state
         the law is eq. 34 with the present gains and e1, then eq. 51 and the input limits.
         Nothing of the controller changes: the gains, the RBFNN, the reference model and the
         integral adapt only on measured states. Entry j is the input for period k+1+j."""
@@ -450,11 +451,14 @@ class TrackingController:
         r = np.asarray(r, dtype=float)
         rs = np.array(self.r_shaped if self.r_shaped is not None else r, dtype=float)
         u = np.array(u, dtype=float)
-        A = np.empty_like(self.d.Ad)
+        A, Q, f = np.empty_like(self.d.Ad), np.empty((NA, NA)), np.empty(NA)
+        unmodelled = np.array(self.unmodelled, dtype=float)     # (model_terms counts it down)
         out = []
         for _ in range(n):
-            heading_model_into(self.d.Ad, math.cos(xa[IPSI]), math.sin(xa[IPSI]), A)
-            xa = A @ xa + self.d.Bd @ (u - self.u0) + fault_input_matrix(self.d.Bd, u) @ gam
+            c, s = math.cos(xa[IPSI]), math.sin(xa[IPSI])
+            heading_model_into(self.d.Ad, c, s, A)
+            model_terms_into(xa, gam, u, unmodelled, True, c, s, self._q0, self._fdd_params, Q, f)
+            xa = A @ xa + self.d.Bd @ (u - self.u0) + fault_input_matrix(self.d.Bd, u) @ gam + f
             want = r - rs
             want[3] = wrap_angle(want[3])
             rs = rs + np.clip(want, -self._r_step, self._r_step)

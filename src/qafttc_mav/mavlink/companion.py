@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from ..afttcs.controller import ControllerConfig, TrackingController, design
 from ..params import VehicleConfig
 from ..afttcs.heading import wrap_angle
-from .frames import HIL_FLAG_PREDICTED, PREDICTED_BLOCKS, ned_to_model, reference_from_ned
+from .frames import PREDICTED_BLOCKS, encode_plan, ned_to_model, reference_from_ned
 from .link import UdpLink, write_counters, write_stats
 
 log = logging.getLogger(__name__)
@@ -87,7 +87,8 @@ def _state_in_range(vals) -> bool:
 
 class Companion:
     def __init__(self, vcfg: VehicleConfig, ccfg: ControllerConfig, opts: CompanionOptions):
-        if not 0 <= opts.predicted_blocks <= PREDICTED_BLOCKS:
+        if not (isinstance(opts.predicted_blocks, int)
+                and 0 <= opts.predicted_blocks <= PREDICTED_BLOCKS):
             raise ValueError(f"predicted_blocks must be in 0..{PREDICTED_BLOCKS}, got "
                              f"{opts.predicted_blocks!r}")
         self.p = vcfg.vehicle
@@ -323,13 +324,12 @@ class Companion:
             if self.reference is None:
                 self.reference = np.array([y[0], y[2], y[4], 0.0])
         info = self.ctrl.step(y, self.reference, self._periods(t_us))
-        umax = self.p.pwm_input_max
         # the command and the inputs predicted for the periods after it (frames.py): a real-time
         # vehicle whose answers are late or lost flies on them instead of holding the last one
         n = self.opts.predicted_blocks
-        blocks = [info.u, *self.ctrl.predicted_inputs(info.u, self.reference, n)]
-        controls = [float(v) / umax for u in blocks for v in u] + [0.0] * (4 * (PREDICTED_BLOCKS - n))
-        flags = (HIL_FLAG_PREDICTED if n else 0) | (1 if self.opts.lockstep_flag else 0)
+        plan = [info.u, *self.ctrl.predicted_inputs(info.u, self.reference, n)]
+        controls, flags = encode_plan(plan, self.p.pwm_input_max)
+        flags |= 1 if self.opts.lockstep_flag else 0
         self.last_answer = self.link.tx.hil_actuator_controls_encode(
             t_us, controls, M.MAV_MODE_FLAG_SAFETY_ARMED, flags)
         self.last_state_us = t_us

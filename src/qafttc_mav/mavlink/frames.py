@@ -19,12 +19,29 @@ import numpy as np
 from ..statevec import NP
 
 # HIL_ACTUATOR_CONTROLS from the companion (DESIGN section 2): controls[0:4] are the inputs for
-# the period after the state of time_usec. With this flags bit (beside MAVLink's LOCKSTEP bit 1)
-# controls[4 j:4 j + 4], j = 1..PREDICTED_BLOCKS, are the inputs the companion predicts for the
-# j-th period after that one, for a real-time vehicle to apply while answers are late or lost
-# (packetized predictive control) instead of holding the last input.
-HIL_FLAG_PREDICTED = 2
+# the period after the state of time_usec. Bits 1-2 of flags (beside MAVLink's LOCKSTEP, value 1)
+# give n, 0..PREDICTED_BLOCKS: then controls[4 j:4 j + 4], j = 1..n, are the inputs the companion
+# predicts for the j-th period after that one, for a real-time vehicle to apply while answers are
+# late or lost (packetized predictive control) instead of holding the last input. In real time
+# the answer to state k reaches the vehicle during period k, so entry 0 is never flown there: the
+# vehicle flies entry 1 in period k+1, and so on; lockstep flies entry 0 only.
+PREDICTED_SHIFT = 1
 PREDICTED_BLOCKS = 3
+
+
+def encode_plan(blocks, umax: float) -> tuple[list[float], int]:
+    """A command and its predicted inputs (PWM, 1 + n arrays of 4) as HIL_ACTUATOR_CONTROLS'
+    16 controls (0..1 scale, unused ones 0) and the flags' prediction bits."""
+    n = len(blocks) - 1
+    if not 0 <= n <= PREDICTED_BLOCKS:
+        raise ValueError(f"a plan has 1..{PREDICTED_BLOCKS + 1} inputs, got {len(blocks)}")
+    controls = [float(v) / umax for u in blocks for v in u]
+    return controls + [0.0] * (16 - len(controls)), n << PREDICTED_SHIFT
+
+
+def predicted_count(flags: int) -> int:
+    """How many predicted inputs follow the command (see encode_plan)."""
+    return (int(flags) >> PREDICTED_SHIFT) & 3
 
 
 def euler_rates_to_body(phi, theta, phid, thetad, psid):

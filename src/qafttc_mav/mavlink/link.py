@@ -168,7 +168,9 @@ REASONS = frozenset({
     "set-point without position or yaw", "set-point yaw not finite or beyond 2 pi",
     "set-point refused", "set-point outside the envelope", "state time jump", "non-finite state",
     "stale state", "SETUP_SIGNING refused", "oversized datagram", "not the bound vehicle",
-    "state out of range", "other"})
+    "state out of range", "non-finite predicted controls",
+    "predicted controls out of [0, 1] (clamped)", "stale command",
+    "command ahead of the vehicle", "other"})
 
 
 def bad_data_reason(text: str, frame: bytes = b"") -> tuple[str, str]:

@@ -49,7 +49,7 @@ from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IX, IXD, IY, IY
 from ..vehicle.plant import Plant
 from .clock import Clock
 from .commands import CommandService
-from .frames import HIL_FLAG_PREDICTED, PREDICTED_BLOCKS, model_to_ned
+from .frames import model_to_ned, predicted_count
 from .link import UdpLink
 from .missions import MissionService
 from .params_service import Param, ParamService
@@ -366,6 +366,16 @@ class Sitl:
 
     def on_controls(self, link, msg) -> None:
         umax = self.plant.params.pwm_input_max
+        step = int(round(msg.time_usec / self.dt_us))
+        if step > self.k:
+            # an answer to a state not sent yet: a corrupted or forged time, which would
+            # otherwise make every true answer after it look stale
+            link.counters.count("rejected", "command ahead of the vehicle")
+            return
+        if self.command_step is not None and step < self.command_step:
+            # overtaken on the way by a newer answer (jitter): its plan is older, never use it
+            link.counters.count("rejected", "stale command")
+            return
         c = list(msg.controls[:4])
         if not all(math.isfinite(v) for v in c):
             link.counters.count("rejected", "non-finite controls")
@@ -378,7 +388,7 @@ class Sitl:
                                       "[0, 1]: %s", c)
             c = [min(max(v, 0.0), 1.0) for v in c]
         self.command = np.array(c) * umax
-        self.command_step = int(round(msg.time_usec / self.dt_us))
+        self.command_step = step
         self.plan = [self.command] + self._predicted(link, msg, umax)
         sent = self._sent_at.pop(self.command_step, None)
         if sent is not None and self.command_step > 50:
@@ -387,10 +397,11 @@ class Sitl:
 
     def _predicted(self, link, msg, umax: float) -> list[np.ndarray]:
         """The inputs a command predicts for the periods after its own (frames.py), clamped to
-        [0, 1] like the command; none when the flag is not set or one is not finite (counted)."""
-        if not int(msg.flags) & HIL_FLAG_PREDICTED:
+        [0, 1] like the command; none when it has none or one is not finite (counted)."""
+        n = predicted_count(msg.flags)
+        if not n:
             return []
-        p = list(msg.controls[4:4 + 4 * PREDICTED_BLOCKS])
+        p = list(msg.controls[4:4 + 4 * n])
         if not all(math.isfinite(v) for v in p):
             link.counters.count("rejected", "non-finite predicted controls")
             self.router.quiet.warning("non-finite predicted controls", "ignored the predicted "
@@ -398,8 +409,10 @@ class Sitl:
             return []
         if not all(0.0 <= v <= 1.0 for v in p):
             link.counters.count("rejected", "predicted controls out of [0, 1] (clamped)")
+            self.router.quiet.warning("predicted controls clamped", "clamped the predicted "
+                                      "inputs of a HIL_ACTUATOR_CONTROLS out of [0, 1]")
             p = [min(max(v, 0.0), 1.0) for v in p]
-        return [np.array(p[4 * j:4 * j + 4]) * umax for j in range(PREDICTED_BLOCKS)]
+        return [np.array(p[4 * j:4 * j + 4]) * umax for j in range(n)]
 
     def _planned_input(self) -> np.ndarray:
         """Real time: the input for the coming period from the newest command. Its entry j is
