@@ -92,10 +92,7 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
             rec.k = k_next
             events = ctrl.after_stretch(k_next - k, int(res[R_CLIPPED]), bool(res[R_ACTIVE]),
                                         bool(res[R_APPLIED]), out)
-            for text in events:
-                ev = parse_detection(text)
-                if ev is not None:
-                    detections.append(((k_next - 1) * p.dt_s, *ev))
+            _add_detections(detections, (k_next - 1) * p.dt_s, events)
             plant.after_stretch(k_next - k, int(res[R_EVENT]), float(res[R_VALUE]),
                                 bool(res[R_ON_GROUND]))
         else:
@@ -103,10 +100,7 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
             if ctrl is None:
                 ctrl = TrackingController(p, ccfg, kind, y, d=d)
             info = ctrl.step(y, r, [plant.u_applied] if k else None)  # the input it applied
-            for text in info.events:
-                ev = parse_detection(text)
-                if ev is not None:
-                    detections.append((t, *ev))
+            _add_detections(detections, t, info.events)
             rec.add(t, r, plant.x, info.u, plant.gamma, info.gamma_hat)
             plant.step(info.u)
             k_next = k + 1
@@ -118,6 +112,14 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
         k = k_next
     return Flight(rec.finish(plant.crashed, crash_t, plant.crash_reason, onsets, detections),
                   plant, ctrl)
+
+
+def _add_detections(detections: list, t: float, texts) -> None:
+    """The FDD events among a period's texts, at its time ``t``."""
+    for text in texts:
+        ev = parse_detection(text)
+        if ev is not None:
+            detections.append((t, *ev))
 
 
 def _first_step_at(t_s: float, dt: float) -> int:

@@ -126,17 +126,12 @@ class Plant:
             raise ValueError(f"expected 4 motor inputs, got shape {ua.shape}")
         if self.kind == "nonlinear" and self.use_kernel:
             # compiled hot loop (kernels.py), the inputs' clamp and eq. 8 included
-            if self._packed is None:
-                self._packed = pack_params(p, self.horizontal_coupling)
             self.u_applied = np.empty(4)
             event, value, self.on_ground = control_period(
-                self.x, ua, self.gamma, umax, self.u_applied, self._packed,
+                self.x, ua, self.gamma, umax, self.u_applied, self._kernel_params(),
                 self.horizontal_coupling, self._h, p.physics_substeps, self.crashed)
             self.t += p.physics_substeps * self._h
-            if event == 1:
-                self._crash(f"tilt {math.degrees(value):.0f} deg")
-            elif event == 2:
-                self._crash(f"touch-down at {value:.2f} m/s")
+            self._kernel_event(event, value)
         else:
             # the reference loop (pure functions of dynamics.py); the kernel above is the same
             # computation bit for bit for the nonlinear plant (tests check it)
@@ -176,6 +171,19 @@ class Plant:
             for i in range(12, 16):
                 x[i] = 0.0
 
+    def _kernel_params(self) -> np.ndarray:
+        """The parameters packed for the compiled period (once)."""
+        if self._packed is None:
+            self._packed = pack_params(self.params, self.horizontal_coupling)
+        return self._packed
+
+    def _kernel_event(self, event: int, value: float) -> None:
+        """A crash reported by the compiled period (its event code and value)."""
+        if event == 1:
+            self._crash(f"tilt {math.degrees(value):.0f} deg")
+        elif event == 2:
+            self._crash(f"touch-down at {value:.2f} m/s")
+
     def _crash(self, reason: str) -> None:
         self.crashed = True
         self.crash_reason = reason
@@ -203,9 +211,7 @@ class Plant:
         if self.kind != "nonlinear" or not self.use_kernel:
             return None
         p = self.params
-        if self._packed is None:
-            self._packed = pack_params(p, self.horizontal_coupling)
-        return (p.pwm_input_max, self._packed, self.horizontal_coupling, self._h,
+        return (p.pwm_input_max, self._kernel_params(), self.horizontal_coupling, self._h,
                 p.physics_substeps)
 
     def after_stretch(self, periods: int, event: int, value: float, on_ground: bool) -> None:
@@ -214,10 +220,7 @@ class Plant:
         p = self.params
         self.on_ground = on_ground
         self.t = (self.step_count + periods - 1) * p.dt_s + p.physics_substeps * self._h
-        if event == 1:
-            self._crash(f"tilt {math.degrees(value):.0f} deg")
-        elif event == 2:
-            self._crash(f"touch-down at {value:.2f} m/s")
+        self._kernel_event(event, value)
         self.step_count += periods
         self.t = self.step_count * p.dt_s
 
