@@ -376,17 +376,9 @@ class Sitl:
             # overtaken on the way by a newer answer (jitter): its plan is older, never use it
             link.counters.count("rejected", "stale command")
             return
-        c = list(msg.controls[:4])
-        if not all(math.isfinite(v) for v in c):
-            link.counters.count("rejected", "non-finite controls")
-            self.router.quiet.warning("non-finite controls", "rejected HIL_ACTUATOR_CONTROLS with "
-                                      "non-finite controls %s", c)
+        c = self._checked(link, msg.controls[:4], "controls")
+        if c is None:
             return
-        if not all(0.0 <= v <= 1.0 for v in c):
-            link.counters.count("rejected", "controls out of [0, 1] (clamped)")
-            self.router.quiet.warning("controls clamped", "clamped HIL_ACTUATOR_CONTROLS out of "
-                                      "[0, 1]: %s", c)
-            c = [min(max(v, 0.0), 1.0) for v in c]
         self.command = np.array(c) * umax
         self.command_step = step
         self.plan = [self.command] + self._predicted(link, msg, umax)
@@ -395,23 +387,29 @@ class Sitl:
             self._stat("latency_s", time.perf_counter() - sent)
         self.last_command_wall = time.monotonic()
 
+    def _checked(self, link, values, what: str) -> list[float] | None:
+        """A HIL_ACTUATOR_CONTROLS' ``what`` ("controls" or "predicted controls"): None when one
+        is not finite, else clamped to [0, 1]; either counted and logged (rate-limited)."""
+        c = list(values)
+        if not all(math.isfinite(v) for v in c):
+            link.counters.count("rejected", f"non-finite {what}")
+            self.router.quiet.warning(f"non-finite {what}", "rejected HIL_ACTUATOR_CONTROLS "
+                                      "with non-finite %s %s", what, c)
+            return None
+        if not all(0.0 <= v <= 1.0 for v in c):
+            link.counters.count("rejected", f"{what} out of [0, 1] (clamped)")
+            self.router.quiet.warning(f"{what} clamped", "clamped HIL_ACTUATOR_CONTROLS%s out of "
+                                      "[0, 1]: %s", "" if what == "controls" else " " + what, c)
+            c = [min(max(v, 0.0), 1.0) for v in c]
+        return c
+
     def _predicted(self, link, msg, umax: float) -> list[np.ndarray]:
-        """The inputs a command predicts for the periods after its own (frames.py), clamped to
-        [0, 1] like the command; none when it has none or one is not finite (counted)."""
+        """The inputs a command predicts for the periods after its own (frames.py), checked as
+        the command is; none when it has none or one is not finite (the command stands)."""
         n = predicted_count(msg.flags)
-        if not n:
+        p = self._checked(link, msg.controls[4:4 + 4 * n], "predicted controls") if n else None
+        if p is None:
             return []
-        p = list(msg.controls[4:4 + 4 * n])
-        if not all(math.isfinite(v) for v in p):
-            link.counters.count("rejected", "non-finite predicted controls")
-            self.router.quiet.warning("non-finite predicted controls", "ignored the predicted "
-                                      "inputs of a HIL_ACTUATOR_CONTROLS: not finite")
-            return []
-        if not all(0.0 <= v <= 1.0 for v in p):
-            link.counters.count("rejected", "predicted controls out of [0, 1] (clamped)")
-            self.router.quiet.warning("predicted controls clamped", "clamped the predicted "
-                                      "inputs of a HIL_ACTUATOR_CONTROLS out of [0, 1]")
-            p = [min(max(v, 0.0), 1.0) for v in p]
         return [np.array(p[4 * j:4 * j + 4]) * umax for j in range(n)]
 
     def _planned_input(self) -> np.ndarray:
