@@ -442,10 +442,12 @@ class TrackingController:
         with the filter's own model (A_k at the predicted heading, B_d, eq. 10's E gamma-hat
         with gamma-hat held, and eq. 1's remainder f_k of :meth:`_model_terms`), each period
         driven by the input before it, and the shaped reference moves on towards ``r`` as
-        :meth:`_shape` moves it. At each predicted state
-        the law is eq. 34 with the present gains and e1, then eq. 51 and the input limits.
+        :meth:`_shape` moves it (:meth:`_shaping_step`). At each predicted state the law is
+        eq. 34 with the present gains and e1, then eq. 51 and the input limits (:meth:`_limited`).
         Nothing of the controller changes: the gains, the RBFNN, the reference model and the
         integral adapt only on measured states. Entry j is the input for period k+1+j."""
+        if n == 0:
+            return []
         xa = np.array(self.filter.x, dtype=float)
         gam = np.array(self.filter.gamma, dtype=float)
         r = np.asarray(r, dtype=float)
@@ -459,14 +461,9 @@ class TrackingController:
             heading_model_into(self.d.Ad, c, s, A)
             model_terms_into(xa, gam, u, unmodelled, True, c, s, self._q0, self._fdd_params, Q, f)
             xa = A @ xa + self.d.Bd @ (u - self.u0) + fault_input_matrix(self.d.Bd, u) @ gam + f
-            want = r - rs
-            want[3] = wrap_angle(want[3])
-            rs = rs + np.clip(want, -self._r_step, self._r_step)
+            rs = rs + self._shaping_step(r, rs)[1]
             x = self._tracking_error(xa, rs, math.cos(xa[IPSI]), math.sin(xa[IPSI]))
-            u = self.gains.control(x, self.u0)                        # eq. 34
-            if self.features.compensation:
-                u = compensate(u, gam, self.cfg.compensation)         # eq. 51
-            u = np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
+            u = self._limited(self.gains.control(x, self.u0), gam)   # eq. 34, 51, limits
             out.append(u)
         return out
 
@@ -578,9 +575,7 @@ class TrackingController:
             term = self.rbfnn.modification(x)
             if self.gains.active:                                    # same dead zone as eq. 41
                 self.rbfnn.update(e, self.d.P, self.dt)
-        if self.features.compensation:
-            u = compensate(u, gamma_hat, self.cfg.compensation)      # eq. 51
-        u = np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
+        u = self._limited(u, gamma_hat)                              # eq. 51, limits
         # eq. 37 (32 without the RBFNN) in error coordinates: r is constant over the period
         xm_next = self.d.Amd @ xm + self.d.Bmd_mod @ term
         if self.features.integral:                                   # eq. 30: e1' = r - y
@@ -745,16 +740,25 @@ class TrackingController:
         way. Same for every controller. The reference model, kept relative to the shaped
         reference, moves back by the same amount."""
         rs, xm = self.r_shaped, self.xm
+        want, d = self._shaping_step(r, rs)
         for i, idx in enumerate(self._out):
-            want = float(r[i] - rs[i])
-            if i == 3:
-                want = wrap_angle(want)
-            step = self._r_step[i]
-            d = min(max(want, -step), step)
-            self._ramping[i] = abs(want - d) > 1e-12     # still on the way after this period
-            rs[i] += d
-            xm[idx] -= d
+            self._ramping[i] = abs(want[i] - d[i]) > 1e-12     # still on the way after this period
+            rs[i] += d[i]
+            xm[idx] -= d[i]
         return rs.copy()
+
+    def _shaping_step(self, r: np.ndarray, rs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """How far the shaped reference ``rs`` would go towards ``r`` (yaw the short way) and
+        how far it goes this period, at most the rate limit: (want, d)."""
+        want = np.asarray(r, dtype=float) - rs
+        want[3] = wrap_angle(float(want[3]))
+        return want, np.minimum(np.maximum(want, -self._r_step), self._r_step)
+
+    def _limited(self, u: np.ndarray, gamma_hat: np.ndarray) -> np.ndarray:
+        """Eq. 51 (where the controller compensates), then the input limits."""
+        if self.features.compensation:
+            u = compensate(u, gamma_hat, self.cfg.compensation)
+        return np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
 
     def _detections(self, g: np.ndarray) -> tuple[str, ...]:
         """A detection when gamma-hat crosses ``detect_threshold``; a new detection when a
