@@ -205,9 +205,7 @@ def start_sitl(procs: ProcessGroup, gcs_remote_port: int, *,
                start: str | None = "hover") -> Sitl:
     """``start``: a scenario whose start the vehicle takes (armed, hovering, GUIDED; ``hover``
     is 1 m above home); None: landed and disarmed at home, as for a ground tool."""
-    gcs, off = free_udp_port(), free_udp_port()
-    while off == gcs:
-        off = free_udp_port()
+    gcs, off = free_udp_port(), free_udp_port()        # distinct (free_udp_port)
     if offboard_remote_port is None:
         offboard_remote_port = free_udp_port()     # nobody listens there
     argv = PY + ["sitl", "--gcs-bind", f"{LOCAL}:{gcs}",

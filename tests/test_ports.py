@@ -47,3 +47,40 @@ def test_frozen():
 def test_invalid_instance_is_a_clear_error(bad):
     with pytest.raises(ValueError, match=r"instance must be an integer in 0\.\.99"):
         instance_ports(bad)
+
+
+
+def test_free_udp_port_never_hands_out_the_same_port_twice_in_a_row(monkeypatch):
+    """The kernel may give one free port to two bind(0) calls in a row (a SITL and a companion
+    then collide): free_udp_port skips a port it handed out within its last 64."""
+    from qafttc_mav.mavlink import driver
+    given = iter([47001, 47001, 47001, 47002])          # what the kernel's bind(0) returns
+
+    class FakeSocket:
+        def __init__(self, *a):
+            self.port = next(given)
+
+        def bind(self, addr):
+            assert addr == ("127.0.0.1", 0)
+
+        def getsockname(self):
+            return ("127.0.0.1", self.port)
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(driver, "_HANDED_OUT", [])
+    monkeypatch.setattr(driver.socket, "socket", FakeSocket)
+    assert [driver.free_udp_port(), driver.free_udp_port()] == [47001, 47002]
+
+
+def test_free_udp_ports_are_distinct_and_bindable():
+    import socket
+    from qafttc_mav.mavlink.driver import free_udp_port
+    ports = [free_udp_port() for _ in range(64)]
+    assert len(set(ports)) == 64
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", ports[-1]))          # nothing is bound to it
+    finally:
+        s.close()

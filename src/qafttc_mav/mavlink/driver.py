@@ -43,12 +43,27 @@ FAULT_RE = re.compile(r"FAULT m(\d) LOE ([0-9.]+) t=([0-9.]+)")
 CRASH_RE = re.compile(r"CRASH (.*) t=([0-9.]+)")
 
 
+_HANDED_OUT: list[int] = []          # the ports free_udp_port gave out last, newest at the end
+_HANDED_OUT_KEEP = 64
+_HANDED_OUT_LOCK = threading.Lock()
+
+
 def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+    """A UDP port on 127.0.0.1 that nothing is bound to now and that this process has not handed
+    out among its last 64. The kernel may give the same free port to two bind(0) calls in a row,
+    and the two processes it was meant for then collide ("Address already in use", seen once in
+    CI: a SITL and a companion given the same port)."""
+    with _HANDED_OUT_LOCK:
+        for _ in range(1000):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+            s.close()
+            if port not in _HANDED_OUT:
+                _HANDED_OUT.append(port)
+                del _HANDED_OUT[:-_HANDED_OUT_KEEP]
+                return port
+    raise OSError("no free UDP port that was not handed out just before")
 
 
 # the last line of a child's log that says why it failed: our CLI's one-line error (argparse's
@@ -200,10 +215,7 @@ class FlightPorts:
 
     @classmethod
     def free(cls) -> "FlightPorts":
-        ports = set()
-        while len(ports) < 4:
-            ports.add(free_udp_port())
-        return cls(*sorted(ports))
+        return cls(*sorted(free_udp_port() for _ in range(4)))     # four distinct ports
 
 
 def keep_for_record(msg, vehicle_sysid: int) -> bool:
