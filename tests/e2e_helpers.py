@@ -418,3 +418,23 @@ def wait_for(predicate, timeout: float, what: str, period: float = 0.02):
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
         time.sleep(period)
+
+
+def udp_sockets() -> dict:
+    """{local port: (rx_queue bytes, kernel drops)} of the loopback UDP sockets."""
+    out = {}
+    with open("/proc/net/udp") as fh:
+        next(fh)
+        for line in fh:
+            f = line.split()
+            port = int(f[1].split(":")[1], 16)
+            out[port] = (int(f[4].split(":")[1], 16), int(f[-1]))
+    return out
+
+
+def wait_queue_below(port: int, limit: int, timeout: float = 5.0) -> None:
+    """Until the datagrams waiting at local UDP ``port`` take less than ``limit`` bytes (a
+    flooding test paces itself on its receiver, so the kernel does not drop what it sends)."""
+    deadline = time.monotonic() + timeout
+    while udp_sockets().get(port, (0, 0))[0] >= limit and time.monotonic() < deadline:
+        time.sleep(0.001)

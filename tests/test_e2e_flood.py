@@ -33,7 +33,7 @@ import pytest
 from pymavlink.dialects.v10 import common as M1
 
 from e2e_helpers import (M, MavClient, ProcessGroup, corrupt_crc, free_udp_port, read_log,
-                         rss_kb, start_companion, start_sitl, wait_sitl_heartbeat)
+                         rss_kb, start_companion, start_sitl, udp_sockets, wait_sitl_heartbeat)
 
 TOTAL = 100_000
 # per port: datagrams of each class (the GCS port gets the odd 1,000 more)
@@ -48,18 +48,6 @@ PLAN = {
 BAD_VALUES = (math.nan, math.inf, -math.inf, 1e38)
 QUEUE_LIMIT = 256 * 1024          # bytes waiting at a receiver before the sender waits
 RATE = 4000.0                     # datagrams per second, all ports together (at most)
-
-
-def udp_sockets() -> dict:
-    """{local port: (rx_queue bytes, kernel drops)} of the loopback UDP sockets."""
-    out = {}
-    with open("/proc/net/udp") as fh:
-        next(fh)
-        for line in fh:
-            f = line.split()
-            port = int(f[1].split(":")[1], 16)
-            out[port] = (int(f[4].split(":")[1], 16), int(f[-1]))
-    return out
 
 
 def _clean(b: bytes) -> bytes:

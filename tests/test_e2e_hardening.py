@@ -20,7 +20,8 @@ import time
 import pytest
 
 from e2e_helpers import (M, PY, MavClient, ProcessGroup, free_udp_port, pid_str, read_log,
-                         rss_kb, start_companion, start_sitl, wait_sitl_heartbeat)
+                         rss_kb, start_companion, start_sitl, wait_queue_below,
+                         wait_sitl_heartbeat)
 
 KEY_TEXT = "hardening-test"
 
@@ -96,6 +97,8 @@ def test_a_flood_of_bad_frames_is_counted_per_datagram_in_bounded_memory(hover):
         gcs.send_raw(bytes(chunk))
         if d % 16 == 0:
             time.sleep(0.005)        # the kernel's receive buffer would drop a faster burst
+            # and wait while the SITL is behind: a busy vCPU let the kernel drop 9-14 % (CI)
+            wait_queue_below(s.gcs[1], 64 * 1024)
     gcs.param_read("SIM_MASS_KG", timeout=5.0)       # still answering
     gcs.drain()
     ss1 = gcs.sys_status()
