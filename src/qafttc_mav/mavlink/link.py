@@ -87,9 +87,10 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]
 
 
 KINDS = ("bad_data", "truncated", "wrong_target", "rejected", "unsigned", "bad_signature",
-         "unbound")
+         "old_timestamp", "unbound")
 MAX_UNKNOWN_IDS = 32        # distinct unknown message ids tallied; the rest go under "other"
-MAX_PEERS = 16              # peers a link answers at once (more are not learnt)
+MAX_PEERS = 16              # peers a link answers at once (more are not learnt; with signing on,
+#                             only a sender of a validly signed frame is learnt)
 RATE_WINDOW_S = 10.0        # drop_rate_comm is the drop rate over this recent window
 
 
@@ -102,8 +103,11 @@ class LinkCounters:
 
     Kinds: bad_data (random bytes, bad CRC, unknown id, bad header), truncated, wrong_target
     (addressed to another system), rejected (decoded but refused: NaN, out of range, unknown
-    parameter ...), unsigned and bad_signature (signing on), unbound (actuator commands or
-    frames on the offboard link from a sender that is not the bound companion)."""
+    parameter ...), unsigned, bad_signature and old_timestamp (signing on: a signed frame
+    whose timestamp is not newer than its stream's last, also across a restart, or a new
+    stream's more than a minute behind), unbound
+    (actuator commands or frames on the offboard link from a sender that is not the bound
+    companion)."""
 
     datagrams: int = 0
     messages: int = 0
@@ -113,6 +117,7 @@ class LinkCounters:
     rejected: int = 0
     unsigned: int = 0
     bad_signature: int = 0
+    old_timestamp: int = 0
     unbound: int = 0
     dropped_datagrams: int = 0
     v1_messages: int = 0          # decoded from MAVLink 1 frames (accepted, as PX4 does)
@@ -120,6 +125,11 @@ class LinkCounters:
     by_reason: dict = field(default_factory=dict)
     unknown_ids: dict = field(default_factory=dict)
     _window: list = field(default_factory=list)      # (time, datagrams, dropped) samples
+
+    @property
+    def signing_refused(self) -> int:
+        """Frames refused by signing: unsigned, badly signed or with too old a timestamp."""
+        return self.unsigned + self.bad_signature + self.old_timestamp
 
     @property
     def dropped(self) -> int:
@@ -170,7 +180,8 @@ REASONS = frozenset({
     "stale state", "SETUP_SIGNING refused", "oversized datagram", "not the bound vehicle",
     "state out of range", "non-finite predicted controls",
     "predicted controls out of [0, 1] (clamped)", "stale command",
-    "command ahead of the vehicle", "other"})
+    "command ahead of the vehicle", "timestamp too old", "vehicle state from another system",
+    "not from the vehicle", "parameter type mismatch", "mission item refused", "other"})
 
 
 def bad_data_reason(text: str, frame: bytes = b"") -> tuple[str, str]:
@@ -290,6 +301,8 @@ class UdpLink:
         return dests
 
     def pack(self, msg) -> bytes:
+        if self.signing is not None:
+            self.signing.stamp(self)
         buf = msg.pack(self.tx)
         self.tx.seq = (self.tx.seq + 1) % 256
         return buf
@@ -422,7 +435,11 @@ class UdpLink:
             mtype = m.get_type()
             if mtype == "BAD_DATA":
                 text = str(getattr(m, "reason", "bad data"))
-                kind, reason = bad_data_reason(text, bytes(getattr(m, "data", b"") or b""))
+                frame = bytes(getattr(m, "data", b"") or b"")
+                kind, reason = bad_data_reason(text, frame)
+                if kind == "bad_signature" and self.signing is not None:
+                    reason = self.signing.failure(frame)
+                    kind = "old_timestamp" if reason == "timestamp too old" else kind
                 dropped.setdefault(reason, (kind, text))
             elif mtype.startswith("UNKNOWN"):     # a valid frame, message id unknown
                 dropped.setdefault("unknown message id", ("bad_data", mtype))
@@ -462,9 +479,13 @@ class UdpLink:
             if data:
                 msgs = self.decode(data, peer)
                 out += [(m, bytes(m.get_msgbuf()), peer) for m in msgs]
-                heard = heard or bool(msgs)
+                # with signing on, only a validly signed frame makes its sender a peer (an
+                # unsigned RADIO_STATUS passes, but earns no telemetry and takes no place)
+                heard = heard or any(self.signing is None or m.get_signed() for m in msgs)
             if heard and self.learn_peers and (peer in self.peers or len(self.peers) < MAX_PEERS):
                 self.peers[peer] = time.monotonic()
+        if self.signing is not None:
+            self.signing.after_receive()
         return out
 
     def close(self) -> None:

@@ -41,6 +41,7 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
            M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_SENSOR_BATTERY |
            M.MAV_SYS_STATUS_GEOFENCE | M.MAV_SYS_STATUS_PREARM_CHECK)
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT |
+                M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE |
                 M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT |
                 M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED |
                 M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
@@ -105,14 +106,15 @@ class Streams:
         """The vehicle's full link counters (both links), 1 Hz with the heartbeat, as
         NAMED_VALUE_INT: V_RX datagrams received, V_DROP everything refused, V_BAD bad data
         and truncated frames, V_REJ decoded but refused, V_WRONG for another system, V_SIG
-        unsigned or badly signed, V_UNBOUND from a sender that is not the bound companion."""
+        refused by signing (unsigned, badly signed, timestamp too old), V_UNBOUND from a
+        sender that is not the bound companion."""
         v = self.v
         c = [v.gcs.counters, v.off.counters]
         tb = int(round(v.k * self.dt * 1000)) & 0xFFFFFFFF
         vals = (("V_RX", sum(x.datagrams for x in c)), ("V_DROP", sum(x.dropped for x in c)),
                 ("V_BAD", sum(x.bad_data + x.truncated for x in c)),
                 ("V_REJ", sum(x.rejected for x in c)), ("V_WRONG", sum(x.wrong_target for x in c)),
-                ("V_SIG", sum(x.unsigned + x.bad_signature for x in c)),
+                ("V_SIG", sum(x.signing_refused for x in c)),
                 ("V_UNBOUND", sum(x.unbound for x in c)))
         return [tx.named_value_int_encode(tb, n.encode(), min(val, 2 ** 31 - 1)) for n, val in vals]
 
@@ -177,7 +179,7 @@ class Streams:
                 SENSORS, SENSORS, self.health(), 0, int(round(b.voltage_v * 1000)),
                 int(round(b.current_a * 100)), int(round(100 * b.remaining(bp))), drop_rate,
                 sat(sum(x.dropped_datagrams + x.rejected + x.wrong_target + x.unbound for x in c)),
-                sat(sum(x.bad_data + x.unsigned + x.bad_signature for x in c)),
+                sat(sum(x.bad_data + x.signing_refused for x in c)),
                 sat(sum(x.truncated for x in c)), sat(sum(x.wrong_target for x in c)),
                 sat(sum(x.rejected + x.unbound for x in c)))
         ned = self.ned()
