@@ -17,6 +17,7 @@ log = logging.getLogger(__name__)
 # companion --predict: 0..frames.PREDICTED_BLOCKS (kept numpy-free here; a test ties the two)
 PREDICTED_BLOCKS = 3
 _predicted_blocks = number("number of periods", 0, PREDICTED_BLOCKS, integer=True)
+_sysid = number("system id", 1, 255, integer=True)
 
 
 def _controller_kinds() -> tuple[str, ...]:
@@ -165,7 +166,8 @@ def cmd_companion(args) -> int:
     opts = CompanionOptions(instance=args.instance, controller=args.controller, bind=args.bind,
                             remote=args.remote, max_idle_s=args.max_idle, stats_path=args.stats,
                             counters_path=args.counters, loe_interval_s=args.loe_interval,
-                            signing_key=args.signing_key, predicted_blocks=args.predict)
+                            signing_key=args.signing_key, predicted_blocks=args.predict,
+                            vehicle_sysid=args.vehicle_sysid)
     return Companion(vcfg, ccfg, opts).run()
 
 
@@ -252,8 +254,11 @@ def add_commands(sub) -> None:
     c.add_argument("--controller", choices=LazyChoices(_controller_kinds), default="afttcs",
                    metavar="KIND", help="%(choices)s (default %(default)s)")
     c.add_argument("--bind", type=_addr, help="listen address (default 127.0.0.1:14540+i)")
-    c.add_argument("--remote", type=_addr, help="SITL address; only it is read (default: the "
-                   "first vehicle heard, by its HEARTBEAT or ODOMETRY)")
+    c.add_argument("--remote", type=_addr, help="SITL address; only it is read (default: "
+                   "instance I's offboard port, 127.0.0.1:14580+I)")
+    c.add_argument("--vehicle-sysid", type=_sysid, metavar="N", help="the vehicle's system id "
+                   "(1..255; default 1+I): state, status and set-points are taken from its "
+                   "component 1 only")
     c.add_argument("--max-idle", type=MAX_IDLE, metavar="S",
                    help="exit after S s (> 0, <= 1e6) without a state")
     c.add_argument("--loe-interval", type=LOE_INTERVAL, default=0.1, metavar="S",

@@ -56,7 +56,8 @@ class CompanionOptions:
     instance: int = 0
     controller: str = "afttcs"
     bind: tuple[str, int] | None = None
-    remote: tuple[str, int] | None = None     # default: learnt from the first packet
+    remote: tuple[str, int] | None = None     # the SITL (default: instance i's offboard port)
+    vehicle_sysid: int | None = None          # the vehicle's system id (default: 1 + instance)
     loe_interval_s: float = 0.1               # NAMED_VALUE_FLOAT LOE1..4 at 10 Hz
     lockstep_flag: bool = True
     max_idle_s: float | None = None           # exit after this long without any state
@@ -69,6 +70,17 @@ class CompanionOptions:
     @property
     def sysid(self) -> int:
         return 1 + self.instance
+
+    @property
+    def vehicle(self) -> tuple[int, int]:
+        """(system, component) of the vehicle: the only sender whose state, status, applied
+        inputs and set-points the companion acts on."""
+        return (self.sysid if self.vehicle_sysid is None else self.vehicle_sysid, 1)
+
+
+# what the vehicle tells the companion: acted on only when it comes from the vehicle itself
+VEHICLE_ONLY = frozenset({"ODOMETRY", "EXTENDED_SYS_STATE", "ACTUATOR_OUTPUT_STATUS",
+                          "SET_POSITION_TARGET_LOCAL_NED", "HEARTBEAT"})
 
 
 # a state beyond these is not a quadrotor's: rejected, never flown on (e.g. 1e38 fields)
@@ -97,8 +109,13 @@ class Companion:
         from ..warmup import warm_up
         warm_up(vcfg, ccfg, (opts.controller,))   # kernels ready before the first state arrives
         from .ports import instance_ports
-        self.link = UdpLink("companion", opts.bind or ("127.0.0.1", instance_ports(opts.instance).companion),
-                            opts.remote, opts.sysid, COMPID)
+        ports = instance_ports(opts.instance)
+        # bound to one SITL address: nothing from another sender is read, and no one else
+        # learns its telemetry (PX4's ports: the SITL's offboard link of instance i sends from
+        # 14580+i)
+        self.link = UdpLink("companion", opts.bind or ("127.0.0.1", ports.companion),
+                            opts.remote or ("127.0.0.1", ports.offboard_local), opts.sysid, COMPID,
+                            learn_peers=False)
         self.signer = None
         if opts.signing_key:
             from .signing import Signer
@@ -151,10 +168,6 @@ class Companion:
                 if r:
                     unbound_seen = None
                     for msg, _raw, peer in self.link.receive():
-                        if self.link.remote is None and msg.get_srcComponent() == 1 and \
-                                msg.get_type() in ("HEARTBEAT", "ODOMETRY"):
-                            self.link.remote = peer      # bound to the first vehicle heard
-                            log.info("companion: bound to the vehicle at %s:%d", *peer)
                         if peer != self.link.remote:
                             # only the bound vehicle is read (counted once per datagram)
                             if unbound_seen is not peer:
@@ -166,9 +179,11 @@ class Companion:
                             continue
                         try:
                             self._handle(msg)
-                        except Exception:
+                        except Exception as exc:   # a handler bug must never stop the loop
                             self.link.counters.count("rejected", "handler error")
-                            log.exception("companion: error handling %s", msg.get_type())
+                            self.link.quiet.warning("handler error", "companion: error handling "
+                                                    "%s: %s: %s", msg.get_type(),
+                                                    type(exc).__name__, exc)
         finally:
             if self.signer is not None:
                 self.signer.persist()
@@ -190,11 +205,20 @@ class Companion:
         if ts not in (None, 0, self.opts.sysid):
             self.link.counters.count("wrong_target", "wrong target system")
             return
+        if mtype in VEHICLE_ONLY and (msg.get_srcSystem(), msg.get_srcComponent()) != self.opts.vehicle:
+            # the vehicle routes ground tools' frames to us too: a HEARTBEAT of theirs is
+            # normal; a state, status or set-point not from the vehicle is refused and counted
+            if mtype != "HEARTBEAT" or msg.get_srcComponent() == 1:
+                self.link.counters.count("rejected", "not from the vehicle")
+                self.link.quiet.warning("not from the vehicle", "companion: dropped %s from %d/%d, "
+                                        "not the vehicle %d/%d", mtype, msg.get_srcSystem(),
+                                        msg.get_srcComponent(), *self.opts.vehicle)
+            return
         if mtype == "ODOMETRY":
             self._on_state(msg)
-        elif mtype == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.get_srcSystem() == self.opts.sysid:
+        elif mtype == "HEARTBEAT":
             self.vehicle_armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-        elif mtype == "EXTENDED_SYS_STATE" and msg.get_srcComponent() == 1:
+        elif mtype == "EXTENDED_SYS_STATE":
             self.landed_state = int(msg.landed_state)
         elif mtype == "ACTUATOR_OUTPUT_STATUS":
             self._applied = (int(msg.time_usec), int(msg.active), list(msg.actuator))
@@ -207,27 +231,31 @@ class Companion:
                                                            msg.get_srcComponent()))
 
     def _accept_jump(self, t_us: int) -> bool:
-        """A state more than JUMP_US after the last accepted one. A single such state (a
-        hostile or corrupted time_usec) is rejected and counted, and later states on the old
-        time line go on as before. The vehicle's clock really moved on (a SITL restarted with
-        another start time, a link outage) when the jump repeats: JUMP_CONFIRM states in a row,
-        each at most JUMP_US after the one before, or any after JUMP_WALL_S of silence. Then
-        the controller starts over at the new state (the reference is kept)."""
+        """A state more than JUMP_US after or before the last accepted one (or behind it after
+        JUMP_WALL_S of silence). A single such state (a hostile or corrupted time_usec) is
+        rejected and counted, and later states on the old time line go on as before. The
+        vehicle's clock really moved (a SITL restarted, with its state at 0 lost on the way, or
+        with another start time; a link outage) when the jump repeats: JUMP_CONFIRM states in
+        a row, each at most JUMP_US after the one before, or any after JUMP_WALL_S of silence.
+        Then the controller starts over at the new state (the reference is kept)."""
         cand = self._jump
         if cand is not None and 0 < t_us - cand[0] <= JUMP_US:
             self._jump = (t_us, cand[1] + 1)
         else:
             self._jump = (t_us, 1)
-        silent = time.monotonic() - self._last_state_wall > JUMP_WALL_S
-        if self._jump[1] < JUMP_CONFIRM and not silent:
+        if self._jump[1] < JUMP_CONFIRM and not self._silent():
             self.link.counters.count("rejected", "state time jump")
-            self.link.quiet.warning("state time jump", "rejected ODOMETRY %.3f s after the last state",
+            self.link.quiet.warning("state time jump", "rejected ODOMETRY %+.3f s from the last state",
                                     (t_us - self.last_state_us) * 1e-6)
             return False
         log.warning("companion: vehicle time jumped to %.3f s, restarting the controller", t_us * 1e-6)
         self._jump = None
         self.ctrl = None
         return True
+
+    def _silent(self) -> bool:
+        """No state accepted for JUMP_WALL_S (wall clock)."""
+        return time.monotonic() - self._last_state_wall > JUMP_WALL_S
 
     def _periods(self, t_us: int):
         """The inputs the vehicle applied in each period since the previous state, oldest
@@ -273,12 +301,14 @@ class Companion:
                                         "the flight envelope", new[:3])
                 return
         if not msg.type_mask & YAW_IGNORE:
-            if not (math.isfinite(msg.yaw) and abs(msg.yaw) <= 2.0 * math.pi):
+            if math.isfinite(msg.yaw) and abs(msg.yaw) <= 2.0 * math.pi:
+                new[3] = wrap_angle(ned[3])
+            else:
+                # the position still counts (a LAND must land whatever yaw came with it); the
+                # yaw reference stays what it was
                 self.link.counters.count("rejected", "set-point yaw not finite or beyond 2 pi")
-                self.link.quiet.warning("set-point yaw not finite or beyond 2 pi", "rejected set-point yaw %r",
-                                        msg.yaw)
-                return
-            new[3] = wrap_angle(ned[3])
+                self.link.quiet.warning("set-point yaw not finite or beyond 2 pi", "set-point yaw %r "
+                                        "refused, its position taken", msg.yaw)
         self.reference = new
 
     def _on_state(self, msg) -> None:
@@ -304,12 +334,15 @@ class Companion:
                 self.last_state_us = None
                 self.next_loe_s = 0.0
                 self._jump = None
-            else:
+            elif self.last_state_us - t_us <= JUMP_US and not self._silent():
                 self.link.counters.count("rejected", "stale state")
                 return
-        if self.last_state_us is not None and t_us - self.last_state_us > JUMP_US:
+        if self.last_state_us is not None and (abs(t_us - self.last_state_us) > JUMP_US or
+                                               t_us < self.last_state_us):
+            # far ahead or far behind, or behind after a silence (see _accept_jump)
             if not self._accept_jump(t_us):
                 return
+            self.next_loe_s = 0.0
         y = ned_to_model((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.q,
                          (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
         self._last_state_wall = time.monotonic()
@@ -387,13 +420,13 @@ class Companion:
     def _publish_counters(self) -> None:
         """The companion's own link counters, 1 Hz, as NAMED_VALUE_INT (full 32-bit counts):
         C_RX datagrams received, C_DROP everything refused, C_BAD bad data and truncated
-        frames, C_REJ decoded but refused, C_WRONG for another system, C_SIG unsigned or badly
-        signed (signing on)."""
+        frames, C_REJ decoded but refused, C_WRONG for another system, C_SIG refused by signing
+        (unsigned, badly signed, timestamp too old)."""
         c = self.link.counters
         tb = int(round((self.last_state_us or 0) * 1e-3)) & 0xFFFFFFFF
         for name, value in (("C_RX", c.datagrams), ("C_DROP", c.dropped),
                             ("C_BAD", c.bad_data + c.truncated), ("C_REJ", c.rejected),
-                            ("C_WRONG", c.wrong_target), ("C_SIG", c.unsigned + c.bad_signature)):
+                            ("C_WRONG", c.wrong_target), ("C_SIG", c.signing_refused)):
             self.link.queue(self.link.tx.named_value_int_encode(tb, name.encode(),
                                                                 min(value, 2 ** 31 - 1)))
         self.link.flush()

@@ -13,6 +13,9 @@ order. Exceptions, each for a reason:
   health bits, and forwarded.
 - Frames from the companion that the vehicle only routes (heartbeat, NAMED_VALUE_FLOAT) are
   CRC-checked and forwarded without decoding (they are most of the traffic).
+- **Vehicle state from the GCS link** (ODOMETRY, EXTENDED_SYS_STATE, ACTUATOR_OUTPUT_STATUS and
+  the other messages that describe a vehicle, ``VEHICLE_STATE``) is never forwarded to the
+  companion: only the vehicle tells it its state. Such frames are refused and counted.
 """
 
 from __future__ import annotations
@@ -38,6 +41,11 @@ POS_IGNORE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y
 YAW_IGNORE = M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
 FTP_NAK, FTP_ERR_UNKNOWN_COMMAND = 129, 7
 GLOBAL_FRAMES = (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+# messages that describe a vehicle: arriving on the GCS link they are someone else's claim
+VEHICLE_STATE = frozenset({
+    "ODOMETRY", "EXTENDED_SYS_STATE", "ACTUATOR_OUTPUT_STATUS", "HIL_STATE",
+    "HIL_STATE_QUATERNION", "LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION",
+    "GLOBAL_POSITION_INT", "SERVO_OUTPUT_RAW", "SYS_STATUS", "HIL_ACTUATOR_CONTROLS"})
 
 
 class Router:
@@ -82,9 +90,11 @@ class Router:
                     continue
                 try:
                     self.handle(link, other, msg, raw)
-                except Exception:  # a handler bug must never stop the vehicle
+                except Exception as exc:  # a handler bug must never stop the vehicle
                     link.counters.count("rejected", "handler error")
-                    log.exception("%s: error handling %s", link.name, msg.get_type())
+                    self.quiet.warning("handler error", "%s: error handling %s from %d/%d: %s: %s",
+                                       link.name, msg.get_type(), msg.get_srcSystem(),
+                                       msg.get_srcComponent(), type(exc).__name__, exc)
 
     def targets(self, link, msg) -> tuple[bool, bool]:
         """(handle here, forward) following MAVLink routing rules."""
@@ -119,6 +129,12 @@ class Router:
             link.counters.count("unbound", "not the bound companion")
             self.quiet.warning("not the bound companion", "%s: dropped HIL_ACTUATOR_CONTROLS from "
                                "%d/%d: actuator commands come from the companion only", link.name,
+                               msg.get_srcSystem(), msg.get_srcComponent())
+            return
+        if mtype in VEHICLE_STATE and link is v.gcs:
+            link.counters.count("rejected", "vehicle state from another system")
+            self.quiet.warning("vehicle state from another system", "%s: dropped %s from %d/%d: "
+                               "only the vehicle tells the companion its state", link.name, mtype,
                                msg.get_srcSystem(), msg.get_srcComponent())
             return
         if mtype == "HIL_ACTUATOR_CONTROLS" and link is v.off:
