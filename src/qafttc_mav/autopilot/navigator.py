@@ -95,13 +95,23 @@ class Refused(Exception):
     """A command the navigator does not accept now; the text says why (sent as STATUSTEXT)."""
 
 
+def wrap_yaw(yaw: float) -> float:
+    return math.atan2(math.sin(yaw), math.cos(yaw))          # to [-pi, pi]
+
+
+def check_yaw(yaw: float | None) -> None:
+    """A commanded yaw (rad, None: keep) is finite and within +/-2 pi (beyond: degrees?)."""
+    if yaw is not None and not (math.isfinite(yaw) and abs(yaw) <= 2 * math.pi):
+        raise Refused(f"yaw {yaw:g} rad beyond +/-2 pi (yaw is in radians)")
+
+
 @dataclass
 class Navigator:
     settings: NavSettings = field(default_factory=NavSettings)
     armed: bool = False
     mode: Mode = Mode.HOLD
     landed: Landed = Landed.ON_GROUND
-    target: tuple[float, float, float, float] | None = None    # north, east, down, yaw
+    _target: tuple[float, float, float, float] | None = None    # see ``target``
     mission: list[NavItem] = field(default_factory=list)
     mission_current: int = 0
     mission_complete: bool = False
@@ -116,6 +126,18 @@ class Navigator:
     _rtl_phase: str = ""
     _takeoff_alt: float = 0.0
     _next_mode: Mode = Mode.HOLD
+
+    @property
+    def target(self) -> tuple[float, float, float, float] | None:
+        """North, east, down (m), yaw (rad, wrapped to [-pi, pi]), or None. Commands are
+        validated before; a target that is not finite is a bug, raised, never flown."""
+        return self._target
+
+    @target.setter
+    def target(self, value) -> None:
+        if value is not None and not all(math.isfinite(x) for x in value):
+            raise ValueError(f"navigator target not finite: {value}")
+        self._target = None if value is None else (*map(float, value[:3]), wrap_yaw(value[3]))
 
     # ------------------------------------------------------------------ start
     def start_in_air(self, view: VehicleView) -> None:
@@ -142,10 +164,11 @@ class Navigator:
     def _yaw(self) -> float:
         return self.target[3] if self.target is not None else self._view.yaw
 
-    def check_target(self, north: float, east: float, alt: float) -> None:
+    def check_target(self, north: float, east: float, alt: float, yaw: float | None = None):
         s = self.settings
         if not all(math.isfinite(v) for v in (north, east, alt)):
             raise Refused("target not finite")
+        check_yaw(yaw)
         if abs(north) > s.xy_max_m or abs(east) > s.xy_max_m:
             raise Refused(f"target beyond the {s.xy_max_m:g} m geofence")
         if not s.alt_min_m <= alt <= s.alt_max_m:
@@ -267,8 +290,11 @@ class Navigator:
         return mode
 
     # ------------------------------------------------------------------ commands
-    def takeoff(self, alt: float | None) -> None:
-        alt = self.settings.takeoff_alt_m if alt is None or not math.isfinite(alt) else alt
+    def takeoff(self, alt: float | None) -> None:       # alt above home (None: MIS_TAKEOFF_ALT)
+        if alt is None:
+            alt = self.settings.takeoff_alt_m
+        elif not math.isfinite(alt):
+            raise Refused(f"Takeoff denied: altitude {alt} not finite")
         if not self.armed:
             raise Refused("Takeoff denied: disarmed")
         if self.landed not in (Landed.ON_GROUND, Landed.TAKEOFF):
@@ -286,7 +312,7 @@ class Navigator:
         """MAV_CMD_DO_REPOSITION / goto: HOLD at the new point."""
         if not self.flying:
             raise Refused("Reposition denied: not flying")
-        self.check_target(north, east, alt)
+        self.check_target(north, east, alt, yaw)
         if self.mode != Mode.HOLD:
             self.mode = Mode.HOLD
             self._say("Mode HOLD")
@@ -302,6 +328,7 @@ class Navigator:
         n, e, d = (north, east, down) if position else base[:3]
         y = base[3] if yaw is None else yaw
         sp = (n, e, d, y)
+        check_yaw(yaw)
         if position:
             self.check_target(n, e, -d)
         self._offboard_sp = sp

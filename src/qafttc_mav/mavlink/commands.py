@@ -111,7 +111,9 @@ class CommandService:
     # ------------------------------------------------------------------ telemetry requests
     def _request_message(self, link, c: Cmd):
         mid = {M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-               M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION}.get(c.command, int(c.params[0]))
+               M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION}.get(c.command)
+        if mid is None:                   # REQUEST_MESSAGE: param1 is the id (checked finite)
+            mid = int(c.params[0])
         out = self.v.streams.message(mid, link.tx)
         if out is None:
             return M.MAV_RESULT_UNSUPPORTED
@@ -125,6 +127,8 @@ class CommandService:
 
     # ------------------------------------------------------------------ faults
     def _inject_failure(self, link, c: Cmd):
+        if not all(float(x).is_integer() for x in c.params[:3]):
+            raise Refused("INJECT_FAILURE: non-integer unit, type or motor")
         unit, ftype, inst = (int(x) for x in c.params[:3])
         if unit != M.FAILURE_UNIT_SYSTEM_MOTOR or ftype not in (M.FAILURE_TYPE_OK, M.FAILURE_TYPE_OFF) \
                 or not 0 <= inst <= 4:
@@ -156,10 +160,10 @@ class CommandService:
         return self._mode(mode)
 
     def _takeoff(self, link, c: Cmd):
-        alt = c.alt
+        alt = c.alt                       # NaN: the default altitude (MIS_TAKEOFF_ALT)
         if c.frame in ABS and math.isfinite(alt):
             alt -= self.v.vcfg.home.alt_m
-        self.v.nav.takeoff(alt if math.isfinite(alt) else None)
+        self.v.nav.takeoff(None if math.isnan(alt) else alt)
         return M.MAV_RESULT_ACCEPTED
 
     def _reposition(self, link, c: Cmd):
@@ -173,7 +177,7 @@ class CommandService:
             alt = c.alt if c.frame in REL else c.alt - self.v.vcfg.home.alt_m
         else:
             alt = -here[2]
-        yaw = c.params[3] if math.isfinite(c.params[3]) else None
+        yaw = None if math.isnan(c.params[3]) else c.params[3]   # NaN: keep the heading
         nav.reposition(north, east, alt, yaw)
         return M.MAV_RESULT_ACCEPTED
 

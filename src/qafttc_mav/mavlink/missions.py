@@ -9,8 +9,11 @@ Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT / MISSION_R
 MISSION_ITEM_INT / MISSION_ITEM n, as uploaded. Fence and rally types: count 0, uploads refused.
 
 Items flown: NAV_WAYPOINT (param1 hold s, param2 acceptance radius m, param4 yaw deg),
-NAV_TAKEOFF (altitude), NAV_LAND (lat/lon, 0 = where it is), NAV_RETURN_TO_LAUNCH,
-NAV_LOITER_TIME (param1 s). Frames GLOBAL(_INT) (altitude AMSL), GLOBAL_RELATIVE_ALT(_INT),
+NAV_TAKEOFF (altitude), NAV_LAND (lat/lon, 0, 0 = where it is, as ArduPilot reads it),
+NAV_RETURN_TO_LAUNCH, NAV_LOITER_TIME (param1 s). A waypoint's lat/lon are always a position:
+0, 0 is the Gulf of Guinea, outside the geofence (INVALID_PARAM5_X), never "here"; a waypoint
+that keeps the position is written in the MISSION frame. A non-finite x or y is INVALID_PARAM5_X
+or INVALID_PARAM6_Y. Frames GLOBAL(_INT) (altitude AMSL), GLOBAL_RELATIVE_ALT(_INT),
 LOCAL_NED, MISSION (no position). Item 0 as a NAV_WAYPOINT in an absolute GLOBAL frame is the
 home position in ArduPilot's convention (QGC WPL files, MAVProxy's ``wp load``): it is stored
 and read back but not flown. Progress: MISSION_CURRENT (seq, total, mission_state) at 1 Hz and
@@ -71,7 +74,7 @@ def to_nav_item(it: RawItem, home, check) -> NavItem | None:
     p1, p2, _p3, p4 = it.params
     north = east = alt = None
     if it.frame in ABS or it.frame in REL:
-        if it.x != 0 or it.y != 0:
+        if it.x != 0 or it.y != 0 or kind in (ItemKind.WAYPOINT, ItemKind.LOITER_TIME):
             north, east = global_to_ned(home, it.x * 1e-7, it.y * 1e-7)
         if math.isfinite(it.z):
             alt = it.z - home.alt_m if it.frame in ABS else it.z
@@ -174,6 +177,11 @@ class MissionService:
             return                      # a duplicate or out of order: the request is repeated
         if msg.get_type() == "MISSION_ITEM":   # float lat/lon (deg) or local metres
             scale = 1e4 if msg.frame == M.MAV_FRAME_LOCAL_NED else 1e7
+            for value, code in ((msg.x, M.MAV_MISSION_INVALID_PARAM5_X),
+                                (msg.y, M.MAV_MISSION_INVALID_PARAM6_Y)):
+                if not (math.isfinite(value) and abs(value * scale) < 2 ** 31):
+                    return self._refuse(link, msg, BadItem(code, f"mission item {msg.seq}: "
+                                                           f"coordinate {value} not finite"))
             x, y = int(round(msg.x * scale)), int(round(msg.y * scale))
         else:
             x, y = int(msg.x), int(msg.y)
@@ -183,11 +191,7 @@ class MissionService:
         try:
             nav = to_nav_item(raw, self.v.vcfg.home, self.v.nav.check_target)
         except BadItem as exc:
-            self._up = None
-            log.warning("mission upload refused: %s", exc.text)
-            self.v.say(exc.text[:50], M.MAV_SEVERITY_WARNING)
-            self._ack(link, msg, exc.result)
-            return
+            return self._refuse(link, msg, exc)
         up["got"].append(raw)
         up["nav"].append(nav)
         up["tries"] = 0
@@ -198,6 +202,13 @@ class MissionService:
         self._replace(up["got"], up["nav"])
         self._ack(link, msg, M.MAV_MISSION_ACCEPTED)
         self.v.say(f"Mission of {len(self.items)} items accepted", M.MAV_SEVERITY_INFO)
+
+    def _refuse(self, link, msg, exc: BadItem) -> None:
+        """The upload ends with the MISSION_ACK naming the problem; the old mission stays."""
+        self._up = None
+        link.quiet.warning("mission item refused", "mission upload refused: %s", exc.text)
+        self.v.say(exc.text[:50], M.MAV_SEVERITY_WARNING)
+        self._ack(link, msg, exc.result)
 
     def tick(self) -> None:
         """Re-request an item that did not come (wall clock), give up after RETRIES."""

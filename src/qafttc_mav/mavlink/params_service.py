@@ -1,7 +1,10 @@
 """The vehicle's parameters over the MAVLink parameter protocol.
 
 PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET -> PARAM_VALUE (REAL32, with index and
-count). A rejected PARAM_SET (unknown name, not finite, out of range) is answered as the
+count). Every parameter is a REAL32; a PARAM_SET's ``param_type`` says how its value is encoded,
+byte-wise as PX4 does (AUTOPILOT_VERSION advertises PARAM_ENCODE_BYTEWISE): an INT32 2 is the
+float whose bits are the integer 2, and is taken as 2.0. A 64-bit type cannot be carried in the
+float field and is refused as out of range. A rejected PARAM_SET (unknown name, not finite, out of range) is answered as the
 protocol says: PARAM_VALUE with the unchanged value (for a known name), preceded by PARAM_ERROR
 (DOES_NOT_EXIST or VALUE_OUT_OF_RANGE) so that a client such as MAVSDK can tell the reason
 instead of retrying into a timeout. Each rejection is logged and announced once per name and
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from dataclasses import dataclass
 from typing import Callable
 
@@ -38,6 +42,21 @@ def param_id(raw) -> str:
 
 
 ANNOUNCE_BURST = 5         # rejections announced at once; then one a second
+# byte-wise encodings of the integer types in PARAM_SET's float field (MAVLink's parameter protocol)
+INT_FORMATS = {M.MAV_PARAM_TYPE_UINT8: "<B", M.MAV_PARAM_TYPE_INT8: "<b",
+               M.MAV_PARAM_TYPE_UINT16: "<H", M.MAV_PARAM_TYPE_INT16: "<h",
+               M.MAV_PARAM_TYPE_UINT32: "<I", M.MAV_PARAM_TYPE_INT32: "<i"}
+
+
+def decoded_value(param_value: float, param_type: int) -> float | None:
+    """The value a PARAM_SET means: the float itself for REAL32 (and an unset 0), the integer
+    whose bytes it carries for an integer type; None for a type the field cannot carry."""
+    if param_type in (0, M.MAV_PARAM_TYPE_REAL32):
+        return float(param_value)
+    fmt = INT_FORMATS.get(param_type)
+    if fmt is None:
+        return None
+    return float(struct.unpack_from(fmt, struct.pack("<f", param_value))[0])
 
 
 class ParamService:
@@ -95,7 +114,15 @@ class ParamService:
 
     def _set(self, link, msg) -> None:
         name = param_id(msg.param_id)
-        v = float(msg.param_value)
+        v = decoded_value(msg.param_value, msg.param_type)
+        if v is None:
+            link.counters.count("rejected", "parameter type mismatch")
+            self._reject(link, msg, name, float(msg.param_value),
+                         M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+                         f"PARAM_SET {name}: type {msg.param_type} not supported")
+            if name in self.params:
+                link.send(self.encode(link.tx, name))          # the unchanged value
+            return
         if name not in self.params:
             link.counters.count("rejected", "unknown parameter")
             self._reject(link, msg, name, v, M.MAV_PARAM_ERROR_DOES_NOT_EXIST,
