@@ -2,6 +2,10 @@
 
 Every unknown or missing key is a :class:`~qafttc_mav.errors.ConfigError` naming the key (with its
 dotted path) and the file, so a typo never silently falls back to a default.
+
+Input is bounded before it is used: a config file is at most MAX_CONFIG_BYTES, YAML aliases
+(``*name``, which can expand a small file into billions of nodes) are refused, and an error
+message quotes at most a short prefix of a value (:func:`short`).
 """
 
 from __future__ import annotations
@@ -18,6 +22,19 @@ import yaml
 from .errors import ConfigError
 
 REPO_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+MAX_CONFIG_BYTES = 1 << 20       # ours are a few kB; a scenario at its limits (1000 steps) ~100 kB
+SHORT_REPR = 60                  # characters of a value quoted in an error message
+
+
+def short(value: Any) -> str:
+    """``repr(value)`` cut to SHORT_REPR characters, without building more of it than that."""
+    import reprlib
+    r = reprlib.Repr()
+    r.maxstring = r.maxother = r.maxlong = SHORT_REPR
+    r.maxlist = r.maxtuple = r.maxdict = r.maxset = 8
+    r.maxlevel = 3
+    text = r.repr(value)
+    return text if len(text) <= SHORT_REPR else text[:SHORT_REPR - 3] + "..."
 
 
 class ConfigLoader(yaml.SafeLoader):
@@ -26,6 +43,17 @@ class ConfigLoader(yaml.SafeLoader):
     Everything YAML 1.1 already reads as a float or an int is unchanged."""
 
 
+def _no_alias(loader: ConfigLoader, parent, index):
+    """Compose a node, refusing an alias (``*name``): aliases are how a few bytes of YAML
+    become a document of billions of nodes, and no config of ours needs one."""
+    if loader.check_event(yaml.events.AliasEvent):
+        event = loader.peek_event()
+        raise yaml.composer.ComposerError(None, None, f"alias *{event.anchor} not allowed "
+                                          "(write the value out)", event.start_mark)
+    return yaml.SafeLoader.compose_node(loader, parent, index)
+
+
+ConfigLoader.compose_node = _no_alias
 ConfigLoader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
@@ -36,9 +64,17 @@ def load_yaml(path: str | Path) -> dict:
     """Read a YAML mapping; a missing file or a non-mapping top level is a ConfigError."""
     path = Path(path)
     try:
-        text = path.read_text()
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_CONFIG_BYTES + 1)
     except OSError as exc:
         raise ConfigError(path, "<file>", f"cannot read: {exc.strerror}") from exc
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError(path, "<file>", f"larger than {MAX_CONFIG_BYTES} bytes: not a config "
+                          "file of ours")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(path, "<file>", f"not UTF-8 text (byte {exc.start})") from exc
     try:
         data = yaml.load(text, Loader=ConfigLoader)
     except yaml.YAMLError as exc:
@@ -73,21 +109,21 @@ def _convert(value: Any, hint: Any, path: Path, key: str) -> Any:
         return _convert(value, args[0], path, key)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(path, key, f"must be a number, got {value!r}")
+            raise ConfigError(path, key, f"must be a number, got {short(value)}")
         if not math.isfinite(float(value)):
-            raise ConfigError(path, key, f"must be finite, got {value!r}")
+            raise ConfigError(path, key, f"must be finite, got {short(value)}")
         return float(value)
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(path, key, f"must be an integer, got {value!r}")
+            raise ConfigError(path, key, f"must be an integer, got {short(value)}")
         return value
     if hint is bool:
         if not isinstance(value, bool):
-            raise ConfigError(path, key, f"must be true or false, got {value!r}")
+            raise ConfigError(path, key, f"must be true or false, got {short(value)}")
         return value
     if hint is str:
         if not isinstance(value, str):
-            raise ConfigError(path, key, f"must be a string, got {value!r}")
+            raise ConfigError(path, key, f"must be a string, got {short(value)}")
         return value
     return value
 

@@ -11,11 +11,18 @@ class ConfigError(QafttcError):
     The message always names the file and the key.
     """
 
+    MAX_KEY, MAX_PROBLEM = 80, 400      # characters shown: a hostile file cannot make a huge line
+
     def __init__(self, path, key, problem):
         self.path = str(path)
         self.key = key
         self.problem = problem
-        super().__init__(f"{self.path}: key '{key}': {problem}")
+        super().__init__(f"{self.path}: key '{_cut(str(key), self.MAX_KEY)}': "
+                         f"{_cut(str(problem), self.MAX_PROBLEM)}")
+
+
+def _cut(text: str, n: int) -> str:
+    return text if len(text) <= n else text[:n - 3] + "..."
 
 
 class LockstepTimeout(QafttcError):

@@ -28,11 +28,11 @@ def cmd_campaign(args) -> int:
     from .results import format_summary
     from .runner import run_campaign
     from .spec import load_campaign
-    name = load_campaign(args.campaign).name
-    out = Path(args.out) if args.out else Path("runs") / f"campaign-{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    campaign = load_campaign(args.campaign)          # the file is read and parsed here, once
+    out = Path(args.out) if args.out else Path("runs") / f"campaign-{campaign.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     summary = run_campaign(args.campaign, out, workers=args.workers, engine=args.engine,
                            ray_address=args.ray_address, limit=args.limit,
-                           transport=args.transport)
+                           transport=args.transport, campaign=campaign)
     print(format_summary(summary))
     run = summary["run"]
     print(f"{summary['rows']} flights ({run['flights_flown']} flown now) in {run['wall_s']:.1f} s "

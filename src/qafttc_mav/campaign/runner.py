@@ -45,20 +45,42 @@ def twin_name(key: str) -> str:
     return key.replace(":", "_").replace("'", "").replace(" ", "")
 
 
+def check_out_dir(out: Path, campaign: Campaign) -> bool:
+    """``--out``: a missing or empty directory (a new campaign; False) or one that holds this
+    campaign's own journal (continued; True). Anything else -- a file, a directory with other
+    files, another campaign's journal -- is a CampaignError, and nothing in it is touched."""
+    if not out.exists():
+        return False
+    if not out.is_dir():
+        raise CampaignError(f"--out {out}: not a directory")
+    spec_file = out / "campaign.json"
+    if not spec_file.is_file():
+        if any(out.iterdir()):
+            raise CampaignError(f"--out {out}: the directory holds files that are not a campaign "
+                                "journal (use a new or empty directory)")
+        return False
+    try:
+        old = json.loads(spec_file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CampaignError(f"--out {out}: campaign.json is not a campaign journal ({exc})") from exc
+    if not isinstance(old, dict):
+        raise CampaignError(f"--out {out}: campaign.json is not a campaign journal")
+    changes = spec_changes(old, campaign.spec)
+    if changes:
+        more = f"; and {len(changes) - 2} more" if len(changes) > 2 else ""
+        raise CampaignError(f"{out} holds another campaign; changed: {'; '.join(changes[:2])}"
+                            f"{more} (use a new --out, or restore the file)")
+    return True
+
+
 class Journal:
-    def __init__(self, out: Path, campaign: Campaign, campaign_path: str):
+    def __init__(self, out: Path, campaign: Campaign):
         self.out = out
+        resumed = check_out_dir(out, campaign)
         out.mkdir(parents=True, exist_ok=True)
         (out / "twins").mkdir(exist_ok=True)
-        spec_file = out / "campaign.json"
-        if spec_file.exists():
-            old = json.loads(spec_file.read_text())
-            changes = spec_changes(old, campaign.spec)
-            if changes:
-                raise CampaignError(f"{out} holds another campaign; changed: {'; '.join(changes)} "
-                                    f"(use a new --out, or restore the file)")
-        else:
-            spec_file.write_text(json.dumps(campaign.spec, indent=1) + "\n")
+        if not resumed:
+            (out / "campaign.json").write_text(json.dumps(campaign.spec, indent=1) + "\n")
         self.rows: dict[str, dict] = {}
         path = out / "rows.jsonl"
         if path.exists():
@@ -67,7 +89,8 @@ class Journal:
                     row = json.loads(line)
                 except json.JSONDecodeError:
                     continue                       # a line torn by a kill
-                self.rows[f"{row['case_id']}:{row['controller']}"] = row
+                if isinstance(row, dict) and "case_id" in row and "controller" in row:
+                    self.rows[f"{row['case_id']}:{row['controller']}"] = row
         self._fh = open(path, "a")
 
     def twin_path(self, key: str) -> Path:
@@ -223,13 +246,17 @@ class RayEngine:
 # ------------------------------------------------------------------ the run
 def run_campaign(campaign_path: str | Path, out: str | Path, workers: int | None = None,
                  engine: str = "local", ray_address: str | None = None, limit: int | None = None,
-                 transport: str = "inprocess", stream=sys.stderr) -> dict:
+                 transport: str = "inprocess", stream=sys.stderr,
+                 campaign: Campaign | None = None) -> dict:
+    """Fly the campaign of ``campaign_path`` (``campaign``: the same file, already loaded) into
+    ``out``; returns the summary."""
     campaign_path = str(Path(campaign_path).resolve())
-    campaign = load_campaign(campaign_path)
+    if campaign is None:
+        campaign = load_campaign(campaign_path)
     if transport not in ("inprocess", "mavlink"):
         raise CampaignError(f"--transport must be inprocess or mavlink, got {transport!r}")
     out = Path(out)
-    journal = Journal(out, campaign, campaign_path)
+    journal = Journal(out, campaign)
     cases = campaign.cases[:limit] if limit else campaign.cases
     workers = workers or os.cpu_count() or 1
     eng = LocalEngine(workers) if engine == "local" else RayEngine(workers, ray_address)

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import load_yaml
+from ..config import load_yaml, short
 from ..errors import ConfigError
 from ..faults import Fault
 from ..scenario import Scenario, load_scenario, resolve_scenario_path
@@ -85,9 +85,9 @@ def _numbers(path, key, v, integer=False) -> list:
     out = []
     for i, x in enumerate(v):
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            _err(path, f"{key}[{i}]", f"must be a finite number, got {x!r}")
+            _err(path, f"{key}[{i}]", f"must be a finite number, got {short(x)}")
         if integer and (not float(x).is_integer()):
-            _err(path, f"{key}[{i}]", f"must be an integer, got {x!r}")
+            _err(path, f"{key}[{i}]", f"must be an integer, got {short(x)}")
         out.append(int(x) if integer else float(x))
     return out
 
@@ -100,7 +100,7 @@ def _motors(path, v) -> list[tuple[int, ...]]:
         group = m if isinstance(m, list) else [m]
         if not group or any(isinstance(x, bool) or not isinstance(x, int) or not 1 <= x <= 4
                             for x in group) or len(set(group)) != len(group):
-            _err(path, f"axes.motor[{i}]", f"must be a motor 1..4 or a list of distinct motors, got {m!r}")
+            _err(path, f"axes.motor[{i}]", f"must be a motor 1..4 or a list of distinct motors, got {short(m)}")
         out.append(tuple(sorted(group)))
     return out
 
@@ -121,8 +121,10 @@ def load_campaign(path: str | Path) -> Campaign:
     if not isinstance(ctrls, list) or not ctrls or any(c not in CONTROLLER_KINDS for c in ctrls) \
             or len(set(ctrls)) != len(ctrls):
         _err(path, "controllers", f"must be distinct controller kinds of {', '.join(CONTROLLER_KINDS)}")
+    if not isinstance(data["scenario"], str):
+        _err(path, "scenario", f"must be a scenario name or path, got {short(data['scenario'])}")
     try:
-        sc_path = resolve_scenario_path(str(data["scenario"]))
+        sc_path = resolve_scenario_path(data["scenario"])
         sc = load_scenario(sc_path)
     except ConfigError:
         raise
@@ -131,7 +133,7 @@ def load_campaign(path: str | Path) -> Campaign:
     if "duration_s" in data:
         d = data["duration_s"]
         if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0 < d <= 3600:
-            _err(path, "duration_s", f"must be a number of seconds in (0, 3600], got {d!r}")
+            _err(path, "duration_s", f"must be a number of seconds in (0, 3600], got {short(d)}")
         sc = replace(sc, duration_s=float(d))
     axes = data["axes"]
     if not isinstance(axes, dict):
@@ -160,6 +162,9 @@ def load_campaign(path: str | Path) -> Campaign:
         for k in ("cases", "seed"):
             if k in data:
                 _err(path, k, "only with sampling: random")
+        n = math.prod(len(a) for a in (motors, loe, onset, delta, seeds))
+        if n > MAX_CASES:                      # counted before a single case is built
+            _err(path, "axes", f"{n} cases: at most {MAX_CASES}")
         combos = list(itertools.product(motors, loe, onset, delta, seeds))
     elif sampling == "random":
         n, s = data.get("cases"), data.get("seed", 0)
@@ -179,9 +184,7 @@ def load_campaign(path: str | Path) -> Campaign:
             combos.append((m, round(draw(loe), 4), round(draw(onset), 3), round(draw(delta), 4),
                            int(seeds[int(rng.integers(len(seeds)))])))
     else:
-        _err(path, "sampling", f"must be grid or random, got {sampling!r}")
-    if len(combos) > MAX_CASES:
-        _err(path, "axes", f"{len(combos)} cases: at most {MAX_CASES}")
+        _err(path, "sampling", f"must be grid or random, got {short(sampling)}")
     cases = tuple(Case(f"c{i:05d}", m, l, t, d, s) for i, (m, l, t, d, s) in enumerate(combos))
     import hashlib
     spec = {"name": data["name"], "scenario": str(data["scenario"]),
@@ -202,5 +205,5 @@ def spec_changes(old: dict, new: dict, prefix: str = "") -> list[str]:
         if isinstance(a, dict) and isinstance(b, dict):
             out += spec_changes(a, b, f"{prefix}{k}.")
         elif a != b:
-            out.append(f"{prefix}{k} (was {a!r}, now {b!r})")
+            out.append(f"{prefix}{k} (was {short(a)}, now {short(b)})")
     return out
