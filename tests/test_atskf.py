@@ -10,7 +10,7 @@ import pytest
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import block_diag
 
-from qafttc_mav.afttcs.atskf import ATSKF, adapt_covariance
+from reference.atskf import ATSKF, adapt_covariance
 from qafttc_mav.afttcs.controller import design
 from qafttc_mav.model.linear import actuator_model, discretize, fault_input_matrix
 from qafttc_mav.statevec import IZ, NA, NP

@@ -143,8 +143,13 @@ def test_a_rate_limited_motor_raises_its_thrust_noise(p, ccfg):
     ctrl.step(y, np.array([0.0, 0.0, 1.0, 0.0]))
     hover = np.full(4, p.hover_input)
 
+    from qafttc_mav.afttcs.kernels import model_terms
+    unmodelled = ctrl.estimator.unmodelled
+
     def noise(u):
-        return np.diag(ctrl._model_terms(ctrl.filter.x, u, True, 1.0, 0.0)[0])
+        Q, _ = model_terms(ctrl.estimator.x, ctrl.estimator.gamma, u, unmodelled, True, 1.0, 0.0,
+                           ctrl.consts.view("q0"), ctrl.consts.view("fdd"))
+        return np.diag(Q)
     q = noise(hover)
     assert np.all(q[12:] < ccfg.fdd.q_thrust_unmodelled)
     jump = hover.copy()

@@ -1,21 +1,29 @@
-"""The compiled kernels against their reference implementations (pure Python / numpy)."""
+"""The compiled kernels against their reference implementations (tests/reference/: plain
+Python and numpy)."""
 
 import numpy as np
 
 from qafttc_mav.afttcs.controller import TrackingController, design
 from qafttc_mav.vehicle.plant import Plant
+from reference.controller import ReferenceController
+from reference.dynamics import plant_period
 
 
-def _flight(vcfg, use_kernel, seed=3, delta_a=-0.3, steps=400):
+def _flight(vcfg, compiled, seed=3, delta_a=-0.3, steps=400):
     rng = np.random.default_rng(seed)
     plant = Plant(vcfg, delta_a=delta_a, seed=seed)
-    plant.use_kernel = use_kernel
     plant.x[:12] += rng.normal(size=12) * 0.05
     xs = []
     for k in range(steps):
         if k == 100:
             plant.set_loe(2, 0.3)
-        plant.step(rng.uniform(0.0, 0.06, 4))
+        u = rng.uniform(0.0, 0.06, 4)
+        if compiled:
+            plant.step(u)
+        else:                    # the textbook period, with the plant's own contact and crash rules
+            plant.x, _ = plant_period(plant.x, u if not plant.crashed else np.zeros(4),
+                                      plant.gamma, plant.params, plant.horizontal_coupling,
+                                      plant._contact)
         xs.append(plant.x.copy())
     return np.array(xs), plant
 
@@ -42,9 +50,7 @@ def test_controller_kernels_match_numpy_reference(vcfg, ccfg):
     plant = Plant(vcfg, delta_a=-0.3, seed=1)
     y0 = plant.measure()
     fast = TrackingController(p, ccfg, "afttcs", y0, d=d)
-    ref = TrackingController(p, ccfg, "afttcs", y0, d=d)
-    ref.use_kernel = False
-    ref.filter.use_kernel = False
+    ref = ReferenceController(p, ccfg, "afttcs", y0, d=d)
     worst = 0.0
     for k in range(1500):
         if k == 300:
@@ -52,9 +58,9 @@ def test_controller_kernels_match_numpy_reference(vcfg, ccfg):
         r = np.array([1.0 if k > 50 else 0.0, 0.0, 1.0 + 0.5 * (k > 800), 0.0])
         y = plant.measure()
         a, b = fast.step(y, r), ref.step(y, r)
-        worst = max(worst, np.abs(a.u - b.u).max(), np.abs(a.gamma_hat - b.gamma_hat).max(),
-                    np.abs(fast.xm - ref.xm).max(), np.abs(fast.gains.K1 - ref.gains.K1).max(),
-                    np.abs(fast.rbfnn.W - ref.rbfnn.W).max())
+        worst = max(worst, np.abs(a.u - b[0]).max(), np.abs(a.gamma_hat - b[1]).max(),
+                    np.abs(fast.law.xm - ref.xm).max(), np.abs(fast.law.K1 - ref.gains.K1).max(),
+                    np.abs(fast.law.W - ref.rbfnn.W).max())
         plant.step(a.u)
     # the comparison exercised learning: the network's weights and the gains moved
     assert np.abs(ref.rbfnn.W).max() > 1e-6

@@ -11,6 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from conftest import scenario_dict, write_yaml
 from qafttc_mav import cli
+from qafttc_mav.events import FddEvent
 from qafttc_mav.analysis.metrics import (controller_metrics, detection_delay, false_detections,
                                          fault_metrics, format_table, max_overshoot,
                                          seed_summary, seeds_metrics, summarize_leaf)
@@ -31,7 +32,7 @@ def make_run(duration=10.0, onsets=(), detections=(), estimates=True, controller
         gamma[t >= t0 - 1e-9, motor - 1] = loe
     gh = gamma.copy() if estimates else np.full((n, 4), np.nan)
     return RunLog(controller, t, np.zeros((n, 4)), np.zeros((n, 16)), np.zeros((n, 4)), gamma,
-                  gh, fault_onsets=list(onsets), detections=list(detections))
+                  gh, fault_onsets=list(onsets), detections=[FddEvent(*d) for d in detections])
 
 
 def k_of(t):
@@ -279,7 +280,7 @@ def test_recorder_rebuilds_fdd_events_and_estimates():
     rec.add(_loe(40, 1, 0.2))
     sc = _scenario_stub()
     run = rec.runlog(sc, "mrac")                          # any kind: estimates when sent
-    assert run.detections == [(28 * dt, 1, "detect"), (60 * dt, 3, "detect"),
+    assert [d[:3] for d in run.detections] == [(28 * dt, 1, "detect"), (60 * dt, 3, "detect"),
                               (75 * dt, 3, "clear")]
     assert run.gamma_hat[40, 0] == pytest.approx(0.2) and run.gamma_hat[99, 0] == pytest.approx(0.2)
     empty = Recorder(100, dt, 0.05).runlog(sc, "afttcs")  # no LOEi received: no estimate
@@ -371,8 +372,11 @@ def test_lockstep_run_gives_the_same_detections_as_simulate(tmp_path, vcfg, ccfg
     sc = load_scenario(path)
     ref = simulate_run(sc, vcfg, ccfg, "afttcs")
     run = fly(sc, path, "afttcs")
-    assert any(d[1:] == (1, "detect") for d in ref.detections), ref.detections
-    assert run.detections == ref.detections
+    assert any(d[1:3] == (1, "detect") for d in ref.detections), ref.detections
+    assert [d[:3] for d in run.detections] == [d[:3] for d in ref.detections]
+    for a, b in zip(run.detections, ref.detections):     # the wire's text has two decimals
+        assert (a.gamma_hat is None) == (b.gamma_hat is None)
+        assert a.gamma_hat is None or abs(a.gamma_hat - b.gamma_hat) <= 0.005
     got, want = controller_metrics(run, None), controller_metrics(ref, None)
     assert got["false_detections"] == want["false_detections"]
     assert got["faults"][0]["detection_delay_s"] == want["faults"][0]["detection_delay_s"]

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from qafttc_mav.afttcs.compensation import CompensationConfig, compensate
+from qafttc_mav.afttcs.compensation import CompensationConfig
 from qafttc_mav.afttcs.controller import design
-from qafttc_mav.afttcs.mrac import (AdaptationConfig, AdaptiveGains, feedforward_gain, lqr_gain,
+from qafttc_mav.afttcs.mrac import (AdaptationConfig, feedforward_gain, lqr_gain,
                                    lyapunov_P)
-from qafttc_mav.afttcs.rbfnn import RBFNN
+from reference.controller import RBFNN, AdaptiveGains, compensate
 from qafttc_mav.statevec import NA, NX, NY, OUTPUT_INDEX
 
 

@@ -9,6 +9,7 @@ import struct
 import numpy as np
 import pytest
 
+from qafttc_mav.events import FddEvent
 from qafttc_mav.analysis import plots
 from qafttc_mav.analysis.plots import (LABEL, ONSET_GID, ONSET_LABEL_GID, STYLE, ZOOM_AFTER_S,
                                        ZOOM_BEFORE_S, ZOOM_SPAN_GID, label, onset_groups,
@@ -65,7 +66,7 @@ def _run(kind: str, estimates: bool, seed: int = 0, z_dip: float = 0.1,
     crashed = crash_at is not None
     return RunLog(kind, t, r, x, u, gamma, gamma_hat, crashed=crashed, crash_time_s=crash_at,
                   crash_reason="tilt" if crashed else "", fault_onsets=list(onsets),
-                  pwm_max=PWM_MAX, detections=detections)
+                  pwm_max=PWM_MAX, detections=[FddEvent(*d) for d in detections])
 
 
 @pytest.fixture(scope="module")

@@ -44,9 +44,7 @@ def test_predicting_changes_nothing_of_the_controller(vcfg, ccfg, kind):
     plain, _, c1 = _flight(vcfg, ccfg, kind, 450)
     asked, preds, c2 = _flight(vcfg, ccfg, kind, 450, predict_every=1)
     assert np.array_equal(plain, asked)
-    for a, b in ((c1.filter.Px, c2.filter.Px), (c1.gains.K1, c2.gains.K1), (c1.xm, c2.xm),
-                 (c1.e1, c2.e1), (c1._nn_args.W, c2._nn_args.W), (c1.filter.gamma, c2.filter.gamma)):
-        assert np.array_equal(a, b)
+    assert np.array_equal(c1.state.data, c2.state.data)       # every slot of the state
     umax = vcfg.vehicle.pwm_input_max
     for _, blocks in preds:
         assert len(blocks) == 3

@@ -21,15 +21,8 @@ def _same_end(fa, fb):
     assert (pa.t, pa.step_count, pa.on_ground, pa.crashed) == (pb.t, pb.step_count,
                                                               pb.on_ground, pb.crashed)
     assert np.array_equal(pa.x, pb.x) and np.array_equal(pa.u_applied, pb.u_applied)
-    assert (ca.steps, ca.gains.bound_hits, bool(ca.gains.active)) == (
-        cb.steps, cb.gains.bound_hits, bool(cb.gains.active))
-    assert np.array_equal(ca.u_prev, cb.u_prev)
-    for name in ("x_bar", "gamma", "Px", "Pg", "V"):
-        assert np.array_equal(getattr(ca.filter, name), getattr(cb.filter, name)), name
-    for name in ("xm", "e1", "r_shaped", "unmodelled", "detected", "announced"):
-        assert np.array_equal(getattr(ca, name), getattr(cb, name)), name
-    assert np.array_equal(ca.gains.K1, cb.gains.K1)
-    assert np.array_equal(ca._nn_args.W, cb._nn_args.W)
+    assert ca.steps == cb.steps
+    assert np.array_equal(ca.state.data, cb.state.data)      # every slot of the controller
 
 
 def _same_flight(a, b):
@@ -52,7 +45,7 @@ def test_the_compiled_loop_flies_scenario2_as_the_python_loop(vcfg, ccfg, kind, 
     _same_end(runs[True], runs[False])
     assert ticks[True] == ticks[False] and len(ticks[True]) == 4
     if tight:
-        assert runs[True].ctrl.gains.bound_hits > 0
+        assert runs[True].ctrl.law.bound_hits > 0
     if kind == "afttcs":                       # the stretches stopped at FDD events
         assert len(runs[True].log.detections) >= 2
 
@@ -87,8 +80,9 @@ def test_first_step_at_matches_the_loops_test(t_s):
 
 
 def test_numba_caches_in_a_directory_named_by_the_kernel_sources():
-    """A kernel compiled into another (fused_step, fly_stretch) must not outlive an edit of it
-    in numba's cache: the cache directory is named by a hash of every kernel source."""
+    """A kernel compiled into another (period, fly_stretch) must not outlive an edit of it, or of
+    a layout it reads, in numba's cache: the cache directory is named by a hash of every kernel
+    source, and every module with a compiled function is among them."""
     import hashlib
     import os
     from pathlib import Path
@@ -96,9 +90,10 @@ def test_numba_caches_in_a_directory_named_by_the_kernel_sources():
     import numba.core.config
     import qafttc_mav
     here = Path(qafttc_mav.__file__).parent
+    compiled = {str(f.relative_to(here)) for f in here.rglob("*.py") if "@njit" in f.read_text()}
+    assert compiled <= set(qafttc_mav.KERNEL_SOURCES), compiled - set(qafttc_mav.KERNEL_SOURCES)
     h = hashlib.sha1()
-    for rel in ("afttcs/kernels.py", "afttcs/atskf_kernel.py", "afttcs/fused.py",
-                "vehicle/kernels.py", "sim/loop.py"):
+    for rel in qafttc_mav.KERNEL_SOURCES:
         h.update((here / rel).read_bytes())
     want = f"numba-{h.hexdigest()[:12]}"
     assert Path(os.environ["NUMBA_CACHE_DIR"]).name == want

@@ -19,7 +19,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .kernels import heading_model, model_terms
+from ..layout import mat, vec
+from .state import CT, K, ST
 
 # fused multiply-adds only: full fastmath (reassociation) vectorises the reductions with a
 # split that depends on the arrays' alignment, so the same flight gave results differing in
@@ -147,39 +148,37 @@ def add_sparse_product(out, A, nz, cnt, X):
 
 
 @njit(cache=True, fastmath=FMA)
-def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
-               x_bar, gamma, Px, Pg, V, u, y, E, f, r_out, S_out, Kx_out, Kg_out):
-    """One ATSKF cycle (``f``: known forcing added to eq. 19's prediction). Updates the filter
-    state ``x_bar, gamma, Px, Pg, V`` in place (after every read of it) and writes the residual,
-    its covariance and the gains into ``r_out, S_out, Kx_out, Kg_out``: returning arrays would
-    cost numba a boxing each (and an unpickling of its type), 5 us a cycle for nine."""
-    n, m, p, nu = A.shape[0], y.shape[0], gamma.shape[0], u.shape[0]
+def _prediction(A, B, Q, k, x_bar, gamma, Px, Pg, V, u, E, f):
+    """Eq. 14-15, 19-20, 24-25: (P^gamma_{k+1|k}, its inverse, V_{k+1|k}, W P^gamma, x-bar_{k+1|k},
+    P^x_{k+1|k}), with eq. 15's eigenvalue floor (the module doc of atskf.py)."""
+    n, p, nu = A.shape[0], gamma.shape[0], u.shape[0]
     # A's non-zero pattern, row by row
     nz = np.empty((n, n), dtype=np.int64)
     cnt = np.zeros(n, dtype=np.int64)
     for i in range(n):
-        for k in range(n):
-            if A[i, k] != 0.0:
-                nz[i, cnt[i]] = k
+        for j in range(n):
+            if A[i, j] != 0.0:
+                nz[i, cnt[i]] = j
                 cnt[i] += 1
     # eq. 15 (eigenvalue floor) and the inverse of P^gamma_{k+1|k}
     alpha, vecs = eigh_jacobi(Pg)
+    adaptive, amin, amax = k[K.adaptive] != 0.0, k[K.alpha_min], k[K.alpha_max]
     for i in range(p):
-        if adaptive and alpha[i] <= alpha_max:
-            alpha[i] = alpha_min + alpha[i] * (alpha_max - alpha_min) / alpha_max
-        alpha[i] += q_gamma
+        if adaptive and alpha[i] <= amax:
+            alpha[i] = amin + alpha[i] * (amax - amin) / amax
+        alpha[i] += k[K.q_gamma]
     Pg_pred = np.zeros((p, p))
     Pg_pred_inv = np.zeros((p, p))
     for i in range(p):
         for j in range(p):
             a_, b_ = 0.0, 0.0
-            for k in range(p):
-                vv = vecs[i, k] * vecs[j, k]
-                a_ += vv * alpha[k]
-                b_ += vv / alpha[k]
+            for c in range(p):
+                vv = vecs[i, c] * vecs[j, c]
+                a_ += vv * alpha[c]
+                b_ += vv / alpha[c]
             Pg_pred[i, j] = a_
             Pg_pred_inv[i, j] = b_
-    # eq. 24-26: W = A V + E, V_pred = W Pg Pg_pred^-1, H = C V_pred
+    # eq. 24-25: W = A V + E, V_pred = W Pg Pg_pred^-1
     W = E.copy()
     add_sparse_product(W, A, nz, cnt, V)
     WPg = matmul(W, Pg)
@@ -190,12 +189,12 @@ def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
     for i in range(n):
         v = f[i]
         for t in range(cnt[i]):
-            k = nz[i, t]
-            v += A[i, k] * x_bar[k]
-        for k in range(nu):
-            v += B[i, k] * u[k]
-        for k in range(p):
-            v += WmV[i, k] * gamma[k]
+            j = nz[i, t]
+            v += A[i, j] * x_bar[j]
+        for j in range(nu):
+            v += B[i, j] * u[j]
+        for j in range(p):
+            v += WmV[i, j] * gamma[j]
         x_pred[i] = v
     AP = np.zeros((n, n))
     add_sparse_product(AP, A, nz, cnt, Px)
@@ -203,12 +202,44 @@ def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
     for i in range(n):
         for j in range(i, n):
             v = Q[i, j]
-            for k in range(n):                          # dense: contiguous, vectorised
-                v += AP[i, k] * A[j, k]
-            for k in range(p):
-                v += WmV[i, k] * WPg[j, k]
+            for c in range(n):                          # dense: contiguous, vectorised
+                v += AP[i, c] * A[j, c]
+            for c in range(p):
+                v += WmV[i, c] * WPg[j, c]
             Px_pred[i, j] = v
             Px_pred[j, i] = v
+    return Pg_pred, V_pred, x_pred, Px_pred
+
+
+@njit(cache=True, fastmath=FMA)
+def atskf_predict(S, LS, C, LC, A, Q, f, u, E):
+    """Eq. 14-15, 19-20, 24-25 without a measurement: a period whose state never arrived. The
+    fault estimate keeps its value (eq. 14), its covariance grows (eq. 15), the state estimate
+    is propagated with the input the vehicle applied; the next :func:`atskf_step` corrects
+    both."""
+    Pg, V = mat(S, LS, ST.Pg), mat(S, LS, ST.V)
+    Pg_pred, V_pred, x_pred, Px_pred = _prediction(
+        A, mat(C, LC, CT.Bd), Q, vec(C, LC, CT.scal), vec(S, LS, ST.x_bar),
+        vec(S, LS, ST.gamma), mat(S, LS, ST.Px), Pg, V, u, E, f)
+    vec(S, LS, ST.x_bar)[:] = x_pred
+    mat(S, LS, ST.Px)[:, :] = Px_pred
+    Pg[:, :] = Pg_pred
+    V[:, :] = V_pred
+
+
+@njit(cache=True, fastmath=FMA)
+def atskf_step(S, LS, C, LC, A, Q, f, u, y, E):
+    """One ATSKF cycle (eq. 14-27): predict with the input ``u`` (deviation from the trim)
+    applied over the period and its fault matrix ``E`` (eq. 10, -B U_k), ``f`` a known forcing
+    added to eq. 19's prediction, then correct with the measurement ``y`` (C = [I 0]: the
+    leading entries of the state). Updates the filter's slots of the state buffer, with the
+    residual, its covariance and the gains (res, res_cov, K_x, K_gamma)."""
+    x_bar, gamma = vec(S, LS, ST.x_bar), vec(S, LS, ST.gamma)
+    Px, Pg, V = mat(S, LS, ST.Px), mat(S, LS, ST.Pg), mat(S, LS, ST.V)
+    R = mat(C, LC, CT.R)
+    n, m, p = A.shape[0], y.shape[0], gamma.shape[0]
+    Pg_pred, V_pred, x_pred, Px_pred = _prediction(A, mat(C, LC, CT.Bd), Q, vec(C, LC, CT.scal),
+                                                   x_bar, gamma, Px, Pg, V, u, E, f)
     # eq. 21-23 (S_bar = C Px_pred C^T + R; K_x = Px_pred C^T S_bar^-1)
     S_bar = np.empty((m, m))
     for i in range(m):
@@ -227,68 +258,46 @@ def atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max,
     for i in range(n):
         for j in range(i, n):
             v = Px_pred[i, j]
-            for k in range(m):
-                v -= K_xT[k, i] * CP[k, j]
+            for c in range(m):
+                v -= K_xT[c, i] * CP[c, j]
             Px_new[i, j] = Px_new[j, i] = v
-    # eq. 16-18
+    # eq. 16-18 (eq. 26: H = C V_pred)
     H = np.ascontiguousarray(V_pred[:m])
     HPg = matmul(H, Pg_pred)
-    S = S_bar.copy()
+    Sc = S_bar.copy()
     for i in range(m):
         for j in range(m):
             v = 0.0
-            for k in range(p):
-                v += HPg[i, k] * H[j, k]
-            S[i, j] += v
-    K_gT = cholesky_solve(S, HPg)                     # S^-1 H Pg_pred  (m x p)
+            for c in range(p):
+                v += HPg[i, c] * H[j, c]
+            Sc[i, j] += v
+    K_gT = cholesky_solve(Sc, HPg)                    # S^-1 H Pg_pred  (m x p)
     K_g = np.ascontiguousarray(K_gT.T)
     innov = r.copy()
     for i in range(m):
-        for k in range(p):
-            innov[i] -= H[i, k] * gamma[k]
+        for c in range(p):
+            innov[i] -= H[i, c] * gamma[c]
     g_new = gamma.copy()
     add_product(g_new, K_g, innov)
     Pg_new = np.empty((p, p))
     for i in range(p):
         for j in range(i, p):
             a_, b_ = Pg_pred[i, j], Pg_pred[j, i]
-            for k in range(m):
-                a_ -= K_g[i, k] * HPg[k, j]
-                b_ -= K_g[j, k] * HPg[k, i]
+            for c in range(m):
+                a_ -= K_g[i, c] * HPg[c, j]
+                b_ -= K_g[j, c] * HPg[c, i]
             Pg_new[i, j] = Pg_new[j, i] = 0.5 * (a_ + b_)
     V_new = V_pred.copy()                             # eq. 27
     for i in range(n):
         for j in range(p):
-            for k in range(m):
-                V_new[i, j] -= K_x[i, k] * H[k, j]
+            for c in range(m):
+                V_new[i, j] -= K_x[i, c] * H[c, j]
     x_bar[:] = x_new
     gamma[:] = g_new
     Px[:, :] = Px_new
     Pg[:, :] = Pg_new
     V[:, :] = V_new
-    r_out[:] = r
-    S_out[:, :] = S
-    Kx_out[:, :] = K_x
-    Kg_out[:, :] = K_g
-
-
-@njit(cache=True)
-def estimate_step(Ad, c, s, xa, u, u0, known, unmodelled, q0, fdd, Bd, B, R, q_gamma, adaptive,
-                  alpha_min, alpha_max, x_bar, gamma, Px, Pg, V, y, r_out, S_out, Kx_out, Kg_out):
-    """The controller's estimate for one period whose state arrived (its common case), in one
-    compiled call: A_k at the heading (kernels.heading_model), Q^x_k and the forcing f_k
-    (kernels.model_terms, which updates ``unmodelled``), E_k = -B diag(u) (eq. 10) and the ATSKF
-    cycle with the deviation input u - u0. The same calls as TrackingController._estimate makes
-    one by one; together they save the boxing of A, Q, f and E and three dispatches."""
-    A = heading_model(Ad, c, s)
-    Q, f = model_terms(xa, gamma, u, unmodelled, known, c, s, q0, fdd)
-    n, nu = Bd.shape
-    E = np.empty((n, nu))
-    for i in range(n):
-        for j in range(nu):
-            E[i, j] = -Bd[i, j] * u[j]
-    du = np.empty(nu)
-    for j in range(nu):
-        du[j] = u[j] - u0
-    atskf_step(A, B, Q, R, q_gamma, adaptive, alpha_min, alpha_max, x_bar, gamma, Px, Pg, V, du,
-               y, E, f, r_out, S_out, Kx_out, Kg_out)
+    vec(S, LS, ST.res)[:] = r
+    mat(S, LS, ST.res_cov)[:, :] = Sc
+    mat(S, LS, ST.K_x)[:, :] = K_x
+    mat(S, LS, ST.K_gamma)[:, :] = K_g

@@ -1,17 +1,17 @@
 """Fault compensation: eq. 50-51.
 
-Eq. 51 adds f-hat = Gamma-hat u to the nominal law. The exact form of the same idea (DESIGN
-section 6): the faulty motor delivers (1 - gamma) u, so commanding u_nom / (1 - gamma-hat) makes
+Eq. 51 adds f-hat = Gamma-hat u to the nominal law. The exact form of the same idea
+(docs/design-choices.md, "Eq. 51: the exact form"): the faulty motor delivers (1 - gamma) u, so commanding u_nom / (1 - gamma-hat) makes
 it deliver u_nom when gamma-hat = gamma. The estimate is clipped to [0, gamma_max] (a motor with
 gamma near 1 cannot be compensated by dividing) and estimates below ``deadband`` count as 0, so
 estimator noise on healthy motors does not move them.
+
+It is compiled in the law (afttcs/kernels.limited); its numpy form is tests/reference/controller.py.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-
-import numpy as np
 
 
 @dataclass(frozen=True)
@@ -24,10 +24,3 @@ class CompensationConfig:
             raise ValueError("gamma_max", "must be within (0, 1)")
         if not 0 <= self.deadband < self.gamma_max:
             raise ValueError("deadband", "must be within [0, gamma_max)")
-
-
-def compensate(u_nominal: np.ndarray, gamma_hat: np.ndarray, cfg: CompensationConfig) -> np.ndarray:
-    """Eq. 51 in exact form: u = u_nom / (1 - gamma-hat)."""
-    g = np.minimum(gamma_hat, cfg.gamma_max)
-    g[g < cfg.deadband] = 0.0          # also catches negative estimates
-    return u_nominal / (1.0 - g)

@@ -17,6 +17,12 @@ Implementation choices (the paper is thin here):
 - The laws are integrated at the 50 Hz control rate (Euler), with a dead zone on |e|_P (noise
   must not make the gains drift) and a projection that keeps every gain entry within
   K_nominal +/- (rel |K_nominal| + abs) -- the "projection or bound so gains stay finite".
+- K-hat_2 is tied to K-hat_1: K-hat_2 = -K-hat_1 S, so u = u0 + K-hat_1 x + K-hat_2 r =
+  u0 + K-hat_1 (x - S r) (eq. 34) and hovering at the reference stays the equilibrium whatever
+  the adaptation does (docs/design-choices.md, "Eq. 34 and 42").
+
+The law itself, each period, is compiled: afttcs/kernels.mrac_step; its numpy form is
+tests/reference/controller.py.
 """
 
 from __future__ import annotations
@@ -82,50 +88,8 @@ def feedforward_gain(Am: np.ndarray, B: np.ndarray, C: np.ndarray, Br: np.ndarra
     return -np.linalg.solve(G, np.eye(C.shape[0]) + off)
 
 
-class AdaptiveGains:
-    """K-hat_1 of eq. 34 with the law of eq. 41 (see the module doc for the sign), acting on the
-    tracking-error state x-tilde = x - S r (S puts r = [x, y, z, psi] into the output entries).
-
-    Eq. 42 is not integrated separately: K-hat_2 = -K-hat_1 S is tied to K-hat_1, so
-
-        u = u0 + K-hat_1 x + K-hat_2 r = u0 + K-hat_1 (x - S r)          (eq. 34)
-
-    and hovering at the reference stays the equilibrium whatever the adaptation does. With a free
-    K-hat_2 (and absolute positions in the regressors of eq. 41-42) the adapted gains depended on
-    where the vehicle flew, and the equilibrium moved off the reference as K-hat_1 and K-hat_2
-    adapted apart: a 3 m set-point drifted back by 3 m (issue 7)."""
-
-    def __init__(self, K1: np.ndarray, B: np.ndarray, P: np.ndarray, cfg: AdaptationConfig,
-                 n_adapt: int | None = None):
-        self.n_adapt = K1.shape[1] if n_adapt is None else n_adapt   # adapted columns of K1
-        self.K1_nom = K1.copy()
-        self.K1 = K1.copy()
-        self.BtP = np.ascontiguousarray(B.T @ P)
-        self.P = P
-        self.cfg = cfg
-        w = cfg.bound_rel * np.abs(K1) + cfg.bound_abs
-        self.lo, self.hi = K1 - w, K1 + w
-        self.active = False
-        self.bound_hits = 0          # steps in which the projection clipped a gain
-
-    @property
-    def K2(self) -> np.ndarray:
-        """The tied feedforward gain K-hat_2 = -K-hat_1 S."""
-        return -self.K1[:, list(OUTPUT_INDEX)]
-
-    def update(self, e: np.ndarray, x: np.ndarray, dt: float) -> None:
-        """Integrate eq. 41 over one period (Euler), with dead zone and projection."""
-        self.active = float(e @ self.P @ e) > self.cfg.dead_zone ** 2
-        if not self.active:
-            return
-        K1 = self.K1.copy()
-        n = self.n_adapt
-        K1[:, :n] += dt * self.cfg.rate_k1 * np.outer(self.BtP @ e, x[:n])
-        clipped = np.minimum(np.maximum(K1, self.lo), self.hi)
-        if not np.array_equal(clipped, K1):
-            self.bound_hits += 1
-        self.K1 = clipped
-
-    def control(self, x: np.ndarray, u0: float) -> np.ndarray:
-        """Eq. 34 on the tracking-error state."""
-        return u0 + self.K1 @ x
+def gain_bounds(K1: np.ndarray, cfg: AdaptationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The projection's bounds of eq. 41: every entry within K_nominal +/- (bound_rel |K| +
+    bound_abs)."""
+    w = cfg.bound_rel * np.abs(K1) + cfg.bound_abs
+    return K1 - w, K1 + w

@@ -1,7 +1,7 @@
 """RBF neural network that estimates the model uncertainty delta A x and modifies the reference
 model: eq. 37 (modified reference model), eq. 38-40 (network), eq. 43 (weight law), Remark 3.
 
-Reading of the paper (its eq. 43 shapes do not close as printed, DESIGN section 6):
+Reading of the paper (its eq. 43 shapes do not close as printed: docs/design-choices.md):
 - Hidden layer, eq. 38: h_j = exp(-|s - c_j|^2 / (2 b^2)) on a scaled sub-vector s of the state
   (``input_index`` / ``input_scale``); the centres are a grid over [-1, 1] per input.
 - Output, eq. 40: delta-A-hat x = W-hat^T h(x), a vector of the full state size whose non-zero
@@ -13,6 +13,9 @@ Reading of the paper (its eq. 43 shapes do not close as printed, DESIGN section 
   V = e^T P e + tr(W-tilde^T W-tilde)/tau.
 - Remark 3: projection keeps |W-hat|_F <= w_max, and the reference model is modified only while
   |delta-A-hat x|_inf exceeds ``threshold`` (the network keeps learning below it).
+
+The network itself, each period, is compiled: afttcs/kernels.rbfnn_step; its numpy form is
+tests/reference/controller.py.
 """
 
 from __future__ import annotations
@@ -56,44 +59,7 @@ class RBFNNConfig:
                 raise ValueError(n, "must be >= 0")
 
 
-class RBFNN:
-    def __init__(self, cfg: RBFNNConfig, n_state: int):
-        self.cfg = cfg
-        self.n_state = n_state
-        grid = np.linspace(-1.0, 1.0, cfg.centers_per_input) if cfg.centers_per_input > 1 else [0.0]
-        self.centers = np.array(list(itertools.product(grid, repeat=len(cfg.input_index))))
-        self.in_idx = np.array(cfg.input_index, dtype=int)
-        self.in_scale = np.array(cfg.input_scale)
-        self.out_idx = np.array(cfg.output_index, dtype=int)
-        self.W = np.zeros((len(self.centers), len(self.out_idx)))    # W-hat, eq. 40
-        self._inv2b2 = 1.0 / (2.0 * cfg.width ** 2)
-        self._cc = (self.centers ** 2).sum(axis=1)          # |c_j|^2 for eq. 38
-        self.h = np.zeros(len(self.centers))
-        self.applied = False
-
-    def hidden(self, x: np.ndarray) -> np.ndarray:
-        """Eq. 38."""
-        s = x[self.in_idx] / self.in_scale
-        d2 = self._cc - 2.0 * (self.centers @ s) + s @ s      # |s - c_j|^2 expanded
-        return np.exp(-np.maximum(d2, 0.0) * self._inv2b2)
-
-    def output(self, x: np.ndarray) -> np.ndarray:
-        """Eq. 40: delta-A-hat x as a full-size state vector."""
-        self.h = self.hidden(x)
-        out = np.zeros(self.n_state)
-        out[self.out_idx] = self.W.T @ self.h
-        return out
-
-    def modification(self, x: np.ndarray) -> np.ndarray:
-        """The term added to the reference model (eq. 37), zero below the Remark 3 threshold."""
-        out = self.output(x)
-        self.applied = bool(np.abs(out).max() > self.cfg.threshold)
-        return out if self.applied else np.zeros(self.n_state)
-
-    def update(self, e: np.ndarray, P: np.ndarray, dt: float) -> None:
-        """Eq. 43 (uses the hidden layer of the last ``output`` call), with projection."""
-        Pe = (P @ e)[self.out_idx]
-        self.W -= dt * self.cfg.tau * np.outer(self.h, Pe)
-        norm = np.linalg.norm(self.W)
-        if norm > self.cfg.w_max:
-            self.W *= self.cfg.w_max / norm
+def rbf_grid(cfg: RBFNNConfig) -> np.ndarray:
+    """The centres c_j of eq. 38: a grid over [-1, 1] per (scaled) input, one row per centre."""
+    grid = np.linspace(-1.0, 1.0, cfg.centers_per_input) if cfg.centers_per_input > 1 else [0.0]
+    return np.array(list(itertools.product(grid, repeat=len(cfg.input_index))))

@@ -1,4 +1,4 @@
-"""The metrics of DESIGN section 4, computed from RunLogs (the same code for in-process and
+"""The metrics of docs/metrics.md, computed from RunLogs (the same code for in-process and
 MAVLink runs).
 
 Per controller:
@@ -84,7 +84,8 @@ def detection_delay(run: RunLog, onset: tuple[float, int, float],
     t0, motor, loe = onset
     want = "detect" if loe > 0.0 else "clear"
     t_next, _ = _window_end(run, t0, motor, all_onsets)
-    for t, m, kind in sorted(run.detections):
+    for ev in sorted(run.detections):
+        t, m, kind = ev.t_s, ev.motor, ev.kind
         if m == motor and kind == want and t >= t0 - 1e-9 and (t_next is None or t < t_next - 1e-9):
             return round(max(0.0, float(t - t0)), 9)
     return None
@@ -151,11 +152,11 @@ def false_detections(run: RunLog) -> int | None:
     if not has_estimates(run) and not run.detections:
         return None
     count = 0
-    for t, motor, kind in run.detections:
-        if kind != "detect":
+    for ev in run.detections:
+        if ev.kind != "detect":
             continue
-        k = _at(run.t, t)
-        if k is not None and run.gamma[k, motor - 1] == 0.0:
+        k = _at(run.t, ev.t_s)
+        if k is not None and run.gamma[k, ev.motor - 1] == 0.0:
             count += 1
     return count
 

@@ -326,7 +326,7 @@ def plot_inputs(runs: dict, path: Path, title: str) -> Figure:
 
 def _detections(ax, run: RunLog, motor: int) -> None:
     """FDD events naming ``motor`` as markers on the estimate."""
-    for t, m, what in run.detections:
+    for t, m, what, _ in run.detections:
         if m != motor:
             continue
         k = min(int(np.searchsorted(run.t, t - 1e-9)), len(run.t) - 1)

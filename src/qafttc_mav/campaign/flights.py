@@ -136,7 +136,8 @@ def row_of(case: Case, controller: str, run: RunLog, twin: RunLog | None) -> dic
     isolated = None
     worst = None
     if has_est:
-        seen = {m for t, m, kind in run.detections if kind == "detect" and onset - 1e-9 <= t <= onset + 2.0}
+        seen = {ev.motor for ev in run.detections
+                if ev.kind == "detect" and onset - 1e-9 <= ev.t_s <= onset + 2.0}
         isolated = seen == motors
         k2 = M._at(run.t, onset + 2.0)
         if k2 is not None:

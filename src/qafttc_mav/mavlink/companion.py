@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from ..afttcs.controller import ControllerConfig, TrackingController, design
 from ..params import VehicleConfig
 from ..afttcs.heading import wrap_angle
-from .frames import PREDICTED_BLOCKS, encode_plan, ned_to_model, reference_from_ned
+from .frames import PREDICTED_BLOCKS, encode_plan, fdd_text, ned_to_model, reference_from_ned
 from .link import UdpLink, write_counters, write_stats
 
 log = logging.getLogger(__name__)
@@ -379,11 +379,11 @@ class Companion:
         if self.landed_state == M.MAV_LANDED_STATE_LANDING and y[4] < TOUCHDOWN_QUIET_M:
             # touching down: the ground's reaction looks like a change of thrust to the ATSKF;
             # the diagnosis is kept as it was and nothing is announced
-            for text in info.events:
-                log.info("not announced (touch-down): %s t=%.3f", text, t_s)
+            for ev in info.events:
+                log.info("not announced (touch-down): %s", fdd_text(ev, t_s))
             return
-        for text in info.events:
-            text = f"{text} t={t_s:.3f}"            # the step's time: runs rebuild events from it
+        for ev in info.events:
+            text = fdd_text(ev, t_s)               # the step's time: runs rebuild events from it
             log.info("%s", text)
             self.link.queue(self.link.tx.statustext_encode(M.MAV_SEVERITY_WARNING, text[:50].encode()))
         self._publish_fdd()

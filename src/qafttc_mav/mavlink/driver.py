@@ -29,10 +29,11 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from ..errors import LockstepTimeout, ProcessFailed
+from ..events import FddEvent
 from ..scenario import Scenario
 from ..sim.runlog import RunLog
 from ..statevec import NA
-from .frames import attitude_to_model, reference_to_ned
+from .frames import attitude_to_model, parse_fdd_text, reference_to_ned
 from .link import TlogWriter, UdpLink, frame_msgid, split_frames
 from .ports import check_instance, instance_ports
 
@@ -251,7 +252,6 @@ def frame_sim_time(msg) -> float | None:
 class Recorder:
     """Rebuilds per-step arrays from the telemetry stream."""
 
-    STEP_TIME_RE = re.compile(r" t=([0-9.]+)\s*$")     # the step time ending an FDD event text
 
     def __init__(self, n_steps: int, dt: float, u_max: float):
         self.n, self.dt, self.u_max = n_steps, dt, u_max
@@ -261,8 +261,8 @@ class Recorder:
         self.onsets: list[tuple[float, int, float]] = []
         self.crash: tuple[float, str] | None = None
         self.statustexts: list[str] = []
-        # FDD events of the companion ("FDD: motor 1 LOE 0.25 t=25.060"): (t, motor, kind)
-        self.detections: list[tuple[float, int, str]] = []
+        # FDD events of the companion ("FDD: motor 1 LOE 0.25 t=25.060")
+        self.detections: list[FddEvent] = []
         self.actuator_msgs = 0
         self.last_boot_ms = -1
 
@@ -310,13 +310,10 @@ class Recorder:
     def _add_detection(self, text: str) -> None:
         """An FDD event with the step time the companion appended; its time is put on the step
         grid (k dt, the same float as ``simulate``'s t). A repeated frame is kept once."""
-        from ..sim.runlog import parse_detection
-        ev = parse_detection(text)
-        m = self.STEP_TIME_RE.search(text)
-        if ev is None or m is None:
+        ev = parse_fdd_text(text)
+        if ev is None:
             return
-        k = int(round(float(m.group(1)) / self.dt))
-        det = (k * self.dt, ev[0], ev[1])
+        det = ev._replace(t_s=int(round(ev.t_s / self.dt)) * self.dt)
         if det not in self.detections:
             self.detections.append(det)
 

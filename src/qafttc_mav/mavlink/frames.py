@@ -13,12 +13,14 @@ ATTITUDE carry body rates, converted with the Euler kinematics in the NED conven
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 
+from ..events import FddEvent
 from ..statevec import NP
 
-# HIL_ACTUATOR_CONTROLS from the companion (DESIGN section 2): controls[0:4] are the inputs for
+# HIL_ACTUATOR_CONTROLS from the companion (docs/mavlink.md): controls[0:4] are the inputs for
 # the period after the state of time_usec. Bits 1-2 of flags (beside MAVLink's LOCKSTEP, value 1)
 # give n, 0..PREDICTED_BLOCKS: then controls[4 j:4 j + 4], j = 1..n, are the inputs the companion
 # predicts for the j-th period after that one, for a real-time vehicle to apply while answers are
@@ -143,3 +145,26 @@ def reference_to_ned(r):
 def reference_from_ned(x, y, z, yaw):
     return np.array([x, -y, -z, -yaw], dtype=float)
 
+
+
+# ---------------------------------------------------------------------------------------------
+# The fault monitor's events as STATUSTEXT: the only place they become text, and are read back.
+FDD_RE = re.compile(r"FDD: motor (\d) (?:LOE (-?[0-9.]+)|fault cleared)(?: t=([0-9.]+))?\s*$")
+
+
+def fdd_text(ev, t_s: float | None = None) -> str:
+    """"FDD: motor 4 LOE 0.40" (a detection) / "FDD: motor 4 fault cleared", with " t=T" (the
+    control period's time, s) when ``t_s`` is given; ``ev`` an events.Detection or FddEvent."""
+    text = (f"FDD: motor {ev.motor} fault cleared" if ev.kind == "clear"
+            else f"FDD: motor {ev.motor} LOE {ev.gamma_hat:.2f}")
+    return text if t_s is None else f"{text} t={t_s:.3f}"
+
+
+def parse_fdd_text(text: str):
+    """The events.FddEvent of an FDD text with its time (:func:`fdd_text`), else None."""
+    m = FDD_RE.match(text)
+    if m is None or m.group(3) is None:
+        return None
+    g = m.group(2)
+    return FddEvent(float(m.group(3)), int(m.group(1)), "clear" if g is None else "detect",
+                    None if g is None else float(g))

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from ..events import FddEvent
 
 
 @dataclass
@@ -23,8 +24,8 @@ class RunLog:
     fault_onsets: list[tuple[float, int, float]] = field(default_factory=list)  # (t, motor, loe)
     pwm_max: float = 0.05
     flight_wall_s: float | None = None   # wall time of the flight itself (MAVLink runs)
-    # FDD events as the controller reported them: (t, motor 1-based, "detect" | "clear")
-    detections: list[tuple[float, int, str]] = field(default_factory=list)
+    # the fault monitor's events as the controller reported them
+    detections: list[FddEvent] = field(default_factory=list)
 
     @property
     def pwm_us(self) -> np.ndarray:
@@ -63,14 +64,3 @@ class RunRecorder:
                       self.gamma[:k], self.gamma_hat[:k], crashed, crash_time_s, crash_reason,
                       list(fault_onsets), self.pwm_max, detections=list(detections))
 
-
-DETECTION_RE = re.compile(r"FDD: motor (\d) (LOE|fault cleared)")
-
-
-def parse_detection(text: str) -> tuple[int, str] | None:
-    """(motor, "detect" | "clear") of an FDD event text ("FDD: motor 4 LOE 0.40",
-    "FDD: motor 4 fault cleared"), None for any other text."""
-    m = DETECTION_RE.match(text)
-    if not m:
-        return None
-    return int(m.group(1)), "detect" if m.group(2) == "LOE" else "clear"

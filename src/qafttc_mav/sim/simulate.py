@@ -15,14 +15,12 @@ from typing import Callable
 import numpy as np
 
 from ..afttcs.controller import ControllerConfig, Design, TrackingController, design
-from ..afttcs.fused import N_OUT
 from ..params import VehicleConfig
 from ..scenario import Scenario
 from ..statevec import VehicleState
 from ..vehicle.plant import Plant
-from .loop import (N_RES, R_ACTIVE, R_APPLIED, R_CLIPPED, R_EVENT, R_K, R_ON_GROUND, R_VALUE,
-                   STRETCH, fly_stretch)
-from .runlog import RunLog, RunRecorder, parse_detection
+from .loop import N_RES, R_EVENT, R_K, R_ON_GROUND, R_VALUE, STRETCH, fly_stretch
+from .runlog import RunLog, RunRecorder
 
 log = logging.getLogger(__name__)
 PROGRESS_EVERY = 500            # periods between progress calls
@@ -84,15 +82,14 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
                                    (pending[0].t_s if pending else None,
                                     ref_times[0] if ref_times else None) if x is not None])
             end = min(end, (k // STRETCH + 1) * STRETCH)   # Python again every 10 ms or so
-            res, out = np.empty(N_RES), np.empty(N_OUT)
-            fly_stretch(k, max(end, k + 1), p.dt_s, r, plant.x, plant.gamma, plant.u_applied,
-                        noise, *plant_args, plant.crashed, *ctrl_args, rec.t, rec.r, rec.x,
-                        rec.u, rec.gamma, rec.gamma_hat, kind != "mrac", res, out)
+            res = np.empty(N_RES)
+            fly_stretch(k, max(end, k + 1), p.dt_s, r, noise,
+                        (plant.x, plant.gamma, plant.u_applied), (*plant_args, plant.crashed),
+                        ctrl_args, (rec.t, rec.r, rec.x, rec.u, rec.gamma, rec.gamma_hat),
+                        kind != "mrac", res)
             k_next = int(res[R_K])
             rec.k = k_next
-            events = ctrl.after_stretch(k_next - k, int(res[R_CLIPPED]), bool(res[R_ACTIVE]),
-                                        bool(res[R_APPLIED]), out)
-            _add_detections(detections, (k_next - 1) * p.dt_s, events)
+            _add_detections(detections, (k_next - 1) * p.dt_s, ctrl.after_stretch())
             plant.after_stretch(k_next - k, int(res[R_EVENT]), float(res[R_VALUE]),
                                 bool(res[R_ON_GROUND]))
         else:
@@ -114,12 +111,9 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
                   plant, ctrl)
 
 
-def _add_detections(detections: list, t: float, texts) -> None:
-    """The FDD events among a period's texts, at its time ``t``."""
-    for text in texts:
-        ev = parse_detection(text)
-        if ev is not None:
-            detections.append((t, *ev))
+def _add_detections(detections: list, t: float, events) -> None:
+    """A period's detections, at its time ``t``."""
+    detections.extend(ev.at(t) for ev in events)
 
 
 def _first_step_at(t_s: float, dt: float) -> int:

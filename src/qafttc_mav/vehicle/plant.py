@@ -27,7 +27,7 @@ from ..faults import apply_loe
 from ..model.linear import actuator_model, uncertain
 from ..params import VehicleConfig, VehicleParams
 from ..statevec import IF, IPHI, IPHID, IPSID, ITH, ITHD, IXD, IYD, IZ, IZD, NA, NP, VehicleState
-from .dynamics import motor_thrust_rate, rk4_step, state_derivative
+from .dynamics import motor_thrust_rate, rk4_step
 from .kernels import control_period, pack_params
 
 log = logging.getLogger(__name__)
@@ -75,7 +75,6 @@ class Plant:
         self.crashed = False
         self.crash_reason = ""
         self.on_ground = self.x[IZ] <= 0.0
-        self.use_kernel = True          # False: the pure-Python loop (the reference)
         self._packed = None
 
     def reconfigure(self, vehicle: VehicleParams | None = None, delta_a: float | None = None,
@@ -124,27 +123,21 @@ class Plant:
         ua = np.asarray(u, dtype=float)
         if ua.shape != (4,):
             raise ValueError(f"expected 4 motor inputs, got shape {ua.shape}")
-        if self.kind == "nonlinear" and self.use_kernel:
-            # compiled hot loop (kernels.py), the inputs' clamp and eq. 8 included
-            self.u_applied = np.empty(4)
+        if self.kind == "nonlinear":
+            # the compiled period (kernels.py), the inputs' clamp and eq. 8 included
             event, value, self.on_ground = control_period(
                 self.x, ua, self.gamma, umax, self.u_applied, self._kernel_params(),
                 self.horizontal_coupling, self._h, p.physics_substeps, self.crashed)
             self.t += p.physics_substeps * self._h
             self._kernel_event(event, value)
         else:
-            # the reference loop (pure functions of dynamics.py); the kernel above is the same
-            # computation bit for bit for the nonlinear plant (tests check it)
+            # the linear plant (eq. 9 with delta A exactly), in Python
             # NaN -> 0 (motor off), then clamp to [0, u_max]; a crashed vehicle's motors are off
-            self.u_applied = np.zeros(ua.shape) if self.crashed else \
+            self.u_applied[:] = 0.0 if self.crashed else \
                 np.where(np.isnan(ua), 0.0, np.clip(ua, 0.0, umax))
             u_eff = apply_loe(self.u_applied, self.gamma)                 # eq. 8
-            if self.kind == "nonlinear":
-                f, args = state_derivative, (u_eff, p, self.horizontal_coupling)
-            else:
-                f, args = self._linear_derivative, (u_eff,)
             for _ in range(p.physics_substeps):
-                self.x = rk4_step(f, self.t, self.x, self._h, *args)
+                self.x = rk4_step(self._linear_derivative, self.t, self.x, self._h, u_eff)
                 np.clip(self.x[IF], 0.0, p.thrust_max_n, out=self.x[IF])
                 self._contact(self.x)
                 self.t += self._h
@@ -174,7 +167,7 @@ class Plant:
     def _kernel_params(self) -> np.ndarray:
         """The parameters packed for the compiled period (once)."""
         if self._packed is None:
-            self._packed = pack_params(self.params, self.horizontal_coupling)
+            self._packed = pack_params(self.params)
         return self._packed
 
     def _kernel_event(self, event: int, value: float) -> None:
@@ -207,8 +200,8 @@ class Plant:
     def stretch_args(self) -> tuple | None:
         """The arguments of vehicle.kernels.control_period after x, u, gamma and u_applied
         (umax, parameters, coupling, h, substeps), or None when the plant has no compiled
-        period (the linear plant, or the reference loop chosen)."""
-        if self.kind != "nonlinear" or not self.use_kernel:
+        period (the linear plant)."""
+        if self.kind != "nonlinear":
             return None
         p = self.params
         return (p.pwm_input_max, self._kernel_params(), self.horizontal_coupling, self._h,

@@ -1,0 +1,164 @@
+"""One control period of the controller, compiled: the only implementation that flies
+(docs/architecture.md, "One control period").
+
+:func:`period` takes the state that arrived and the inputs the vehicle applied in each period
+since the previous one (oldest first; more than one when states were lost, an entry unknown
+where its input is not known), and makes, in this order:
+
+1. the heading made continuous with the estimate (the models need psi continuous through pi);
+2. the ATSKF over those periods (eq. 12-29): a prediction (eq. 14-15, 19-20, 24-25) for each
+   period whose state was lost, then the full cycle with this state. Each period uses A_k at the
+   estimate's heading, Q^x_k and eq. 1's remainder f_k (kernels.model_terms) and E_k = -B U_k
+   (eq. 10) of the input applied in it; an unknown input is taken as the last one known (the
+   vehicle holds its last command);
+3. eq. 28's estimate;
+4. the tracking law (kernels.law: shaping, eq. 30-44, 37-40, 51);
+5. the fault monitor: a detection when gamma-hat crosses the threshold, again when a detected
+   fault's estimate moves by more than it, a clearing below the clear threshold.
+
+The first period of a controller initialises (its state is the filter's initial estimate: no
+ATSKF cycle; the reference model starts at the vehicle). :func:`plan` is the inputs the law
+would command over the next periods if no state came (docs/design-choices.md, "Predicted
+inputs"). No kernel returns an array to Python (numba boxes it through a Python call, in which a
+pending SIGINT/SIGTERM handler raises and numba then crashes the process): each writes into the
+arrays it is given.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..layout import mat, vec
+from ..statevec import IPSI
+from .atskf_kernel import atskf_predict, atskf_step
+from .kernels import heading_model, law, limited, model_terms, tracking_error, wrap
+from .state import CT, K, O, ST, N_PERIODS
+
+
+@njit(cache=True)
+def estimate(S, LS, C, LC, y, u, known, last, c, s):
+    """The ATSKF over one period with input ``u`` (total; ``known``: whether it is the input
+    the vehicle applied) at the heading (c, s) of the estimate before the first period since
+    the last state: the full cycle with the measurement ``y`` if ``last``, else a prediction
+    only. Then eq. 28's estimate into ST.xa."""
+    k = vec(C, LC, CT.scal)
+    xa = vec(S, LS, ST.xa)
+    Bd = mat(C, LC, CT.Bd)
+    A = heading_model(mat(C, LC, CT.Ad), c, s)
+    gamma = vec(S, LS, ST.gamma)
+    Q, f = model_terms(xa, gamma, u, vec(S, LS, ST.unmodelled), known, c, s, vec(C, LC, CT.q0),
+                       vec(C, LC, CT.fdd))
+    n, nu = Bd.shape
+    E = np.empty((n, nu))
+    for i in range(n):
+        for j in range(nu):
+            E[i, j] = -Bd[i, j] * u[j]
+    du = np.empty(nu)
+    for j in range(nu):
+        du[j] = u[j] - k[K.u0]
+    if last:
+        atskf_step(S, LS, C, LC, A, Q, f, du, y, E)
+    else:
+        atskf_predict(S, LS, C, LC, A, Q, f, du, E)
+    xa[:] = vec(S, LS, ST.x_bar) + mat(S, LS, ST.V) @ gamma      # eq. 28
+
+
+@njit(cache=True)
+def monitor(S, LS, k, gamma_hat, out, LO):
+    """The fault monitor's detections and clearings of this period: ``out``'s events entry per
+    motor is 1 (detected, or detected again), -1 (cleared) or 0."""
+    det, ann = vec(S, LS, ST.detected), vec(S, LS, ST.announced)
+    events = vec(out, LO, O.events)
+    n = vec(out, LO, O.n_events)
+    th = k[K.detect]
+    for i in range(4):
+        g = gamma_hat[i]
+        if det[i] != 0.0 and g < k[K.clear]:
+            det[i] = 0.0
+            events[i] = -1.0
+            n[0] += 1.0
+        elif g > th and (det[i] == 0.0 or abs(g - ann[i]) > th):
+            det[i] = 1.0
+            ann[i] = g
+            events[i] = 1.0
+            n[0] += 1.0
+
+
+@njit(cache=True)
+def period(S, LS, C, LC, y_meas, r_cmd, inputs, n_inputs, known, out, LO):
+    """One control period (see the module doc). ``inputs`` (rows, total PWM) and ``known``
+    (1 where the row is the input applied) hold the ``n_inputs`` periods since the last state,
+    oldest first. Updates the state buffer ``S`` and writes the output vector ``out`` (its
+    table ``LO``: state.O)."""
+    k = vec(C, LC, CT.scal)
+    count = vec(S, LS, ST.count)
+    first = count[N_PERIODS] == 0.0
+    xa = vec(S, LS, ST.xa)
+    u_prev = vec(S, LS, ST.u_prev)
+    y = y_meas.copy()
+    if first:
+        vec(S, LS, ST.r_shaped)[:] = r_cmd
+    else:
+        y[10] = xa[10] + wrap(y[10] - xa[10])             # continuous with the estimate
+        guess = u_prev.copy()
+        c, s = np.cos(xa[IPSI]), np.sin(xa[IPSI])
+        for j in range(n_inputs):
+            u = inputs[j] if known[j] != 0.0 else guess
+            estimate(S, LS, C, LC, y, u, known[j] != 0.0, j == n_inputs - 1, c, s)
+            guess = u.copy()
+    out[:] = 0.0
+    gh = vec(out, LO, O.gamma_hat)
+    gh[:] = vec(S, LS, ST.gamma)
+    u, e_norm = law(S, LS, C, LC, xa, r_cmd, gh, first)
+    u_prev[:] = u
+    count[N_PERIODS] += 1.0
+    vec(out, LO, O.u)[:] = u
+    xabs = vec(out, LO, O.x_abs)
+    for i in range(16):
+        xabs[i] = xa[i]
+    for i in range(12, 16):
+        xabs[i] += k[K.F0]
+    vec(out, LO, O.e_norm)[0] = e_norm
+    if k[K.fdd] != 0.0:
+        monitor(S, LS, k, gh, out, LO)
+
+
+@njit(cache=True)
+def plan(S, LS, C, LC, u, r_cmd, n, rows):
+    """The inputs the law would command over the next ``n`` periods if no state came, after a
+    period that commanded ``u`` towards ``r_cmd``, into ``rows``: the estimate carried forward
+    with the filter's own model (A_k at the predicted heading, B_d, E gamma-hat with gamma-hat
+    held, eq. 1's remainder f_k), each period driven by the input before it, the shaped
+    reference moved on towards ``r_cmd``; at each predicted state eq. 34 with the present gains
+    and integral, then eq. 51 and the limits. Nothing of the controller changes (a copy of the
+    thrust-rate counters is used)."""
+    k = vec(C, LC, CT.scal)
+    Ad, Bd = mat(C, LC, CT.Ad), mat(C, LC, CT.Bd)
+    xa = vec(S, LS, ST.xa).copy()
+    gam = vec(S, LS, ST.gamma).copy()
+    rs = vec(S, LS, ST.r_shaped).copy()
+    r_step = vec(C, LC, CT.r_step)
+    unmodelled = vec(S, LS, ST.unmodelled).copy()
+    K1, e1 = mat(S, LS, ST.K1), vec(S, LS, ST.e1)
+    n_x = mat(C, LC, CT.Amd).shape[0]
+    u = u.copy()
+    for j in range(n):
+        c, s = np.cos(xa[IPSI]), np.sin(xa[IPSI])
+        A = heading_model(Ad, c, s)
+        _, f = model_terms(xa, gam, u, unmodelled, True, c, s, vec(C, LC, CT.q0),
+                           vec(C, LC, CT.fdd))
+        nxt = A @ xa + Bd @ (u - k[K.u0]) + f
+        for i in range(16):
+            for m in range(4):
+                nxt[i] -= Bd[i, m] * u[m] * gam[m]
+        xa = nxt
+        for i in range(4):                         # the shaping of kernels.shape_reference
+            want = r_cmd[i] - rs[i]
+            if i == 3:
+                want = wrap(want)
+            rs[i] += min(max(want, -r_step[i]), r_step[i])
+        x = tracking_error(xa, e1, rs, n_x, k[K.integral] != 0.0)
+        u = k[K.u0] + K1 @ x                       # eq. 34
+        limited(u, gam, k)                         # eq. 51, limits
+        rows[j, :] = u

@@ -1,0 +1,47 @@
+"""The controller's buffers, declared once (layout.py): its state, its constants, the scalars and
+the nominal parameters among the constants, and the output of a period.
+
+Every kernel of afttcs/ reads these by name (``ST.gamma``, ``CT.Ad``, ``K.u0``, ``O.u``); the
+Python objects (controller.py) keep views of the same slots. Which object owns which slots:
+
+- the estimator (eq. 12-29): x_bar, gamma, Px, Pg, V, res, res_cov, K_x, K_gamma (the filter,
+  with its residual, its covariance and the gains after each cycle, as filterpy keeps them),
+  xa (eq. 28's estimate after the last period) and unmodelled (the FDD's model terms);
+- the tracking law (eq. 30-44, 37-40, 51): xm, e1, r_shaped, ramping, K1, W;
+- the fault monitor: detected, announced;
+- the period itself: u_prev (the last command), count (periods flown, projection hits, and the
+  last period's adaptation and RBFNN flags).
+"""
+
+from __future__ import annotations
+
+from ..layout import Slots, fields
+
+STATE = Slots("ST", "x_bar gamma Px Pg V res res_cov K_x K_gamma xa unmodelled "
+                    "xm e1 r_shaped ramping K1 W detected announced u_prev count")
+ST = STATE.ids
+# count's entries
+N_PERIODS, N_CLIPPED, ACTIVE, APPLIED = range(4)
+
+CONSTANTS = Slots("CT", "Ad Bd R q0 fdd P BtP lo hi centers cc in_idx in_scale out_idx Amd "
+                        "Bmd r_step scal")
+CT = CONSTANTS.ids
+
+# the scalars slot (CT.scal), entry by entry
+K = fields("K", "q_gamma adaptive alpha_min alpha_max u0 rate dead_zone dt n_adapt inv2b2 tau "
+                "w_max threshold gamma_max deadband u_max limit gate integral rbfnn "
+                "compensation F0 detect clear fdd")
+
+# the nominal parameters of the FDD's model terms (CT.fdd; kernels.model_terms): eq. 1's body
+# parameters first, as model.rigid_body.BODY lays them out, then the motors and the FDD settings
+M = fields("M", "m g L ky ixx iyy izz c1 c2 c3 c4 c5 c6 w kw fd_lo fd_hi F0 dt unc margin hold "
+                "q_unmodelled q_missing")
+
+# the output of one period (period.period)
+OUTPUT = Slots("O", "u gamma_hat x_abs e_norm events n_events")
+O = OUTPUT.ids
+
+
+def output_layout():
+    return OUTPUT.layout({"u": 4, "gamma_hat": 4, "x_abs": 16, "e_norm": 1, "events": 4,
+                          "n_events": 1})

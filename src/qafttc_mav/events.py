@@ -1,0 +1,28 @@
+"""Events as data, from where they happen to where they are written (docs/architecture.md,
+"Events"). Text is made of them only at the MAVLink edge (mavlink/frames.py), and read back
+from the wire only there.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+
+class FddEvent(NamedTuple):
+    """A detection or a clearing of the fault monitor, at the time of its control period."""
+
+    t_s: float
+    motor: int                      # 1..4
+    kind: str                       # "detect" (also a detected fault's estimate that moved) or "clear"
+    gamma_hat: float | None = None  # the estimate of a detection
+
+
+class Detection(NamedTuple):
+    """An :class:`FddEvent` as the controller makes it (it does not know the time)."""
+
+    motor: int
+    kind: str
+    gamma_hat: float | None = None
+
+    def at(self, t_s: float) -> FddEvent:
+        return FddEvent(t_s, self.motor, self.kind, self.gamma_hat)

@@ -1,0 +1,118 @@
+"""The compiled control period (afttcs/period.py) against the numpy reference of the same
+equations (tests/reference/controller.py), through lost states, unknown inputs, a fault and its
+clearing, detections, the gains' projection and a turn through +/-pi (measured yaw wrapped, as
+the companion's is); and what the kernels must not get wrong however rarely it flies."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from qafttc_mav.afttcs.controller import TrackingController, design
+from qafttc_mav.afttcs.heading import wrap_angle
+from qafttc_mav.vehicle.plant import Plant
+from reference.controller import ReferenceController
+
+
+def _tight(ccfg):
+    """Adaptation bounds so tight that the projection clips (law.bound_hits counts)."""
+    return replace(ccfg, adaptation=replace(ccfg.adaptation, bound_rel=0.0, bound_abs=1e-4))
+
+
+def _fly(vcfg, ccfg, kind, steps=900):
+    """The same flight through the compiled controller and the reference; the plant follows
+    the compiled one's commands, both see the same states and applied inputs."""
+    p = vcfg.vehicle
+    plant = Plant(vcfg, delta_a=-0.2, seed=4)
+    y0 = plant.measure()
+    d = design(p, ccfg, kind)
+    ctrl, ref = TrackingController(p, ccfg, kind, y0, d=d), ReferenceController(p, ccfg, kind, y0, d=d)
+    worst, events, lost = 0.0, [], None
+    for k in range(steps):
+        if k == 250:
+            plant.set_loe(3, 0.35)
+        if k == 650:
+            plant.set_loe(3, 0.0)                       # repaired: the detection clears
+        yaw = 0.0 if k <= 100 else 3.0 if k <= 450 else -3.0   # through +pi the short way
+        r = np.array([2.0 * (k > 40), -1.0 * (k > 400), 1.0 + 0.5 * (k > 600), yaw])
+        y = plant.measure()
+        y[10] = wrap_angle(y[10])
+        if lost is not None:                   # this state arrives after lost ones
+            applied, lost = lost + [plant.u_applied.copy()], None
+        elif k % 97 == 50:                     # lose the next state (two periods)
+            lost = [plant.u_applied.copy()]
+            plant.step(ctrl.u_prev)
+            continue
+        elif k % 131 == 70:
+            applied = [None]                   # the input of the last period is not known
+        else:
+            applied = [plant.u_applied.copy()] if k else None
+        a = ctrl.step(y, r, applied)
+        u, g, x_abs, e, _, ev = ref.step(y, r, applied)
+        worst = max(worst, np.abs(a.u - u).max(), np.abs(a.x_hat - x_abs).max(),
+                    abs(a.model_error - e),
+                    0.0 if a.gamma_hat is None else np.abs(a.gamma_hat - g).max())
+        assert [(e.motor, e.kind) for e in a.events] == [(e.motor, e.kind) for e in ev], k
+        assert [e.gamma_hat for e in a.events] == pytest.approx([e.gamma_hat for e in ev])
+        events += a.events
+        plant.step(a.u)
+        assert not plant.crashed
+    return worst, events, ctrl, ref, plant
+
+
+@pytest.mark.parametrize("kind,tight", [("afttcs", False), ("mrac", False), ("afttcs", True)])
+def test_the_compiled_period_is_the_reference_through_losses_faults_and_a_turn(vcfg, ccfg, kind,
+                                                                              tight):
+    worst, events, ctrl, ref, plant = _fly(vcfg, _tight(ccfg) if tight else ccfg, kind)
+    print(f"PERIOD {kind}{' tight' if tight else ''}: worst difference {worst:.2e}")
+    assert worst < 1e-9                 # the same algebra; summation order may differ
+    for a, b in ((ctrl.law.K1, ref.gains.K1), (ctrl.law.xm, ref.xm), (ctrl.law.e1, ref.e1),
+                 (ctrl.estimator.Px, ref.filter.Px), (ctrl.estimator.gamma, ref.filter.gamma)):
+        np.testing.assert_allclose(a, b, atol=1e-9, rtol=0)
+    assert plant.x[10] > np.pi + 0.05           # the flight went through +/-pi ...
+    if tight:                                   # ... the projection clipped the gains ...
+        assert ctrl.law.bound_hits == ref.gains.bound_hits > 0
+    if kind == "afttcs":                        # ... and the FDD announced and cleared
+        assert [e.kind for e in events if e.motor == 3][:1] == ["detect"]
+        assert any(e.motor == 3 and e.kind == "clear" for e in events)
+
+
+def test_the_parts_are_views_of_the_state_buffer(vcfg, ccfg):
+    p = vcfg.vehicle
+    plant = Plant(vcfg)
+    ctrl = TrackingController(p, ccfg, "afttcs", plant.measure())
+    info = ctrl.step(plant.measure(), np.array([0.0, 0.0, 1.0, 0.0]))
+    info = ctrl.step(plant.measure(), np.array([0.0, 0.0, 1.0, 0.0]))
+    for arr in (ctrl.estimator.Px, ctrl.estimator.gamma, ctrl.estimator.x, ctrl.law.xm,
+                ctrl.law.K1, ctrl.law.W, ctrl.monitor.detected):
+        assert np.shares_memory(arr, ctrl.state.data)
+    assert np.array_equal(info.gamma_hat, ctrl.estimator.gamma)
+
+
+def test_a_malformed_step_is_an_error_not_a_memory_read(vcfg, ccfg):
+    p = vcfg.vehicle
+    plant = Plant(vcfg)
+    y = plant.measure()
+    ctrl = TrackingController(p, ccfg, "afttcs", y)
+    r = np.array([0.0, 0.0, 1.0, 0.0])
+    ctrl.step(y, r)
+    for args in ((y[:6], r), (y, r[:3]), (y, r, [np.zeros(3)]), (y, r, [None, np.zeros(5)])):
+        with pytest.raises(ValueError, match="entries"):
+            ctrl.step(*args)
+
+
+def test_eq51_clips_gamma_hat_in_the_compiled_law(vcfg, ccfg):
+    """An estimate above gamma_max (a motor lost, or a diverged filter) is compensated as
+    gamma_max: the command is u / (1 - gamma_max), never u / (1 - gamma-hat) turned negative
+    (then clamped to 0: the motor switched off) or beyond all bounds."""
+    from qafttc_mav.afttcs.kernels import limited
+    from qafttc_mav.afttcs.state import K
+    p = vcfg.vehicle
+    ctrl = TrackingController(p, ccfg, "afttcs", Plant(vcfg).measure())
+    k = ctrl.consts.view("scal")
+    gmax = k[K.gamma_max]
+    for g in (gmax, 0.95, 1.0, 1.3, 5.0):
+        u = np.full(4, 0.2 * p.pwm_input_max)
+        limited(u, np.array([g, 0.0, 0.03, -0.5]), k)
+        assert u[0] == pytest.approx(min(0.2 * p.pwm_input_max / (1 - gmax), p.pwm_input_max))
+        assert u[1] == u[2] == u[3] == pytest.approx(0.2 * p.pwm_input_max)   # deadband, < 0
