@@ -1,4 +1,4 @@
-"""``qafttc-mav``: the command line (DESIGN section 3)."""
+"""``qafttc-mav``: the command line (README, "Commands")."""
 
 from __future__ import annotations
 

@@ -1,1 +1,1 @@
-"""Metrics (DESIGN section 4), time series and plots of recorded runs."""
+"""Metrics (docs/metrics.md), time series and plots of recorded runs."""

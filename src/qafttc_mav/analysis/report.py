@@ -1,4 +1,4 @@
-"""Write a run's artefacts (DESIGN section 4): metrics.json, timeseries.csv, plots/*.png; with
+"""Write a run's artefacts (docs/metrics.md): metrics.json, timeseries.csv, plots/*.png; with
 several seeds, each seed's artefacts in DIR/seed-<seed>/ and the summary in DIR/metrics.json."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""UDP ports of instance ``i``, as in PX4 SITL (DESIGN section 1).
+"""UDP ports of instance ``i``, as in PX4 SITL (docs/architecture.md).
 
 - ``gcs_remote`` 14550: where every instance sends its GCS link (a GCS tells vehicles apart by
   system id, ``1+i``); the only port instances share.

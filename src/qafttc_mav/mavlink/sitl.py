@@ -1,6 +1,6 @@
 """``qafttc-mav sitl``: the vehicle. The QBall-X4 truth model behind an autopilot's MAVLink face.
 
-Links (DESIGN section 1, ports in ports.py): a GCS link and an offboard link to the companion.
+Links (docs/architecture.md, ports in ports.py): a GCS link and an offboard link to the companion.
 The face is a set of services, one concern each, composed here:
 
 - :mod:`.router`          what arrives on either link, and where it goes
