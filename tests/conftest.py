@@ -21,7 +21,7 @@ SRC = REPO / "src" / "qafttc_mav"
 def compiled_kernels():
     """Compile numba's kernels once (a fresh checkout has no cache) before any test starts a
     SITL or companion process, so those load the cache instead of compiling side by side."""
-    from qafttc_mav.warmup import warm_up
+    from qafttc_mav.sim.warmup import warm_up
     warm_up()
 
 

@@ -1,5 +1,7 @@
-"""Layering (DESIGN sections 1 and 7): the AFTTCS never imports the truth model nor MAVLink, and
-models and controllers never import pymavlink. Checked on the source (ast) and at run time."""
+"""Layering (docs/architecture.md, "Packages"): each layer imports only the layers below it
+(import-linter's contracts in .importlinter), there is no import cycle, the AFTTCS never imports
+the truth model nor MAVLink, models and controllers never import pymavlink. Checked on the
+source (ast, grimp) and at run time."""
 
 from __future__ import annotations
 
@@ -124,10 +126,55 @@ def test_autopilot_logic_imports_neither_mavlink_nor_the_truth_model(path):
 
 
 def test_vehicle_mavlink_face_is_split_into_services():
-    """Issue 8 item 7: one concern per module, each readable on its own page."""
+    """One concern per module, each readable on its own page."""
     services = ["router", "params_service", "commands", "missions", "streams", "clock"]
     for name in services:
-        path = SRC / "mavlink" / f"{name}.py"
+        path = SRC / "sitl" / f"{name}.py"
         assert path.exists(), path
         assert len(path.read_text().splitlines()) <= 320, f"{path} is longer than a page or two"
     assert len((SRC / "autopilot" / "navigator.py").read_text().splitlines()) <= 520
+
+
+def test_the_layer_contracts_hold():
+    """import-linter (the field's tool) on .importlinter: every package imports only the layers
+    below it; models, controllers, autopilot, simulation and analysis never import pymavlink."""
+    lint = Path(sys.executable).with_name("lint-imports")
+    res = subprocess.run([str(lint), "--config", str(SRC.parents[1] / ".importlinter")],
+                         capture_output=True, text=True, timeout=120, cwd=SRC.parents[1])
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
+    assert "0 broken" in res.stdout
+
+
+def test_there_is_no_import_cycle():
+    """No module imports, directly or through others, one that imports it (function-level
+    imports included): Tarjan's strongly connected components of the import graph."""
+    import grimp
+    graph = grimp.build_graph(PKG)
+    index, low, stack, on, cycles = {}, {}, [], set(), []
+
+    def visit(m):
+        index[m] = low[m] = len(index)
+        stack.append(m)
+        on.add(m)
+        for n in graph.find_modules_directly_imported_by(m):
+            if n not in index:
+                visit(n)
+                low[m] = min(low[m], low[n])
+            elif n in on:
+                low[m] = min(low[m], index[n])
+        if low[m] == index[m]:
+            comp = []
+            while True:
+                n = stack.pop()
+                on.discard(n)
+                comp.append(n)
+                if n == m:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    sys.setrecursionlimit(10000)
+    for m in sorted(graph.modules):
+        if m not in index:
+            visit(m)
+    assert not cycles, cycles

@@ -244,7 +244,7 @@ def test_ray_engine_gives_the_same_table(smoke_runs, tmp_path):
 
 def test_mavlink_transport_rows_equal_the_in_process_ones(smoke_runs, tmp_path):
     """Each worker keeps a SITL + companion pair and resets it on the wire between flights
-    (mavlink/pair.py); lockstep determinism makes the rows the in-process ones."""
+    (orchestration/pair.py); lockstep determinism makes the rows the in-process ones."""
     base = smoke_runs[0]
     s = run_campaign(SMOKE, tmp_path / "mav", workers=2, limit=2, transport="mavlink")
     mav = _table(tmp_path / "mav").to_pylist()

@@ -13,7 +13,7 @@ from conftest import CONFIGS, scenario_dict, write_yaml
 from qafttc_mav import cli
 from qafttc_mav.config import load_yaml
 from qafttc_mav.errors import ConfigError
-from qafttc_mav.mavlink.driver import ProcessGroup, failure_cause
+from qafttc_mav.orchestration.driver import ProcessGroup, failure_cause
 from qafttc_mav.params import load_vehicle_config
 from qafttc_mav.scenario import MAX_DURATION_S, check_run_size, load_scenario
 
@@ -111,7 +111,7 @@ def test_inject_loe_needs_motor_1_to_4(capsys):
 def test_inject_motor_0_is_all_motors_only_when_typed(capsys):
     args = cli.build_parser().parse_args(["inject", "--motor", "0", "--off"])
     assert args.motor == 0 and args.off
-    from qafttc_mav.mavlink.driver import inject
+    from qafttc_mav.orchestration.driver import inject
     for call in [("127.0.0.1:9", None, None, True, False), ("127.0.0.1:9", 1, 0.5, True, False),
                  ("127.0.0.1:9", 0, 0.5, False, False), ("127.0.0.1:9", 5, None, False, True)]:
         with pytest.raises(ValueError):
@@ -213,7 +213,7 @@ def _boom(exc):
 ])
 def test_main_turns_errors_into_one_line(monkeypatch, capsys, exc, rc, text):
     monkeypatch.delenv("QAFTTC_DEBUG", raising=False)
-    monkeypatch.setattr(cli, "cmd_bench", _boom(exc))
+    monkeypatch.setattr(cli.bench, "cmd_bench", _boom(exc))
     assert cli.main(["bench"]) == rc
     err = capsys.readouterr().err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and text in err, err
@@ -221,7 +221,7 @@ def test_main_turns_errors_into_one_line(monkeypatch, capsys, exc, rc, text):
 
 @pytest.mark.parametrize("how", ["-v", "env"])
 def test_debug_shows_the_traceback(monkeypatch, capsys, how):
-    monkeypatch.setattr(cli, "cmd_bench", _boom(ZeroDivisionError("x")))
+    monkeypatch.setattr(cli.bench, "cmd_bench", _boom(ZeroDivisionError("x")))
     if how == "env":
         monkeypatch.setenv("QAFTTC_DEBUG", "1")
     else:
@@ -234,14 +234,14 @@ def test_debug_shows_the_traceback(monkeypatch, capsys, how):
 def test_main_restores_signal_handlers(monkeypatch):
     import signal
     before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
-    monkeypatch.setattr(cli, "cmd_bench", lambda args: 0)
+    monkeypatch.setattr(cli.bench, "cmd_bench", lambda args: 0)
     assert cli.main(["bench"]) == 0
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
 
 
 # -- run status and failure causes ---------------------------------------------------------------
 def test_run_status_partial_then_complete(tmp_path):
-    st = cli.RunStatus(tmp_path / "out", ["run", "x y"])
+    st = cli.options.RunStatus(tmp_path / "out", ["run", "x y"])
     with st:
         d = json.loads((tmp_path / "out" / "status.json").read_text())
         assert d["status"] == "partial" and d["command"] == "qafttc-mav run 'x y'"
@@ -249,7 +249,7 @@ def test_run_status_partial_then_complete(tmp_path):
     d = json.loads((tmp_path / "out" / "status.json").read_text())
     assert d == {"status": "complete", "reason": "2 flights flown", "command": "qafttc-mav run 'x y'"}
     with pytest.raises(KeyboardInterrupt):
-        with cli.RunStatus(tmp_path / "out", ["run"]):
+        with cli.options.RunStatus(tmp_path / "out", ["run"]):
             raise KeyboardInterrupt
     assert json.loads((tmp_path / "out" / "status.json").read_text())["reason"] == "interrupted"
 
@@ -295,7 +295,7 @@ def test_stop_all_groups_stops_children_of_other_threads(monkeypatch):
     import sys
     import threading
     from qafttc_mav.errors import ProcessFailed
-    from qafttc_mav.mavlink import driver
+    from qafttc_mav.orchestration import driver
     monkeypatch.setattr(driver, "_SHUTTING_DOWN", threading.Event())
     groups, started = [], threading.Barrier(3)
 

@@ -10,7 +10,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
-from qafttc_mav.mavlink.driver import (DRIVER_COMPID, DRIVER_SYSID, Recorder, _Driver,
+from qafttc_mav.orchestration.driver import (DRIVER_COMPID, DRIVER_SYSID, Recorder, _Driver,
                                        frame_sim_time, keep_for_record)
 from qafttc_mav.mavlink.link import TlogWriter
 

@@ -25,7 +25,7 @@ from e2e_helpers import (M, MavClient, ProcessGroup, free_udp_port, pid_str, rea
 from qafttc_mav.afttcs.controller import load_controller_config
 from qafttc_mav.analysis.metrics import controller_metrics
 from qafttc_mav.faults import Fault
-from qafttc_mav.mavlink.driver import fly
+from qafttc_mav.orchestration.driver import fly
 from qafttc_mav.mavlink.link import TlogWriter
 from qafttc_mav.params import load_vehicle_config
 from qafttc_mav.scenario import load_scenario

@@ -162,7 +162,7 @@ def test_inject_waiting_for_an_answer_stops_within_1s():
 def test_failed_run_names_the_cause_and_is_partial(tmp_path, monkeypatch, capsys, child, bad):
     """A lockstep run whose SITL or companion cannot start (a bad argument): the error line
     carries the child's own error from its log, and status.json stays partial with it."""
-    from qafttc_mav.mavlink import driver
+    from qafttc_mav.orchestration import driver
     monkeypatch.setattr(driver, "fly", functools.partial(
         driver.fly, step_timeout_s=5.0, **{f"{child}_args": bad}))
     scen = write_scenario(tmp_path / "short.yaml", duration_s=2.0)

@@ -15,7 +15,7 @@ from qafttc_mav.events import FddEvent
 from qafttc_mav.analysis.metrics import (controller_metrics, detection_delay, false_detections,
                                          fault_metrics, format_table, max_overshoot,
                                          seed_summary, seeds_metrics, summarize_leaf)
-from qafttc_mav.mavlink.driver import Recorder
+from qafttc_mav.orchestration.driver import Recorder
 from qafttc_mav.sim.runlog import RunLog
 from qafttc_mav.statevec import IX, IY, IZ
 
@@ -298,7 +298,7 @@ def _scenario_stub():
 # ------------------------------------------------------------------ the CLI
 def test_controller_choices_follow_controller_kinds():
     from qafttc_mav.afttcs.controller import CONTROLLER_KINDS
-    sets = cli.controller_sets()
+    sets = cli.options.controller_sets()
     assert set(sets) == set(CONTROLLER_KINDS) | {"both", "ablation"}
     assert sets["both"] == ("afttcs", "mrac") and sets["ablation"] == tuple(CONTROLLER_KINDS)
     ap = cli.build_parser()
@@ -363,7 +363,7 @@ def test_simulate_jobs_equal_serial(tmp_path):
 def test_lockstep_run_gives_the_same_detections_as_simulate(tmp_path, vcfg, ccfg):
     """Over MAVLink the companion's FDD STATUSTEXTs carry the step time: the Recorder rebuilds
     exactly simulate's detection events, and so the same detection metrics."""
-    from qafttc_mav.mavlink.driver import fly
+    from qafttc_mav.orchestration.driver import fly
     from qafttc_mav.scenario import load_scenario
     from qafttc_mav.sim.simulate import simulate_run
     path = write_yaml(tmp_path / "fdd.yaml", scenario_dict(

@@ -53,7 +53,7 @@ def test_invalid_instance_is_a_clear_error(bad):
 def test_free_udp_port_never_hands_out_the_same_port_twice_in_a_row(monkeypatch):
     """The kernel may give one free port to two bind(0) calls in a row (a SITL and a companion
     then collide): free_udp_port skips a port it handed out within its last 64."""
-    from qafttc_mav.mavlink import driver
+    from qafttc_mav.orchestration import driver
     given = iter([47001, 47001, 47001, 47002])          # what the kernel's bind(0) returns
 
     class FakeSocket:
@@ -76,7 +76,7 @@ def test_free_udp_port_never_hands_out_the_same_port_twice_in_a_row(monkeypatch)
 
 def test_free_udp_ports_are_distinct_and_bindable():
     import socket
-    from qafttc_mav.mavlink.driver import free_udp_port
+    from qafttc_mav.orchestration.driver import free_udp_port
     ports = [free_udp_port() for _ in range(64)]
     assert len(set(ports)) == 64
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

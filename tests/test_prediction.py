@@ -12,7 +12,7 @@ import pytest
 from qafttc_mav.afttcs.controller import TrackingController, design
 from qafttc_mav.mavlink.frames import PREDICTED_BLOCKS, encode_plan, predicted_count
 from qafttc_mav.mavlink.link import LinkCounters
-from qafttc_mav.mavlink.sitl import Sitl
+from qafttc_mav.sitl.vehicle import Sitl
 from qafttc_mav.vehicle.plant import Plant
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -102,9 +102,12 @@ def test_a_real_time_vehicle_flies_the_block_of_its_period_then_holds_the_last()
 
 
 def test_the_companion_option_matches_the_wire_format():
-    from qafttc_mav.mavlink import cli as mcli
+    from qafttc_mav.cli import build_parser
     from qafttc_mav.mavlink.frames import PREDICTED_BLOCKS
-    assert mcli.PREDICTED_BLOCKS == PREDICTED_BLOCKS
+    args = build_parser().parse_args(["companion", "--predict", str(PREDICTED_BLOCKS)])
+    assert args.predict == PREDICTED_BLOCKS
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["companion", "--predict", str(PREDICTED_BLOCKS + 1)])
     # 4 inputs a period: the command and its predictions fill HIL_ACTUATOR_CONTROLS' 16
     assert 4 * (1 + PREDICTED_BLOCKS) == 16
 

@@ -15,10 +15,10 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from qafttc_mav.autopilot.navigator import ItemKind, Navigator, VehicleView
-from qafttc_mav.mavlink.commands import CommandService
+from qafttc_mav.sitl.commands import CommandService
 from qafttc_mav.mavlink.link import LinkCounters, QuietLog
-from qafttc_mav.mavlink.missions import MissionService, RawItem, to_nav_item, BadItem
-from qafttc_mav.mavlink.params_service import Param, ParamService
+from qafttc_mav.sitl.missions import MissionService, RawItem, to_nav_item, BadItem
+from qafttc_mav.sitl.params_service import Param, ParamService
 from qafttc_mav.params import HomeParams
 
 HOME = HomeParams(45.4972, -73.5789, 30.0)

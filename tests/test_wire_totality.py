@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from qafttc_mav.mavlink.driver import free_udp_port
+from qafttc_mav.orchestration.driver import free_udp_port
 from qafttc_mav.params import load_vehicle_config
 
 # messages a ground tool may send the vehicle (router.py and its services read these)
@@ -85,7 +85,7 @@ def random_frame(rng: random.Random, mtype: str, tx: M.MAVLink, target=(1, 1)):
 
 @pytest.fixture(scope="module")
 def sitl():
-    from qafttc_mav.mavlink.sitl import Sitl, SitlOptions
+    from qafttc_mav.sitl.vehicle import Sitl, SitlOptions
     vcfg = load_vehicle_config()
     opts = SitlOptions(gcs_bind=("127.0.0.1", free_udp_port()),
                        gcs_remote=("127.0.0.1", free_udp_port()),
@@ -128,7 +128,7 @@ def test_no_frame_makes_a_vehicle_handler_raise(sitl):
 
 def test_no_frame_makes_the_companion_handler_raise():
     from qafttc_mav.afttcs.controller import load_controller_config
-    from qafttc_mav.mavlink.companion import Companion, CompanionOptions
+    from qafttc_mav.companion import Companion, CompanionOptions
     rng = random.Random(1)
     c = Companion(load_vehicle_config(), load_controller_config(),
                   CompanionOptions(bind=("127.0.0.1", free_udp_port()),

@@ -63,7 +63,7 @@ def bench_inprocess(scenario, vcfg, ccfg) -> dict:
 
 
 def bench_lockstep(scenario, path, tmp: Path) -> tuple[dict, dict, dict]:
-    from .mavlink.driver import fly
+    from .orchestration.driver import fly
     out, comp, phys = {}, {}, {}
     for kind in ("afttcs", "mrac"):
         cs, ss = tmp / f"companion-{kind}.json", tmp / f"sitl-{kind}.json"
@@ -80,7 +80,7 @@ def bench_lockstep(scenario, path, tmp: Path) -> tuple[dict, dict, dict]:
 
 
 def bench_realtime(duration_s: float, tmp: Path) -> dict:
-    from .mavlink.driver import FlightPorts, ProcessGroup
+    from .orchestration.driver import FlightPorts, ProcessGroup
     ports = FlightPorts.free()
     py = [sys.executable, "-m", "qafttc_mav"]
     ss, cs = tmp / "sitl-rt.json", tmp / "companion-rt.json"
@@ -106,7 +106,7 @@ def bench_realtime(duration_s: float, tmp: Path) -> dict:
 
 
 def bench_instances(scenario, path, ns=(1, 2, 4)) -> dict:
-    from .mavlink.driver import fly
+    from .orchestration.driver import fly
     out = {}
     for n in ns:
         results, errors = [None] * n, []
@@ -164,7 +164,7 @@ def bench_campaign(tmp: Path) -> dict:
 def _mavlink_overhead(flights: int = 6) -> dict:
     """A persistent lockstep pair flying the hover scenario ``flights`` times: wall per flight
     minus the flight's own wall time (the reset on the wire, decoding the telemetry)."""
-    from .mavlink.pair import LockstepPair
+    from .orchestration.pair import LockstepPair
     from .scenario import load_scenario
     sc = load_scenario("hover")
     pair = LockstepPair("afttcs")
@@ -246,7 +246,7 @@ def run_bench(out_json: Path | None, realtime_s: float = 60.0, instances=(1, 2, 
     from .afttcs.controller import load_controller_config
     from .params import load_vehicle_config
     from .scenario import load_scenario, resolve_scenario_path
-    from .warmup import warm_up
+    from .sim.warmup import warm_up
     warm_up()
     t0 = time.perf_counter()
     path = resolve_scenario_path("scenario2")

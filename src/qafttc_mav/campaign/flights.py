@@ -82,7 +82,7 @@ def _pair(controller: str):
     if pair is None:
         import atexit
         from multiprocessing import util
-        from ..mavlink.pair import LockstepPair
+        from ..orchestration.pair import LockstepPair
         pair = _PAIRS[controller] = LockstepPair(controller)
         # stopped when this worker exits: a process-pool worker runs multiprocessing's
         # finalizers but not atexit; a Ray worker or the main process runs atexit

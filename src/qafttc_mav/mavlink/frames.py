@@ -19,6 +19,7 @@ import numpy as np
 
 from ..events import FddEvent
 from ..statevec import NP
+from .ids import PREDICTED_BLOCKS
 
 # HIL_ACTUATOR_CONTROLS from the companion (docs/mavlink.md): controls[0:4] are the inputs for
 # the period after the state of time_usec. Bits 1-2 of flags (beside MAVLink's LOCKSTEP, value 1)
@@ -28,7 +29,6 @@ from ..statevec import NP
 # the answer to state k reaches the vehicle during period k, so entry 0 is never flown there: the
 # vehicle flies entry 1 in period k+1, and so on; lockstep flies entry 0 only.
 PREDICTED_SHIFT = 1
-PREDICTED_BLOCKS = 3
 
 
 def encode_plan(blocks, umax: float) -> tuple[list[float], int]:

@@ -12,33 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-
-@dataclass(frozen=True)
-class BatteryParams:
-    capacity_mah: float = 2500.0       # QBall-X4 3S pack
-    cells: int = 3
-    v_full_per_cell: float = 4.2
-    v_empty_per_cell: float = 3.5
-    internal_resistance_ohm: float = 0.03
-    rotor_disc_area_m2: float = 0.0507   # 10-inch propeller, pi (0.127 m)^2
-    air_density_kgpm3: float = 1.225
-    propulsion_efficiency: float = 0.5
-    avionics_w: float = 5.0
-    low_remaining: float = 0.2         # pre-arm check: arming is refused below this
-
-    def validate(self) -> None:
-        for name in ("capacity_mah", "internal_resistance_ohm", "rotor_disc_area_m2",
-                     "air_density_kgpm3", "avionics_w"):
-            if not getattr(self, name) > 0:
-                raise ValueError(name, "must be > 0")
-        if not self.cells >= 1:
-            raise ValueError("cells", "must be >= 1")
-        if not 0 < self.v_empty_per_cell < self.v_full_per_cell:
-            raise ValueError("v_empty_per_cell", "need 0 < v_empty_per_cell < v_full_per_cell")
-        if not 0 < self.propulsion_efficiency <= 1:
-            raise ValueError("propulsion_efficiency", "must be within (0, 1]")
-        if not 0 <= self.low_remaining < 1:
-            raise ValueError("low_remaining", "must be within [0, 1)")
+from ..params import BatteryParams
 
 
 @dataclass(frozen=True)

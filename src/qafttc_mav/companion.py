@@ -30,15 +30,15 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from ..afttcs.controller import ControllerConfig, TrackingController, design
-from ..params import VehicleConfig
-from ..afttcs.heading import wrap_angle
-from .frames import PREDICTED_BLOCKS, encode_plan, fdd_text, ned_to_model, reference_from_ned
-from .link import UdpLink, write_counters, write_stats
+from .afttcs.controller import ControllerConfig, TrackingController, design
+from .params import VehicleConfig
+from .afttcs.heading import wrap_angle
+from .mavlink.ids import AUTOPILOT_COMPID, COMPANION_COMPID as COMPID
+from .mavlink.frames import PREDICTED_BLOCKS, encode_plan, fdd_text, ned_to_model, reference_from_ned
+from .mavlink.link import UdpLink, write_counters, write_stats
 
 log = logging.getLogger(__name__)
 M = mavlink2
-COMPID = 191
 JUMP_US = 1_000_000          # a state this far after the last one is a time jump (see _accept_jump)
 JUMP_CONFIRM = 3             # consecutive consistent states that confirm a jump
 JUMP_WALL_S = 0.5            # or this long without any state
@@ -106,9 +106,9 @@ class Companion:
         self.p = vcfg.vehicle
         self.ccfg = ccfg
         self.opts = opts
-        from ..warmup import warm_up
+        from .sim.warmup import warm_up
         warm_up(vcfg, ccfg, (opts.controller,))   # kernels ready before the first state arrives
-        from .ports import instance_ports
+        from .mavlink.ports import instance_ports
         ports = instance_ports(opts.instance)
         # bound to one SITL address: nothing from another sender is read, and no one else
         # learns its telemetry (PX4's ports: the SITL's offboard link of instance i sends from
@@ -118,7 +118,7 @@ class Companion:
                             learn_peers=False)
         self.signer = None
         if opts.signing_key:
-            from .signing import Signer
+            from .mavlink.signing import Signer
             self.signer = Signer(opts.signing_key, f"companion{opts.instance}")
             self.signer.attach(self.link, 3)
         self._key_check = 0.0

@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import px4_custom_mode
 from ..autopilot.navigator import Landed
-from .frames import model_to_ned
+from ..mavlink.frames import model_to_ned
 
 EARTH_RADIUS_M = 6378137.0
 DEFAULT_INTERVALS_S = {

@@ -10,9 +10,9 @@ import numpy as np
 def warm_up(vcfg=None, ccfg=None, kinds=("afttcs", "mrac")) -> None:
     """A throwaway plant step and two steps of each controller in ``kinds``, with the real
     argument types."""
-    from .afttcs.controller import load_controller_config, TrackingController
-    from .params import load_vehicle_config
-    from .vehicle.plant import Plant
+    from ..afttcs.controller import load_controller_config, TrackingController
+    from ..params import load_vehicle_config
+    from ..vehicle.plant import Plant
     vcfg = vcfg or load_vehicle_config()
     ccfg = ccfg or load_controller_config()
     plant = Plant(vcfg)

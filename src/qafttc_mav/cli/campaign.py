@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -25,9 +24,9 @@ def _positive_int(lo: int, hi: int, what: str):
 
 
 def cmd_campaign(args) -> int:
-    from .results import format_summary
-    from .runner import run_campaign
-    from .spec import load_campaign
+    from ..campaign.results import format_summary
+    from ..campaign.runner import run_campaign
+    from ..campaign.spec import load_campaign
     campaign = load_campaign(args.campaign)          # the file is read and parsed here, once
     out = Path(args.out) if args.out else Path("runs") / f"campaign-{campaign.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     summary = run_campaign(args.campaign, out, workers=args.workers, engine=args.engine,
@@ -41,7 +40,7 @@ def cmd_campaign(args) -> int:
     return 0
 
 
-def add_commands(sub) -> None:
+def add_parser(sub) -> None:
     c = sub.add_parser("campaign", help="fly a fault-injection campaign (many flights) and "
                        "report the fault-tolerance envelope")
     c.add_argument("campaign", help="campaign YAML (configs/campaigns/smoke.yaml)")
@@ -57,6 +56,3 @@ def add_commands(sub) -> None:
     c.add_argument("--limit", type=_positive_int(1, 10_000_000, "cases"),
                    help="fly only the first N cases")
     c.set_defaults(func=cmd_campaign)
-
-
-__all__ = ["add_commands", "sys"]

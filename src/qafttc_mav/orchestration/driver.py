@@ -33,9 +33,9 @@ from ..events import FddEvent
 from ..scenario import Scenario
 from ..sim.runlog import RunLog
 from ..statevec import NA
-from .frames import attitude_to_model, parse_fdd_text, reference_to_ned
-from .link import TlogWriter, UdpLink, frame_msgid, split_frames
-from .ports import check_instance, instance_ports
+from ..mavlink.frames import attitude_to_model, parse_fdd_text, reference_to_ned
+from ..mavlink.link import TlogWriter, UdpLink, frame_msgid, split_frames
+from ..mavlink.ports import check_instance, instance_ports
 
 log = logging.getLogger(__name__)
 M = mavlink2
@@ -409,7 +409,7 @@ def fly(scenario: Scenario, scenario_path: Path, controller: str, *, seed: int =
     link = UdpLink("driver", ("127.0.0.1", ports.driver), ("127.0.0.1", ports.sitl_gcs),
                    DRIVER_SYSID, DRIVER_COMPID, learn_peers=False)
     if signing_key:                     # the driver is one more signed party (MAVLink 2 signing)
-        from .signing import Signer
+        from ..mavlink.signing import Signer
         Signer(signing_key, "driver").attach(link, 4)
     tag = f"{controller}{'' if with_faults else '-twin'}"
     drv = None
@@ -668,7 +668,7 @@ def inject(connect: str, motor: int | None, loe: float | None, off: bool, clear:
     conn = mavutil.mavlink_connection(url, source_system=DRIVER_SYSID,
                                       source_component=DRIVER_COMPID, dialect="common")
     if signing_key:
-        from .signing import UNSIGNED_OK, load_key
+        from ..mavlink.signing import UNSIGNED_OK, load_key
         conn.setup_signing(load_key(signing_key), sign_outgoing=True,
                            allow_unsigned_callback=lambda _m, msgid: msgid in UNSIGNED_OK)
     try:

@@ -29,7 +29,7 @@ from ..scenario import Scenario
 from ..sim.runlog import RunLog
 from .driver import (DRIVER_COMPID, DRIVER_SYSID, FlightPorts, ProcessGroup, Recorder, _Driver,
                      _py)
-from .link import UdpLink
+from ..mavlink.link import UdpLink
 
 log = logging.getLogger(__name__)
 

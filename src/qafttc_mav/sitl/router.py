@@ -28,12 +28,11 @@ import time
 from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import decode_custom_mode
+from ..mavlink.ids import AUTOPILOT_COMPID as COMPID, COMPANION_COMPID
 from ..autopilot.navigator import Refused
 from .streams import global_to_ned
 
 log = logging.getLogger(__name__)
-COMPID = 1
-COMPANION_COMPID = 191
 PASSTHROUGH = frozenset({M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, M.MAVLINK_MSG_ID_HEARTBEAT})
 SETPOINTS = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
 POS_IGNORE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE |

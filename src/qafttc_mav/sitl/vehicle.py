@@ -49,8 +49,8 @@ from ..statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IX, IXD, IY, IY
 from ..vehicle.plant import Plant
 from .clock import Clock
 from .commands import CommandService
-from .frames import model_to_ned, predicted_count
-from .link import UdpLink
+from ..mavlink.frames import model_to_ned, predicted_count
+from ..mavlink.link import UdpLink
 from .missions import MissionService
 from .params_service import Param, ParamService
 from .router import COMPANION_COMPID, COMPID, Router
@@ -106,7 +106,7 @@ FAILSAFE_HOLD_S = 3.0
 
 class Sitl:
     def __init__(self, vcfg: VehicleConfig, opts: SitlOptions):
-        from .ports import instance_ports
+        from ..mavlink.ports import instance_ports
         self.vcfg = vcfg
         self.opts = opts
         Plant(vcfg).step(np.full(4, vcfg.vehicle.hover_input))   # compile/load the plant kernel
@@ -122,7 +122,7 @@ class Sitl:
         self.off.quiet = self.gcs.quiet
         self.signer = None
         if opts.signing_key:
-            from .signing import Signer
+            from ..mavlink.signing import Signer
             self.signer = Signer(opts.signing_key, f"sitl{opts.instance}")
             self.signer.attach(self.gcs, 1)
             self.signer.attach(self.off, 2)
@@ -464,7 +464,7 @@ class Sitl:
     def _once_a_second(self) -> None:
         self.gcs.quiet.flush()
         if self.opts.counters_path:
-            from .link import write_counters
+            from ..mavlink.link import write_counters
             write_counters(self.opts.counters_path, (self.gcs, self.off))
 
     # ------------------------------------------------------------------ main loops
@@ -483,7 +483,7 @@ class Sitl:
             self.gcs.close()
             self.off.close()
             if self.stats is not None:
-                from .link import write_stats
+                from ..mavlink.link import write_stats
                 write_stats(self.opts.stats_path, {**self.stats, "missed": [self.missed],
                                                    "held": [self.held],
                                                    "ticks": [len(self.stats["tick_late_s"])]})
