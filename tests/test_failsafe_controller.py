@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from qafttc_mav.afttcs.controller import TrackingController, design, load_controller_config
-from qafttc_mav.sitl.vehicle import land_controller
+from qafttc_mav.autopilot.failsafe import land_controller
 from qafttc_mav.params import load_vehicle_config
 from qafttc_mav.statevec import IX, IY, IZ, VehicleState
 from qafttc_mav.vehicle.plant import Plant

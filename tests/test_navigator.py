@@ -46,7 +46,7 @@ class PointMass:
 def sim():
     nav = Navigator()
     pm = PointMass(nav)
-    nav.start_landed(pm.view())
+    nav.start(pm.view(), in_air=False)
     return pm
 
 
@@ -58,7 +58,7 @@ def test_starts_landed_and_disarmed(sim):
 def test_arming_is_refused_with_the_failed_checks_unless_forced(sim):
     nav = sim.nav
     with pytest.raises(Refused, match="no AFTTCS companion"):
-        nav.arm(nav.prearm_failures(companion_ok=False, battery_ok=True))
+        nav.arm(nav.commander.prearm_failures(nav.view, companion_ok=False, battery_ok=True))
     assert not nav.armed
     nav.arm(["no AFTTCS companion"], force=True)
     assert nav.armed
@@ -66,7 +66,7 @@ def test_arming_is_refused_with_the_failed_checks_unless_forced(sim):
 
 def test_takeoff_hold_land_and_auto_disarm(sim):
     nav = sim.nav
-    nav.arm(nav.prearm_failures(True, True))
+    nav.arm(nav.commander.prearm_failures(nav.view, True, True))
     nav.takeoff(1.5)
     assert nav.landed == Landed.TAKEOFF and nav.mode == Mode.TAKEOFF
     sim.run(2.0)
@@ -150,18 +150,18 @@ def test_mission_from_the_ground_reports_every_item_and_completes(sim):
              NavItem(2, ItemKind.WAYPOINT, 1.0, 1.0, 1.0),
              NavItem(3, ItemKind.LOITER_TIME, None, None, 1.0, hold_s=1.0),
              NavItem(4, ItemKind.RTL)]
-    nav.set_mission(items)
+    nav.mission.load(nav, items)
     nav.arm([])
     nav.set_mode(Mode.MISSION)
     seen = []
     for _ in range(600):
         sim.run(DT)
-        seen += nav.reached
-        nav.reached.clear()
+        seen += nav.mission.reached
+        nav.mission.reached.clear()
         if not nav.armed:
             break
     assert seen == [0, 1, 2, 3, 4]
-    assert nav.mission_complete and not nav.armed
+    assert nav.mission.complete and not nav.armed
     assert math.hypot(sim.n, sim.e) < nav.settings.acceptance_radius_m + 1e-9 and sim.d == 0.0
 
 

@@ -12,7 +12,7 @@ import pytest
 from qafttc_mav.afttcs.controller import TrackingController, design
 from qafttc_mav.mavlink.frames import PREDICTED_BLOCKS, encode_plan, predicted_count
 from qafttc_mav.mavlink.link import LinkCounters
-from qafttc_mav.sitl.vehicle import Sitl
+from qafttc_mav.sitl.offboard import Offboard
 from qafttc_mav.vehicle.plant import Plant
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -91,13 +91,13 @@ def test_a_real_time_vehicle_flies_the_block_of_its_period_then_holds_the_last()
                           (11, 2.0, 0), (12, 3.0, 0),    # its answers lost: the predictions
                           (13, 3.0, 1), (20, 3.0, 1)):   # past them: the last one is held
         v = _plan_vehicle(k, 9, plan)
-        assert np.array_equal(Sitl._planned_input(v), np.full(4, want)), k
+        assert np.array_equal(Offboard.planned_input(v), np.full(4, want)), k
         assert v.held == held, k
     # a command without predictions (another companion) is held, as before
     v = _plan_vehicle(12, 9, plan[:1])
-    assert np.array_equal(Sitl._planned_input(v), plan[0]) and v.held == 1
+    assert np.array_equal(Offboard.planned_input(v), plan[0]) and v.held == 1
     v = _plan_vehicle(10, 9, plan[:1])
-    assert np.array_equal(Sitl._planned_input(v), plan[0]) and v.held == 0
+    assert np.array_equal(Offboard.planned_input(v), plan[0]) and v.held == 0
 
 
 
@@ -118,7 +118,7 @@ def _lossy_hover(vcfg, ccfg, drops_seed: int, loss: float, predict: bool, flight
     the SITL measures state k, which is lost with probability ``loss``; the companion answers a
     state it gets, and the answer is lost with the same probability; a delivered answer to
     state k is first flown at tick k+1 (one period of transport), through the SITL's own
-    :meth:`Sitl._planned_input`. Returns (crashed, max deviation from the hover point)."""
+    :meth:`Offboard.planned_input`. Returns (crashed, max deviation from the hover point)."""
     from collections import deque
     from qafttc_mav.statevec import VehicleState
     p = vcfg.vehicle
@@ -147,7 +147,7 @@ def _lossy_hover(vcfg, ccfg, drops_seed: int, loss: float, predict: bool, flight
             plan = [info.u] + (ctrl.predicted_inputs(info.u, r, 3) if predict else [])
             if ba.random() >= loss:
                 arrived = (k, plan)
-        plant.step(Sitl._planned_input(sitl))
+        plant.step(Offboard.planned_input(sitl))
         applied.append(plant.u_applied.copy())
         if plant.crashed:
             return True, dev
@@ -169,14 +169,10 @@ def test_over_40pct_loss_each_way_predictions_fly_the_drop_patterns_that_holding
 
 # ------------------------------------------------------------------ the wire, both ends
 def _bare_sitl(k: int, umax: float):
-    """A Sitl with only what on_controls reads (no sockets, no plant loop)."""
-    s = Sitl.__new__(Sitl)
-    s.plant = SimpleNamespace(params=SimpleNamespace(pwm_input_max=umax))
-    s.clock = SimpleNamespace(k=k)
-    s.dt_us, s.command, s.command_step, s.plan, s.held = 20_000, None, None, [], 0
-    s._sent_at, s.stats, s.last_command_wall = {}, None, None
-    s.router = SimpleNamespace(quiet=SimpleNamespace(warning=lambda *a, **kw: None))
-    return s
+    """The vehicle's offboard side with only what on_controls reads (no sockets, no plant)."""
+    quiet = SimpleNamespace(warning=lambda *a, **kw: None)
+    return Offboard(None, SimpleNamespace(k=k, dt_us=20_000), 1, lockstep=False, speed=1.0,
+                    quiet=quiet)
 
 
 def _frame(blocks, umax, t_us, lockstep=False):
@@ -201,13 +197,13 @@ def test_a_plan_goes_over_the_wire_entry_for_entry(vcfg, ccfg, n):
     msg = _frame(plan, umax, k * 20_000, lockstep=True)
     assert predicted_count(msg.flags) == n and msg.flags & 1
     s = _bare_sitl(k + 1, umax)
-    s.on_controls(SimpleNamespace(counters=LinkCounters()), msg)
+    s.on_controls(SimpleNamespace(counters=LinkCounters()), msg, umax)
     assert len(s.plan) == 1 + n
     for got, want in zip(s.plan, plan):
         assert np.allclose(got, want, rtol=0, atol=1e-7 * umax), (got, want)
     for tick in range(k + 1, k + 6):        # entry j at tick k+j, then the last one held
         s.clock.k = tick
-        assert np.array_equal(s._planned_input(), s.plan[min(tick - k, n)])
+        assert np.array_equal(s.planned_input(), s.plan[min(tick - k, n)])
     with pytest.raises(ValueError):
         encode_plan([u] * (PREDICTED_BLOCKS + 2), umax)
 
@@ -220,17 +216,17 @@ def test_the_sitl_ignores_bad_predictions_and_stale_or_future_commands(vcfg):
     for bad in (np.nan, np.inf, -np.inf):
         msg = _frame(good, umax, 99 * 20_000)
         msg.controls = list(msg.controls[:9]) + [bad] + list(msg.controls[10:])
-        s.on_controls(link, msg)
+        s.on_controls(link, msg, umax)
         assert len(s.plan) == 1 and np.all(np.isfinite(s.plan[0])), bad   # the command alone
     assert link.counters.by_reason["non-finite predicted controls"] == 3
     msg = _frame(good, umax, 99 * 20_000)
     msg.controls = list(msg.controls[:15]) + [1e30]
-    s.on_controls(link, msg)
+    s.on_controls(link, msg, umax)
     assert s.plan[3][3] == umax and link.counters.by_reason[
         "predicted controls out of [0, 1] (clamped)"] == 1
     # an older answer that arrives late leaves the newer plan; one for a state not sent yet too
-    s.on_controls(link, _frame([np.full(4, 0.1 * umax)] * 4, umax, 97 * 20_000))
-    s.on_controls(link, _frame([np.full(4, 0.2 * umax)] * 4, umax, 2 ** 40))
+    s.on_controls(link, _frame([np.full(4, 0.1 * umax)] * 4, umax, 97 * 20_000), umax)
+    s.on_controls(link, _frame([np.full(4, 0.2 * umax)] * 4, umax, 2 ** 40), umax)
     assert s.command_step == 99 and s.plan[1][0] == 0.5 * umax
     assert link.counters.by_reason["stale command"] == 1
     assert link.counters.by_reason["command ahead of the vehicle"] == 1

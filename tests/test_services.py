@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import logging
 import math
+from functools import partial
 from types import SimpleNamespace
 
 import pytest
 from pymavlink.dialects.v20 import common as M
 
+from qafttc_mav.autopilot.common import check_target
 from qafttc_mav.autopilot.navigator import ItemKind, Navigator, VehicleView
 from qafttc_mav.sitl.commands import CommandService
 from qafttc_mav.mavlink.link import LinkCounters, QuietLog
@@ -110,7 +112,7 @@ def test_param_not_applicable_is_restored(params):
 # ------------------------------------------------------------------ missions
 def fake_vehicle():
     nav = Navigator()
-    nav.start_landed(VehicleView(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True))
+    nav.start(VehicleView(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True), in_air=False)
     gcs = Recorder()
     said = []
     v = SimpleNamespace(nav=nav, vcfg=SimpleNamespace(home=HOME), gcs=gcs,
@@ -138,7 +140,7 @@ def test_mission_upload_download_clear():
     assert link.of("MISSION_REQUEST_INT")[-1].seq == 1
     ms.handle(link, item_int(1, M.MAV_CMD_NAV_WAYPOINT, rel, lat, lon, 1.5, (0.5, 0.3, 0, 90.0)))
     assert link.of("MISSION_ACK")[-1].type == M.MAV_MISSION_ACCEPTED
-    nav = v.nav.mission
+    nav = v.nav.mission.items
     assert [i.kind for i in nav] == [ItemKind.TAKEOFF, ItemKind.WAYPOINT]
     assert nav[1].north == pytest.approx(1.0, abs=0.01) and nav[1].east == pytest.approx(0, abs=1e-6)
     assert nav[1].hold_s == 0.5 and nav[1].radius_m == pytest.approx(0.3)
@@ -153,7 +155,7 @@ def test_mission_upload_download_clear():
     assert (back.seq, back.command, back.x, back.y, back.z) == (1, 16, lat, lon, 1.5)
     ms.handle(link, ground_msg("MISSION_CLEAR_ALL", target_system=1, target_component=1,
                                mission_type=0))
-    assert link.of("MISSION_ACK")[-1].type == M.MAV_MISSION_ACCEPTED and v.nav.mission == []
+    assert link.of("MISSION_ACK")[-1].type == M.MAV_MISSION_ACCEPTED and v.nav.mission.items == []
 
 
 def test_bad_mission_item_is_refused_and_the_old_mission_kept():
@@ -164,7 +166,7 @@ def test_bad_mission_item_is_refused_and_the_old_mission_kept():
     ms.handle(link, item_int(0, M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                              int(HOME.lat_deg * 1e7), int(HOME.lon_deg * 1e7), 9.0))
     assert link.of("MISSION_ACK")[-1].type == M.MAV_MISSION_INVALID_PARAM7
-    assert v.said and "altitude" in v.said[-1] and v.nav.mission == []
+    assert v.said and "altitude" in v.said[-1] and v.nav.mission.items == []
     ms.handle(link, ground_msg("MISSION_COUNT", target_system=1, target_component=1, count=1,
                                mission_type=0))
     ms.handle(link, item_int(0, M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_FRAME_MISSION))
@@ -175,10 +177,10 @@ def test_ardupilot_home_item_is_kept_but_not_flown():
     home = RawItem(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 1, 1, (0, 0, 0, 0),
                    int(HOME.lat_deg * 1e7), int(HOME.lon_deg * 1e7), HOME.alt_m)
     nav = Navigator()
-    assert to_nav_item(home, HOME, nav.check_target) is None
+    assert to_nav_item(home, HOME, partial(check_target, nav.settings)) is None
     with pytest.raises(BadItem):
         to_nav_item(RawItem(1, 99, M.MAV_CMD_NAV_WAYPOINT, 0, 1, (0, 0, 0, 0), 0, 0, 1.0), HOME,
-                    nav.check_target)
+                    partial(check_target, nav.settings))
 
 
 # ------------------------------------------------------------------ commands

@@ -1,2 +1,3 @@
-"""The vehicle's autopilot logic, apart from MAVLink: arming, land detection, flight modes,
-the navigator that turns modes and missions into the AFTTCS's position set-point."""
+"""The vehicle's autopilot logic, apart from MAVLink: the commander (arming), the land
+detector, the navigator (modes -> the AFTTCS's position set-point), missions and returns, and
+the failsafe that lands when the companion falls silent."""

@@ -33,6 +33,16 @@ class Clock:
     def time_us(self) -> int:
         return self.k * self.dt_us
 
+    def tick(self) -> None:
+        """One control period has passed."""
+        self.k += 1
+
+    def restart(self) -> None:
+        """A new flight (lockstep, while held): time 0, held at 0, the hold answered."""
+        self.k = 0
+        self.hold_t = 0.0
+        self.hold_acked = True          # the new flight's command is the answer
+
     def at_hold(self) -> bool:
         return self.hold_t is not None and self.t >= self.hold_t - 1e-9
 

@@ -26,11 +26,13 @@ import logging
 import math
 import time
 from dataclasses import dataclass
+from functools import partial
 
 from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import Mode
-from ..autopilot.navigator import ItemKind, NavItem, Refused
+from ..autopilot.common import Refused, check_target
+from ..autopilot.mission import ItemKind, NavItem
 from .streams import global_to_ned
 
 log = logging.getLogger(__name__)
@@ -189,7 +191,7 @@ class MissionService:
                       int(msg.autocontinue), (msg.param1, msg.param2, msg.param3, msg.param4),
                       x, y, float(msg.z))
         try:
-            nav = to_nav_item(raw, self.v.vcfg.home, self.v.nav.check_target)
+            nav = to_nav_item(raw, self.v.vcfg.home, partial(check_target, self.v.nav.settings))
         except BadItem as exc:
             return self._refuse(link, msg, exc)
         up["got"].append(raw)
@@ -228,7 +230,7 @@ class MissionService:
         """The new mission: the items as uploaded, and as the navigator flies them (converted
         and checked on receipt; None for the ArduPilot home item)."""
         self.items = list(items)
-        self.v.nav.set_mission([n for n in nav if n is not None])
+        self.v.nav.mission.load(self.v.nav, [n for n in nav if n is not None])
         self.started = False
         self.send_current()
 
@@ -238,7 +240,7 @@ class MissionService:
             self._ack(link, msg, M.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
         it = self.items[msg.seq]
-        cur = 1 if it.seq == self.v.nav.mission_current else 0
+        cur = 1 if it.seq == self.v.nav.mission.current else 0
         if as_int:
             out = link.tx.mission_item_int_encode(msg.get_srcSystem(), msg.get_srcComponent(), it.seq,
                                                   it.frame, it.command, cur, it.autocontinue,
@@ -253,7 +255,7 @@ class MissionService:
     # ------------------------------------------------------------------ progress
     def set_current(self, seq: int) -> bool:
         try:
-            self.v.nav.set_current(seq)
+            self.v.nav.mission.select(self.v.nav, seq)
         except Refused as exc:
             self.v.say(str(exc)[:50], M.MAV_SEVERITY_WARNING)
             return False
@@ -262,9 +264,9 @@ class MissionService:
 
     def state(self) -> int:
         nav = self.v.nav
-        if not nav.mission:
+        if not nav.mission.items:
             return M.MISSION_STATE_NO_MISSION
-        if nav.mission_complete:
+        if nav.mission.complete:
             return M.MISSION_STATE_COMPLETE
         if nav.mode == Mode.MISSION:
             self.started = True
@@ -272,7 +274,7 @@ class MissionService:
         return M.MISSION_STATE_PAUSED if self.started else M.MISSION_STATE_NOT_STARTED
 
     def current_message(self, tx):
-        return tx.mission_current_encode(self.v.nav.mission_current, len(self.items), self.state(), 0)
+        return tx.mission_current_encode(self.v.nav.mission.current, len(self.items), self.state(), 0)
 
     def send_current(self) -> None:
         msg = self.current_message(self.v.gcs.tx)
@@ -282,10 +284,10 @@ class MissionService:
     def step(self) -> None:
         """After the navigator's step: MISSION_ITEM_REACHED, and MISSION_CURRENT on change."""
         nav = self.v.nav
-        for seq in nav.reached:
+        for seq in nav.mission.reached:
             self.v.gcs.queue(self.v.gcs.tx.mission_item_reached_encode(seq))
-        nav.reached.clear()
-        now = (nav.mission_current, len(self.items), self.state())
+        nav.mission.reached.clear()
+        now = (nav.mission.current, len(self.items), self.state())
         if now != self._last_current:
             self.send_current()
         self.tick()

@@ -141,7 +141,7 @@ class Router:
             if msg.time_usec != self._last_routed_hil:
                 self._last_routed_hil = msg.time_usec
                 other.queue_raw(raw)
-            v.on_controls(link, msg)
+            v.offboard.on_controls(link, msg, v.plant.params.pwm_input_max)
             return
         if from_companion and mtype == "STATUSTEXT":
             v.say(_text(msg.text), msg.severity, links=(v.gcs,))

@@ -14,12 +14,13 @@ pre-arm checks pass (sitl/README.md lists them).
 from __future__ import annotations
 
 import math
+import time
 
 from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import px4_custom_mode
 from ..autopilot.navigator import Landed
-from ..mavlink.frames import model_to_ned
+from .status import VehicleStatus
 
 EARTH_RADIUS_M = 6378137.0
 DEFAULT_INTERVALS_S = {
@@ -66,14 +67,43 @@ def _i16(v: float) -> int:
 
 
 class Streams:
-    """``v`` is the vehicle (sitl.Sitl): its plant, clock, navigator, battery and links."""
+    """The vehicle's telemetry: ``vehicle`` (sitl/vehicle.Sitl) gives its status
+    (``vehicle.status()``, status.py), the links' counters and the missions' progress."""
 
     def __init__(self, vehicle, dt: float):
         self.v = vehicle
         self.dt = dt
         self.intervals = dict(DEFAULT_INTERVALS_S)
         self.next_send = {mid: 0.0 for mid in self.intervals}
-        self._ned, self._ned_k = None, -1
+        self._idle_hb = 0.0
+
+    def restart(self) -> None:
+        """A new flight: every stream due at time 0."""
+        self.next_send = {mid: 0.0 for mid in self.intervals}
+
+    def send_due(self, link) -> bool:
+        """Queue the messages due now on ``link``; True when the heartbeat was among them (the
+        vehicle's counters go with it, once a second)."""
+        beat = False
+        due = self.due()
+        if not due:
+            return False
+        status = self.v.status()
+        for mid in due:
+            link.queue(self.message(mid, link.tx, status))
+            if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+                for m in self.counters(link.tx):
+                    link.queue(m)
+                beat = True
+        return beat
+
+    def idle_heartbeat(self, link) -> None:
+        """While the clock is held, the heartbeat goes on on the wall clock (a GCS must not
+        time out)."""
+        now = time.monotonic()
+        if now - self._idle_hb >= 1.0:
+            self._idle_hb = now
+            link.send(self.heartbeat(link.tx))
 
     # ------------------------------------------------------------------ intervals
     def set_interval(self, mid: int, us: float) -> bool:
@@ -119,95 +149,94 @@ class Streams:
         return [tx.named_value_int_encode(tb, n.encode(), min(val, 2 ** 31 - 1)) for n, val in vals]
 
     # ------------------------------------------------------------------ messages
-    def ned(self):
-        v = self.v
-        if self._ned_k != v.k:
-            self._ned, self._ned_k = model_to_ned(v.plant.x), v.k
-        return self._ned
-
-    def system_status(self) -> int:
-        v = self.v
-        if v.plant.crashed:
+    @staticmethod
+    def system_status(st: VehicleStatus) -> int:
+        if st.crashed:
             return M.MAV_STATE_EMERGENCY
-        if v.fdd_mask or v.failsafe:
+        if st.fdd_mask or st.failsafe:
             return M.MAV_STATE_CRITICAL
-        return M.MAV_STATE_ACTIVE if v.nav.armed else M.MAV_STATE_STANDBY
+        return M.MAV_STATE_ACTIVE if st.armed else M.MAV_STATE_STANDBY
 
-    def base_mode(self) -> int:
+    @staticmethod
+    def base_mode(st: VehicleStatus) -> int:
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED | \
             M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if self.v.nav.armed:
+        if st.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
         return base
 
-    def heartbeat(self, tx):
-        return tx.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, self.base_mode(),
-                                   px4_custom_mode(self.v.nav.mode), self.system_status())
+    def heartbeat(self, tx, st: VehicleStatus | None = None):
+        st = st or self.v.status()
+        return tx.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC,
+                                   self.base_mode(st), px4_custom_mode(st.mode),
+                                   self.system_status(st))
 
-    def extended_sys_state(self, tx):
-        return tx.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, int(self.v.landed_state()))
+    def extended_sys_state(self, tx, st: VehicleStatus | None = None):
+        st = st or self.v.status()
+        return tx.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, int(st.landed))
 
-    def health(self) -> int:
-        v = self.v
+    @staticmethod
+    def health(st: VehicleStatus) -> int:
         h = SENSORS
-        if v.fdd_mask or v.plant.crashed:
+        if st.fdd_mask or st.crashed:
             h &= ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        if v.prearm_failures():
+        if st.prearm_failures:
             h &= ~M.MAV_SYS_STATUS_PREARM_CHECK
-        if v.battery.remaining(v.battery_params) < v.battery_params.low_remaining:
+        if st.battery_low:
             h &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY
         return h
 
-    def message(self, mid: int, tx):
-        """The message ``mid`` now, or None if the vehicle does not produce it."""
-        v = self.v
-        tb = int(round(v.k * self.dt * 1000))
+    def message(self, mid: int, tx, st: VehicleStatus | None = None):
+        """The message ``mid`` for the vehicle's status ``st`` (now, if not given), or None if
+        the vehicle does not produce it."""
+        st = st or self.v.status()
+        tb = int(round(st.k * self.dt * 1000))
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return self.heartbeat(tx)
+            return self.heartbeat(tx, st)
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return self.extended_sys_state(tx)
+            return self.extended_sys_state(tx, st)
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
+            v = self.v
             c = [v.gcs.counters, v.off.counters]
             # drop_rate_comm: datagrams dropped over the last 10 s (either link, the worse);
             # errors_comm: dropped datagrams; errors_count1..4: bad data (incl. signatures),
             # truncated, wrong target, refused (rejected, unbound sender). They saturate at
             # 65535 (uint16); the full counts are the V_* NAMED_VALUE_INTs (counters()).
             drop_rate = int(round(10000 * max(x.drop_rate() for x in c)))
-            b, bp = v.battery, v.battery_params
+            b, bp = st.battery, st.battery_params
             sat = lambda n: min(65535, n)  # noqa: E731
             return tx.sys_status_encode(
-                SENSORS, SENSORS, self.health(), 0, int(round(b.voltage_v * 1000)),
+                SENSORS, SENSORS, self.health(st), 0, int(round(b.voltage_v * 1000)),
                 int(round(b.current_a * 100)), int(round(100 * b.remaining(bp))), drop_rate,
                 sat(sum(x.dropped_datagrams + x.rejected + x.wrong_target + x.unbound for x in c)),
                 sat(sum(x.bad_data + x.signing_refused for x in c)),
                 sat(sum(x.truncated for x in c)), sat(sum(x.wrong_target for x in c)),
                 sat(sum(x.rejected + x.unbound for x in c)))
-        ned = self.ned()
+        ned = st.ned
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
             return tx.attitude_encode(tb, *ned.euler, *ned.rates)
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return tx.local_position_ned_encode(tb, *ned.pos, *ned.vel)
         if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = ned_to_global(v.vcfg.home, *ned.pos)
+            lat, lon, alt = ned_to_global(st.home, *ned.pos)
             hdg = int(round(math.degrees(ned.euler[2]) % 360 * 100)) % 36000
             return tx.global_position_int_encode(
                 tb, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
                 int(round(-ned.pos[2] * 1000)), *(_i16(x * 100) for x in ned.vel), hdg)
         if mid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
-            lat, lon, alt = ned_to_global(v.vcfg.home, *ned.pos)
+            lat, lon, alt = ned_to_global(st.home, *ned.pos)
             gs = math.hypot(ned.vel[0], ned.vel[1])
             cog = int(round(math.degrees(math.atan2(ned.vel[1], ned.vel[0])) % 360 * 100)) % 36000
-            return tx.gps_raw_int_encode(v.k * v.dt_us, M.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)),
+            return tx.gps_raw_int_encode(st.time_us, M.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)),
                                          int(round(lon * 1e7)), int(round(alt * 1000)), 50, 80,
                                          int(round(gs * 100)), cog if gs > 0.05 else 65535, 14)
         if mid == M.MAVLINK_MSG_ID_VFR_HUD:
             hdg = int(round(math.degrees(ned.euler[2]))) % 360
-            u = v.plant.u_applied
-            thr = int(round(100 * min(max(sum(u) / (4 * v.plant.params.pwm_input_max), 0.0), 1.0)))
+            thr = int(round(100 * min(max(sum(st.u_applied) / (4 * st.u_max), 0.0), 1.0)))
             gs = math.hypot(ned.vel[0], ned.vel[1])
-            return tx.vfr_hud_encode(gs, gs, hdg, thr, v.vcfg.home.alt_m - ned.pos[2], -ned.vel[2])
+            return tx.vfr_hud_encode(gs, gs, hdg, thr, st.home.alt_m - ned.pos[2], -ned.vel[2])
         if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
-            b, bp = v.battery, v.battery_params
+            b, bp = st.battery, st.battery_params
             cell_mv = int(round(1000 * b.voltage_v / bp.cells))
             cells = [cell_mv] * bp.cells + [65535] * (10 - bp.cells)
             return tx.battery_status_encode(
@@ -215,19 +244,18 @@ class Streams:
                 int(round(b.current_a * 100)), int(round(b.consumed_mah)), -1,
                 int(round(100 * b.remaining(bp))))
         if mid == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
-            pmax = v.plant.params.pwm_input_max
-            pwm = [int(round(1000 + 1000 * min(max(x / pmax, 0.0), 1.0))) for x in v.plant.u_applied]
-            return tx.servo_output_raw_encode((v.k * v.dt_us) & 0xFFFFFFFF, 0, *pwm, 0, 0, 0, 0)
+            pwm = [int(round(1000 + 1000 * min(max(x / st.u_max, 0.0), 1.0))) for x in st.u_applied]
+            return tx.servo_output_raw_encode(st.time_us & 0xFFFFFFFF, 0, *pwm, 0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
-            return v.missions.current_message(tx)
+            return self.v.missions.current_message(tx)
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return tx.autopilot_version_encode(CAPABILITIES, 0x00020000, 0, 0, 0, [0] * 8, [0] * 8,
-                                               [0] * 8, 0, 0, 0x51BA11 + v.opts.instance)
+                                               [0] * 8, 0, 0, 0x51BA11 + st.instance)
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
-            h = v.vcfg.home
+            h = st.home
             return tx.home_position_encode(int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)),
                                            int(round(h.alt_m * 1000)), 0.0, 0.0, 0.0,
-                                           [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, v.k * v.dt_us)
+                                           [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, st.time_us)
         return None
 
 
