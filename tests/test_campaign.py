@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from qafttc_mav.campaign.flights import COLUMNS, Task, run_task
+from qafttc_mav.campaign.flights import COLUMNS, ResultKind, Task, run_task
 from qafttc_mav.campaign.runner import CampaignError, LocalEngine, run_campaign
 from qafttc_mav.campaign.spec import Case, load_campaign
 from qafttc_mav.errors import ConfigError
@@ -104,7 +104,7 @@ def test_bad_campaign_files_name_the_key(tmp_path, change, key):
 def test_a_case_that_raises_is_an_error_row():
     task = Task(str(SMOKE), Case("c99999", (5,), 0.3, 1.0, 0.0, 0), "afttcs", (0.0, 0))
     kind, key, row = run_task(task)
-    assert kind == "row" and key == "c99999:afttcs"
+    assert kind == ResultKind.ROW and key == "c99999:afttcs"
     assert "ValueError" in row["error"] and row["crashed"] is None
     assert set(row) == set(COLUMNS)
 

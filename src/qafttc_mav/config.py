@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import reprlib
 import re
 import typing
 from pathlib import Path
@@ -28,7 +29,6 @@ SHORT_REPR = 60                  # characters of a value quoted in an error mess
 
 def short(value: Any) -> str:
     """``repr(value)`` cut to SHORT_REPR characters, without building more of it than that."""
-    import reprlib
     r = reprlib.Repr()
     r.maxstring = r.maxother = r.maxlong = SHORT_REPR
     r.maxlist = r.maxtuple = r.maxdict = r.maxset = 8
@@ -164,3 +164,10 @@ def require_positive(obj, *names: str) -> None:
         v = getattr(obj, n)
         if not v > 0:
             raise ValueError(n, f"must be > 0, got {v}")
+
+
+def require_within(obj, name: str, lo: float, hi: float) -> None:
+    """Raise ValueError(name, ...) when the field is not within [lo, hi] (NaN is not)."""
+    v = getattr(obj, name)
+    if not lo <= v <= hi:
+        raise ValueError(name, f"must be within [{lo:g}, {hi:g}], got {v}")

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .config import REPO_CONFIGS, from_mapping, load_yaml, require_positive
+from .config import REPO_CONFIGS, from_mapping, load_yaml, require_positive, require_within
 
 DEFAULT_VEHICLE_CONFIG = REPO_CONFIGS / "qballx4.yaml"
 
@@ -129,24 +129,23 @@ class NoiseParams:
 
 @dataclass(frozen=True)
 class HomeParams:
-    """Geodetic home point for GLOBAL_POSITION_INT."""
+    """Geodetic home point for GLOBAL_POSITION_INT (default: Concordia University, Montreal,
+    as configs/qballx4.yaml)."""
 
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
+    lat_deg: float = 45.4972
+    lon_deg: float = -73.5789
+    alt_m: float = 30.0            # AMSL
 
     def validate(self) -> None:
-        if not -90 <= self.lat_deg <= 90:
-            raise ValueError("lat_deg", "must be within [-90, 90]")
-        if not -180 <= self.lon_deg <= 180:
-            raise ValueError("lon_deg", "must be within [-180, 180]")
+        require_within(self, "lat_deg", -90, 90)
+        require_within(self, "lon_deg", -180, 180)
 
 
 @dataclass(frozen=True)
 class VehicleConfig:
     vehicle: VehicleParams
     noise: NoiseParams
-    home: HomeParams = field(default_factory=lambda: HomeParams(45.4972, -73.5789, 30.0))
+    home: HomeParams = field(default_factory=HomeParams)
     battery: BatteryParams = field(default_factory=BatteryParams)
 
 

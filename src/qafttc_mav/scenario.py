@@ -7,7 +7,7 @@ axes from ``t_s`` on.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -96,7 +96,6 @@ class Scenario:
 
     def without_faults(self) -> "Scenario":
         """The fault-free twin (behind peak_deviation_m)."""
-        from dataclasses import replace
         return replace(self, faults=())
 
     def events(self) -> list[float]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path as FilePath
 
-from ..config import REPO_CONFIGS, from_mapping, load_yaml
+from ..config import REPO_CONFIGS, from_mapping, load_yaml, require_positive
 from ..statevec import NA, NY
 from .atskf import ATSKFConfig
 from .compensation import CompensationConfig
@@ -68,15 +68,15 @@ class FDDConfig:
 
 @dataclass(frozen=True)
 class EnvelopeConfig:
-    """The flight envelope set-points must lie in (the companion rejects the rest)."""
+    """The flight envelope set-points must lie in (the companion rejects the rest):
+    |x|, |y| <= xy_max_m and z_min_m <= z <= z_max_m (model frame, z up, m)."""
 
     xy_max_m: float
     z_min_m: float
     z_max_m: float
 
     def validate(self) -> None:
-        if self.xy_max_m <= 0:
-            raise ValueError("xy_max_m", "must be > 0")
+        require_positive(self, "xy_max_m")
         if not 0 <= self.z_min_m < self.z_max_m:
             raise ValueError("z_min_m", "need 0 <= z_min_m < z_max_m")
 

@@ -17,11 +17,13 @@ A row holds the case's axes, the controller and, from the flight and its fault-f
 
 from __future__ import annotations
 
+import enum
 import functools
 import math
 import os
 import traceback
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -38,6 +40,20 @@ RESULT_COLUMNS = ("crashed", "crash_time_s", "detection_delay_s", "isolated",
                   "error")
 AXIS_COLUMNS = ("motor", "n_motors", "loe", "onset_s", "delta_a", "seed")
 COLUMNS = ("case_id", "controller") + AXIS_COLUMNS + RESULT_COLUMNS
+
+
+class ResultKind(str, enum.Enum):
+    TWIN = "twin"                  # a fault-free twin's arrays
+    ROW = "row"                    # a case's row of the table (an error row when it failed)
+    TWIN_ERROR = "twin-error"      # a twin that failed: why (text)
+
+
+class TaskResult(NamedTuple):
+    """What a task returns to the campaign's main process."""
+
+    kind: ResultKind
+    key: str
+    payload: Any
 
 
 @dataclass(frozen=True)
@@ -194,20 +210,21 @@ def _chaos(task: Task) -> None:
 
 
 def run_task(task: Task, twin: dict | None = None):
-    """A twin task returns ("twin", key, arrays); a case task ("row", key, row). Exceptions of a
-    case become an error row: the campaign goes on."""
+    """A twin task returns its arrays (TWIN), a case task its row (ROW). Exceptions of a case
+    become an error row, a twin's a TWIN_ERROR: the campaign goes on."""
     try:
         _chaos(task)
         campaign, vcfg, ccfg = _context(task.campaign_path)
         d = _design(task.campaign_path, task.controller)
         if task.case is None:
             run = fly(campaign, None, task.controller, task.twin_key, vcfg, ccfg, d, task.transport)
-            return ("twin", task.key, twin_arrays(run))
+            return TaskResult(ResultKind.TWIN, task.key, twin_arrays(run))
         run = fly(campaign, task.case, task.controller, task.twin_key, vcfg, ccfg, d,
                   task.transport)
         tw = twin_from_arrays(twin, task.controller) if twin is not None else None
-        return ("row", task.key, row_of(task.case, task.controller, run, tw))
+        return TaskResult(ResultKind.ROW, task.key, row_of(task.case, task.controller, run, tw))
     except Exception as exc:  # noqa: BLE001 - recorded in the table, the campaign goes on
         if task.case is None:
-            return ("twin-error", task.key, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")
-        return ("row", task.key, error_row(task.case, task.controller, exc))
+            return TaskResult(ResultKind.TWIN_ERROR, task.key,
+                              f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")
+        return TaskResult(ResultKind.ROW, task.key, error_row(task.case, task.controller, exc))

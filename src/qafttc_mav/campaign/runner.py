@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError, QafttcError
-from .flights import COLUMNS, Task, error_row, run_task
+from .flights import COLUMNS, ResultKind, Task, TaskResult, error_row, run_task
 from .spec import Campaign, load_campaign, spec_changes
 
 log = logging.getLogger(__name__)
@@ -202,14 +202,14 @@ class LocalEngine:
             self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
 
 
-def _failed(t: Task, why) -> tuple:
+def _failed(t: Task, why) -> TaskResult:
     """The result of a task that did not return one (``why``: text or exception)."""
     if t.case is None:
-        return ("twin-error", t.key, str(why))
-    return ("row", t.key, error_row(t.case, t.controller, why))
+        return TaskResult(ResultKind.TWIN_ERROR, t.key, str(why))
+    return TaskResult(ResultKind.ROW, t.key, error_row(t.case, t.controller, why))
 
 
-def _died(t: Task) -> tuple:
+def _died(t: Task) -> TaskResult:
     return _failed(t, "worker process died during the flight (also when flown alone)")
 
 
@@ -277,7 +277,7 @@ def run_campaign(campaign_path: str | Path, out: str | Path, workers: int | None
     flown = 0
     try:
         for t, (kind, key, payload) in eng.map([(t, None) for t in twin_todo]):
-            if kind == "twin":
+            if kind == ResultKind.TWIN:
                 journal.save_twin(key, payload)
             else:
                 twin_errors[key] = payload

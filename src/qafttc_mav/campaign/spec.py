@@ -23,6 +23,7 @@ its delta A; references, plant and start stay the base scenario's.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 from dataclasses import dataclass, replace
@@ -30,13 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import load_yaml, short
+from ..config import from_mapping, load_yaml, short
 from ..errors import ConfigError
 from ..faults import Fault
 from ..scenario import Scenario, load_scenario, resolve_scenario_path
 
-KEYS = {"name", "scenario", "duration_s", "controllers", "sampling", "cases", "seed", "axes",
-        "description"}
 AXES = ("motor", "loe", "onset_s", "delta_a", "seed")
 MAX_CASES = 100_000
 
@@ -75,126 +74,122 @@ class Campaign:
                        name=f"{self.name}-{case.case_id}" if with_faults else f"{self.name}-twin")
 
 
-def _err(path, key, msg):
-    raise ConfigError(path, key, msg)
+@dataclass(frozen=True)
+class Axes:
+    """A campaign file's ``axes`` (``motor``: motors 1..4 or lists of distinct motors)."""
+
+    motor: list
+    loe: tuple[float, ...]
+    onset_s: tuple[float, ...]
+    delta_a: tuple[float, ...]
+    seed: tuple[int, ...]
+
+    def validate(self) -> None:
+        if not isinstance(self.motor, list) or not self.motor:
+            raise ValueError("motor", "must be a non-empty list of motors (1..4) or motor lists")
+        for name in AXES:
+            if not getattr(self, name):
+                raise ValueError(name, "must be a non-empty list")
+        for i, m in enumerate(self.motor):
+            group = m if isinstance(m, list) else [m]
+            if not group or any(isinstance(x, bool) or not isinstance(x, int) or not 1 <= x <= 4
+                                for x in group) or len(set(group)) != len(group):
+                raise ValueError(f"motor[{i}]", "must be a motor 1..4 or a list of distinct "
+                                 f"motors, got {short(m)}")
+        if any(not 0 < v <= 1 for v in self.loe):
+            raise ValueError("loe", "every LOE must be within (0, 1]")
+        if any(not -0.9 < v < 1.0 for v in self.delta_a):
+            raise ValueError("delta_a", "every delta A must be within (-0.9, 1)")
+        if any(v < 0 for v in self.seed):
+            raise ValueError("seed", "seeds must be >= 0")
+
+    def motors(self) -> list[tuple[int, ...]]:
+        return [tuple(sorted(m if isinstance(m, list) else [m])) for m in self.motor]
 
 
-def _numbers(path, key, v, integer=False) -> list:
-    if not isinstance(v, list) or not v:
-        _err(path, key, "must be a non-empty list")
-    out = []
-    for i, x in enumerate(v):
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            _err(path, f"{key}[{i}]", f"must be a finite number, got {short(x)}")
-        if integer and (not float(x).is_integer()):
-            _err(path, f"{key}[{i}]", f"must be an integer, got {short(x)}")
-        out.append(int(x) if integer else float(x))
-    return out
+@dataclass(frozen=True)
+class CampaignFile:
+    """A campaign file as written (keys in the module docstring), checked key by key."""
 
+    name: str
+    scenario: str
+    controllers: tuple[str, ...]
+    axes: Axes
+    duration_s: float | None = None
+    sampling: str = "grid"
+    cases: int | None = None
+    seed: int | None = None
+    description: str = ""
 
-def _motors(path, v) -> list[tuple[int, ...]]:
-    if not isinstance(v, list) or not v:
-        _err(path, "axes.motor", "must be a non-empty list of motors (1..4) or motor lists")
-    out = []
-    for i, m in enumerate(v):
-        group = m if isinstance(m, list) else [m]
-        if not group or any(isinstance(x, bool) or not isinstance(x, int) or not 1 <= x <= 4
-                            for x in group) or len(set(group)) != len(group):
-            _err(path, f"axes.motor[{i}]", f"must be a motor 1..4 or a list of distinct motors, got {short(m)}")
-        out.append(tuple(sorted(group)))
-    return out
+    def validate(self) -> None:
+        from ..afttcs.controller import CONTROLLER_KINDS
+        if not self.name.replace("-", "").replace("_", "").isalnum():
+            raise ValueError("name", "must be a word (letters, digits, - and _)")
+        c = self.controllers
+        if not c or any(k not in CONTROLLER_KINDS for k in c) or len(set(c)) != len(c):
+            raise ValueError("controllers", "must be distinct controller kinds of "
+                             + ", ".join(CONTROLLER_KINDS))
+        if self.duration_s is not None and not 0 < self.duration_s <= 3600:
+            raise ValueError("duration_s", "must be a number of seconds in (0, 3600], got "
+                             f"{short(self.duration_s)}")
+        if self.sampling == "grid":
+            for k in ("cases", "seed"):
+                if getattr(self, k) is not None:
+                    raise ValueError(k, "only with sampling: random")
+            n = math.prod(len(getattr(self.axes, a)) for a in AXES)
+            if n > MAX_CASES:                      # counted before a single case is built
+                raise ValueError("axes", f"{n} cases: at most {MAX_CASES}")
+        elif self.sampling == "random":
+            if self.cases is None or not 1 <= self.cases <= MAX_CASES:
+                raise ValueError("cases", f"must be an integer in 1..{MAX_CASES}")
+            if self.seed is not None and self.seed < 0:
+                raise ValueError("seed", "must be an integer >= 0")
+        else:
+            raise ValueError("sampling", f"must be grid or random, got {short(self.sampling)}")
 
-
-def load_campaign(path: str | Path) -> Campaign:
-    path = Path(path)
-    data = load_yaml(path)
-    for k in data:
-        if k not in KEYS:
-            _err(path, k, f"unknown key (expected one of: {', '.join(sorted(KEYS))})")
-    for k in ("name", "scenario", "controllers", "axes"):
-        if k not in data:
-            _err(path, k, "missing")
-    if not isinstance(data["name"], str) or not data["name"].replace("-", "").replace("_", "").isalnum():
-        _err(path, "name", "must be a word (letters, digits, - and _)")
-    from ..afttcs.controller import CONTROLLER_KINDS
-    ctrls = data["controllers"]
-    if not isinstance(ctrls, list) or not ctrls or any(c not in CONTROLLER_KINDS for c in ctrls) \
-            or len(set(ctrls)) != len(ctrls):
-        _err(path, "controllers", f"must be distinct controller kinds of {', '.join(CONTROLLER_KINDS)}")
-    if not isinstance(data["scenario"], str):
-        _err(path, "scenario", f"must be a scenario name or path, got {short(data['scenario'])}")
-    try:
-        sc_path = resolve_scenario_path(data["scenario"])
-        sc = load_scenario(sc_path)
-    except ConfigError:
-        raise
-    except (OSError, ValueError) as exc:
-        _err(path, "scenario", str(exc))
-    if "duration_s" in data:
-        d = data["duration_s"]
-        if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0 < d <= 3600:
-            _err(path, "duration_s", f"must be a number of seconds in (0, 3600], got {short(d)}")
-        sc = replace(sc, duration_s=float(d))
-    axes = data["axes"]
-    if not isinstance(axes, dict):
-        _err(path, "axes", "must be a mapping")
-    for k in axes:
-        if k not in AXES:
-            _err(path, f"axes.{k}", f"unknown axis (expected one of: {', '.join(AXES)})")
-    for k in AXES:
-        if k not in axes:
-            _err(path, f"axes.{k}", "missing")
-    motors = _motors(path, axes["motor"])
-    loe = _numbers(path, "axes.loe", axes["loe"])
-    onset = _numbers(path, "axes.onset_s", axes["onset_s"])
-    delta = _numbers(path, "axes.delta_a", axes["delta_a"])
-    seeds = _numbers(path, "axes.seed", axes["seed"], integer=True)
-    if any(not 0 < v <= 1 for v in loe):
-        _err(path, "axes.loe", "every LOE must be within (0, 1]")
-    if any(not 0 <= v < sc.duration_s for v in onset):
-        _err(path, "axes.onset_s", f"every onset must be within [0, {sc.duration_s:g}) s")
-    if any(not -0.9 < v < 1.0 for v in delta):
-        _err(path, "axes.delta_a", "every delta A must be within (-0.9, 1)")
-    if any(v < 0 for v in seeds):
-        _err(path, "axes.seed", "seeds must be >= 0")
-    sampling = data.get("sampling", "grid")
-    if sampling == "grid":
-        for k in ("cases", "seed"):
-            if k in data:
-                _err(path, k, "only with sampling: random")
-        n = math.prod(len(a) for a in (motors, loe, onset, delta, seeds))
-        if n > MAX_CASES:                      # counted before a single case is built
-            _err(path, "axes", f"{n} cases: at most {MAX_CASES}")
-        combos = list(itertools.product(motors, loe, onset, delta, seeds))
-    elif sampling == "random":
-        n, s = data.get("cases"), data.get("seed", 0)
-        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_CASES:
-            _err(path, "cases", f"must be an integer in 1..{MAX_CASES}")
-        if isinstance(s, bool) or not isinstance(s, int) or s < 0:
-            _err(path, "seed", "must be an integer >= 0")
-        rng = np.random.Generator(np.random.PCG64(s))
+    def combos(self) -> list[tuple]:
+        """(motors, loe, onset, delta A, seed) of every case, in order."""
+        a, motors = self.axes, self.axes.motors()
+        if self.sampling == "grid":
+            return list(itertools.product(motors, a.loe, a.onset_s, a.delta_a, a.seed))
+        rng = np.random.Generator(np.random.PCG64(self.seed or 0))
 
         def draw(vals):
             if len(vals) == 2:
                 return float(rng.uniform(min(vals), max(vals)))
             return float(vals[int(rng.integers(len(vals)))])
-        combos = []
-        for _ in range(n):
+        out = []
+        for _ in range(self.cases):
             m = motors[int(rng.integers(len(motors)))]
-            combos.append((m, round(draw(loe), 4), round(draw(onset), 3), round(draw(delta), 4),
-                           int(seeds[int(rng.integers(len(seeds)))])))
-    else:
-        _err(path, "sampling", f"must be grid or random, got {short(sampling)}")
-    cases = tuple(Case(f"c{i:05d}", m, l, t, d, s) for i, (m, l, t, d, s) in enumerate(combos))
-    import hashlib
-    spec = {"name": data["name"], "scenario": str(data["scenario"]),
+            out.append((m, round(draw(a.loe), 4), round(draw(a.onset_s), 3),
+                        round(draw(a.delta_a), 4), int(a.seed[int(rng.integers(len(a.seed)))])))
+        return out
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    path = Path(path)
+    f = from_mapping(CampaignFile, load_yaml(path), path)
+    try:
+        sc_path = resolve_scenario_path(f.scenario)
+        sc = load_scenario(sc_path)
+    except ConfigError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise ConfigError(path, "scenario", str(exc)) from exc
+    if f.duration_s is not None:
+        sc = replace(sc, duration_s=f.duration_s)
+    if any(not 0 <= v < sc.duration_s for v in f.axes.onset_s):
+        raise ConfigError(path, "axes.onset_s", f"every onset must be within [0, {sc.duration_s:g}) s")
+    cases = tuple(Case(f"c{i:05d}", m, l, t, d, s) for i, (m, l, t, d, s) in enumerate(f.combos()))
+    a = f.axes
+    spec = {"name": f.name, "scenario": f.scenario,
             "scenario_sha256": hashlib.sha256(Path(sc_path).read_bytes()).hexdigest(),
-            "duration_s": sc.duration_s,
-            "controllers": list(ctrls), "sampling": sampling,
-            "cases": data.get("cases"), "seed": data.get("seed"),
-            "axes": {"motor": [list(m) for m in motors], "loe": loe, "onset_s": onset,
-                     "delta_a": delta, "seed": seeds}}
-    return Campaign(data["name"], sc, str(sc_path), tuple(ctrls), cases, spec)
+            "duration_s": sc.duration_s, "controllers": list(f.controllers),
+            "sampling": f.sampling, "cases": f.cases, "seed": f.seed,
+            "axes": {"motor": [list(m) for m in a.motors()], "loe": list(a.loe),
+                     "onset_s": list(a.onset_s), "delta_a": list(a.delta_a),
+                     "seed": list(a.seed)}}
+    return Campaign(f.name, sc, str(sc_path), f.controllers, cases, spec)
 
 
 def spec_changes(old: dict, new: dict, prefix: str = "") -> list[str]:
