@@ -94,24 +94,26 @@ def cholesky_solve(S, Bm):
                 v -= L[i, k] * L[j, k]
             L[i, j] = v / L[j, j]
     X = Bm.copy()
-    q = Bm.shape[1]
-    for i in range(n):                                # L Z = Bm, row by row
-        for k in range(i):
-            lik = L[i, k]
-            for c in range(q):
-                X[i, c] -= lik * X[k, c]
-        d = 1.0 / L[i, i]
-        for c in range(q):
-            X[i, c] *= d
-    for i in range(n - 1, -1, -1):                    # L^T X = Z
-        for k in range(i + 1, n):
-            lki = L[k, i]
-            for c in range(q):
-                X[i, c] -= lki * X[k, c]
-        d = 1.0 / L[i, i]
-        for c in range(q):
-            X[i, c] *= d
+    _substitute(L, X, True)                           # L Z = Bm
+    _substitute(L, X, False)                          # L^T X = Z
     return X
+
+
+@njit(cache=True, fastmath=FMA)
+def _substitute(L, X, forward):
+    """X <- L^-1 X (``forward``, row 0 first) or L^-T X (row n-1 first), L lower triangular."""
+    n, q = X.shape[0], X.shape[1]
+    for r in range(n):
+        i = r if forward else n - 1 - r
+        lo = 0 if forward else i + 1
+        hi = i if forward else n
+        for k in range(lo, hi):
+            f = L[i, k] if forward else L[k, i]
+            for c in range(q):
+                X[i, c] -= f * X[k, c]
+        d = 1.0 / L[i, i]
+        for c in range(q):
+            X[i, c] *= d
 
 
 @njit(cache=True, fastmath=FMA)

@@ -7,8 +7,6 @@ closed form); tests/reference/dynamics.py is the textbook form they are checked 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
