@@ -20,7 +20,7 @@ from pathlib import Path
 import yaml
 from pymavlink.dialects.v20 import common as mavlink2
 
-from qafttc_mav.orchestration.driver import ProcessGroup, free_udp_port
+from qafttc_mav.orchestration.supervision import ProcessGroup, free_udp_port
 
 M = mavlink2
 REPO = Path(__file__).resolve().parents[1]

@@ -13,7 +13,7 @@ from conftest import CONFIGS, scenario_dict, write_yaml
 from qafttc_mav import cli
 from qafttc_mav.config import load_yaml
 from qafttc_mav.errors import ConfigError
-from qafttc_mav.orchestration.driver import ProcessGroup, failure_cause
+from qafttc_mav.orchestration.supervision import ProcessGroup, failure_cause
 from qafttc_mav.params import load_vehicle_config
 from qafttc_mav.scenario import MAX_DURATION_S, check_run_size, load_scenario
 
@@ -111,7 +111,7 @@ def test_inject_loe_needs_motor_1_to_4(capsys):
 def test_inject_motor_0_is_all_motors_only_when_typed(capsys):
     args = cli.build_parser().parse_args(["inject", "--motor", "0", "--off"])
     assert args.motor == 0 and args.off
-    from qafttc_mav.orchestration.driver import inject
+    from qafttc_mav.orchestration.inject import inject
     for call in [("127.0.0.1:9", None, None, True, False), ("127.0.0.1:9", 1, 0.5, True, False),
                  ("127.0.0.1:9", 0, 0.5, False, False), ("127.0.0.1:9", 5, None, False, True)]:
         with pytest.raises(ValueError):
@@ -295,8 +295,8 @@ def test_stop_all_groups_stops_children_of_other_threads(monkeypatch):
     import sys
     import threading
     from qafttc_mav.errors import ProcessFailed
-    from qafttc_mav.orchestration import driver
-    monkeypatch.setattr(driver, "_SHUTTING_DOWN", threading.Event())
+    from qafttc_mav.orchestration import supervision
+    monkeypatch.setattr(supervision, "SHUTTING_DOWN", threading.Event())
     groups, started = [], threading.Barrier(3)
 
     def child():
@@ -311,11 +311,11 @@ def test_stop_all_groups_stops_children_of_other_threads(monkeypatch):
     started.wait(10)
     procs = [p for g in groups for _, p in g.procs]
     assert len(procs) == 2
-    driver.stop_all_groups(0.5)
+    supervision.stop_all_groups(0.5)
     assert all(p.poll() is not None for p in procs)
     with pytest.raises(ProcessFailed, match="interrupted"):
         ProcessGroup().start("late", [sys.executable, "-c", "pass"])
-    driver.allow_new_groups()
+    supervision.allow_new_groups()
     for t in threads:
         t.join(5)
 

@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import common as M
 
 from qafttc_mav.afttcs.controller import load_controller_config
 from qafttc_mav.companion import Companion, CompanionOptions
-from qafttc_mav.orchestration.driver import free_udp_port
+from qafttc_mav.orchestration.supervision import free_udp_port
 from qafttc_mav.params import load_vehicle_config
 
 

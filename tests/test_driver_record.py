@@ -10,8 +10,9 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
-from qafttc_mav.orchestration.driver import (DRIVER_COMPID, DRIVER_SYSID, Recorder, _Driver,
-                                       frame_sim_time, keep_for_record)
+from qafttc_mav.mavlink.ids import DRIVER_COMPID, DRIVER_SYSID
+from qafttc_mav.orchestration.driver import Driver
+from qafttc_mav.orchestration.recorder import Recorder, frame_sim_time, keep_for_record
 from qafttc_mav.mavlink.link import TlogWriter
 
 VEHICLE = 38                 # instance 37
@@ -87,7 +88,7 @@ def test_frame_sim_time():
 def _finish(tmp_path, realtime: bool):
     rec = Recorder(300, 0.02, 1.0)
     tlog = TlogWriter(tmp_path / "t.tlog")
-    drv = _Driver(None, rec, None, None, True, 0.02, 1.0, realtime=realtime, tlog=tlog,
+    drv = Driver(None, rec, None, None, True, 0.02, 1.0, realtime=realtime, tlog=tlog,
                   sysid=VEHICLE)
     drv.t0_wall = T0
     flight = _flight()

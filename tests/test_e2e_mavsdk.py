@@ -38,7 +38,7 @@ from mavsdk.plugins.telemetry.telemetry import Telemetry  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from e2e_helpers import wait_for  # noqa: E402
-from qafttc_mav.orchestration.driver import ProcessGroup, free_udp_port  # noqa: E402
+from qafttc_mav.orchestration.supervision import ProcessGroup, free_udp_port  # noqa: E402
 
 HOST = "127.0.0.1"
 SYSID, COMPID = 1, 1

@@ -28,7 +28,7 @@ from mavsdk.plugins.param.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
 
 from e2e_helpers import wait_for  # noqa: E402
-from qafttc_mav.orchestration.driver import ProcessGroup, free_udp_port  # noqa: E402
+from qafttc_mav.orchestration.supervision import ProcessGroup, free_udp_port  # noqa: E402
 
 HOST = "127.0.0.1"
 EARTH_R = 6378137.0

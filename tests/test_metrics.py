@@ -15,7 +15,7 @@ from qafttc_mav.events import FddEvent
 from qafttc_mav.analysis.metrics import (controller_metrics, detection_delay, false_detections,
                                          fault_metrics, format_table, max_overshoot,
                                          seed_summary, seeds_metrics, summarize_leaf)
-from qafttc_mav.orchestration.driver import Recorder
+from qafttc_mav.orchestration.recorder import Recorder
 from qafttc_mav.sim.runlog import RunLog
 from qafttc_mav.statevec import IX, IY, IZ
 

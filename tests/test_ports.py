@@ -53,7 +53,7 @@ def test_invalid_instance_is_a_clear_error(bad):
 def test_free_udp_port_never_hands_out_the_same_port_twice_in_a_row(monkeypatch):
     """The kernel may give one free port to two bind(0) calls in a row (a SITL and a companion
     then collide): free_udp_port skips a port it handed out within its last 64."""
-    from qafttc_mav.orchestration import driver
+    from qafttc_mav.orchestration import supervision
     given = iter([47001, 47001, 47001, 47002])          # what the kernel's bind(0) returns
 
     class FakeSocket:
@@ -69,14 +69,14 @@ def test_free_udp_port_never_hands_out_the_same_port_twice_in_a_row(monkeypatch)
         def close(self):
             pass
 
-    monkeypatch.setattr(driver, "_HANDED_OUT", [])
-    monkeypatch.setattr(driver.socket, "socket", FakeSocket)
-    assert [driver.free_udp_port(), driver.free_udp_port()] == [47001, 47002]
+    monkeypatch.setattr(supervision, "_HANDED_OUT", [])
+    monkeypatch.setattr(supervision.socket, "socket", FakeSocket)
+    assert [supervision.free_udp_port(), supervision.free_udp_port()] == [47001, 47002]
 
 
 def test_free_udp_ports_are_distinct_and_bindable():
     import socket
-    from qafttc_mav.orchestration.driver import free_udp_port
+    from qafttc_mav.orchestration.supervision import free_udp_port
     ports = [free_udp_port() for _ in range(64)]
     assert len(set(ports)) == 64
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -17,7 +17,7 @@ import time
 
 from pymavlink.dialects.v20 import common as M
 
-from qafttc_mav.orchestration.driver import free_udp_port
+from qafttc_mav.orchestration.supervision import free_udp_port
 from qafttc_mav.mavlink.link import UdpLink
 from qafttc_mav.mavlink.signing import Signer, keygen, now_ts
 

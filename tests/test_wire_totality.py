@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from qafttc_mav.orchestration.driver import free_udp_port
+from qafttc_mav.orchestration.supervision import free_udp_port
 from qafttc_mav.params import load_vehicle_config
 
 # messages a ground tool may send the vehicle (router.py and its services read these)

@@ -33,9 +33,13 @@ from pymavlink.dialects.v20 import common as mavlink2
 from .afttcs.controller import ControllerConfig, TrackingController, design
 from .params import VehicleConfig
 from .afttcs.heading import wrap_angle
-from .mavlink.ids import AUTOPILOT_COMPID, COMPANION_COMPID as COMPID
-from .mavlink.frames import PREDICTED_BLOCKS, encode_plan, fdd_text, ned_to_model, reference_from_ned
+from .mavlink.ids import COMPANION_COMPID as COMPID
+from .mavlink.frames import (POS_IGNORE, PREDICTED_BLOCKS, YAW_IGNORE, encode_plan, fdd_text,
+                             ned_to_model, reference_from_ned)
 from .mavlink.link import UdpLink, write_counters, write_stats
+from .mavlink.ports import instance_ports
+from .mavlink.signing import Signer
+from .sim.warmup import warm_up
 
 log = logging.getLogger(__name__)
 M = mavlink2
@@ -45,10 +49,6 @@ JUMP_WALL_S = 0.5            # or this long without any state
 TOUCHDOWN_QUIET_M = 0.15     # landing below this height: FDD events are not announced
 LAND_FLOOR_M = 0.5           # while landing, set-points may go this far below the ground
 MAX_GAP_PERIODS = 50         # lost states bridged by prediction (longer gaps: 50 periods)
-# SET_POSITION_TARGET type_mask bits that must be clear for a position (and yaw) set-point
-POS_IGNORE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE |
-              M.POSITION_TARGET_TYPEMASK_Z_IGNORE)
-YAW_IGNORE = M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
 
 
 @dataclass(frozen=True)
@@ -106,9 +106,7 @@ class Companion:
         self.p = vcfg.vehicle
         self.ccfg = ccfg
         self.opts = opts
-        from .sim.warmup import warm_up
         warm_up(vcfg, ccfg, (opts.controller,))   # kernels ready before the first state arrives
-        from .mavlink.ports import instance_ports
         ports = instance_ports(opts.instance)
         # bound to one SITL address: nothing from another sender is read, and no one else
         # learns its telemetry (PX4's ports: the SITL's offboard link of instance i sends from
@@ -118,7 +116,6 @@ class Companion:
                             learn_peers=False)
         self.signer = None
         if opts.signing_key:
-            from .mavlink.signing import Signer
             self.signer = Signer(opts.signing_key, f"companion{opts.instance}")
             self.signer.attach(self.link, 3)
         self._key_check = 0.0

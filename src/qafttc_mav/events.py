@@ -26,3 +26,18 @@ class Detection(NamedTuple):
 
     def at(self, t_s: float) -> FddEvent:
         return FddEvent(t_s, self.motor, self.kind, self.gamma_hat)
+
+
+class FaultEvent(NamedTuple):
+    """A fault onset (or a repair, ``loe`` 0) the vehicle applied: gamma of ``motor`` (eq. 8)."""
+
+    t_s: float
+    motor: int                      # 1..4
+    loe: float
+
+
+class CrashEvent(NamedTuple):
+    """The vehicle crashed (sim/limits: ground impact, attitude or envelope)."""
+
+    t_s: float
+    reason: str

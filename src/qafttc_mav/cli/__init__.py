@@ -66,9 +66,9 @@ def _error(args, exc: BaseException, text: str, rc: int = 2) -> int:
 def main(argv: list[str] | None = None) -> int:
     own_process = argv is None      # the command line of this process, not a call from a test
     argv = list(sys.argv[1:] if argv is None else argv)
-    driver = sys.modules.get("qafttc_mav.orchestration.driver")
-    if driver is not None:          # (an earlier interrupted main() in this process)
-        driver.allow_new_groups()
+    supervision = sys.modules.get("qafttc_mav.orchestration.supervision")
+    if supervision is not None:     # (an earlier interrupted main() in this process)
+        supervision.allow_new_groups()
     args = build_parser().parse_args(argv)
     args.argv = argv
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
@@ -138,9 +138,9 @@ def _dispatch(args) -> int:
 
 def _stop_started_processes() -> None:
     """Stop the SITL and companion processes other threads (bench) may still have running."""
-    driver = sys.modules.get("qafttc_mav.orchestration.driver")
-    if driver is not None:
-        driver.stop_all_groups()
+    supervision = sys.modules.get("qafttc_mav.orchestration.supervision")
+    if supervision is not None:
+        supervision.stop_all_groups()
 
 
 if __name__ == "__main__":  # pragma: no cover

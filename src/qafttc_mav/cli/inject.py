@@ -12,7 +12,7 @@ def cmd_inject(args) -> int:
     # --motor is always typed out (argparse: required); 0 (all motors) only with --off/--clear
     if args.loe is not None and args.motor == 0:
         raise UsageError("argument --motor: --loe needs a motor in [1, 4], got 0")
-    from ..orchestration.driver import inject
+    from ..orchestration.inject import inject
     from ..mavlink.ports import instance_ports
     try:
         connect = args.connect or f"udpout:127.0.0.1:{instance_ports(args.instance).gcs_local}"

@@ -16,8 +16,9 @@ import math
 import re
 
 import numpy as np
+from pymavlink.dialects.v20 import common as _M
 
-from ..events import FddEvent
+from ..events import CrashEvent, FaultEvent, FddEvent
 from ..statevec import NP
 from .ids import PREDICTED_BLOCKS
 
@@ -29,6 +30,17 @@ from .ids import PREDICTED_BLOCKS
 # the answer to state k reaches the vehicle during period k, so entry 0 is never flown there: the
 # vehicle flies entry 1 in period k+1, and so on; lockstep flies entry 0 only.
 PREDICTED_SHIFT = 1
+
+# SET_POSITION_TARGET_* type_mask bits: position ignored, yaw ignored; and the set-point of a
+# position and a yaw only (everything else ignored), which is what the companion tracks
+POS_IGNORE = (_M.POSITION_TARGET_TYPEMASK_X_IGNORE | _M.POSITION_TARGET_TYPEMASK_Y_IGNORE |
+              _M.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+YAW_IGNORE = _M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+POSITION_YAW_MASK = (
+    _M.POSITION_TARGET_TYPEMASK_VX_IGNORE | _M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
+    _M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | _M.POSITION_TARGET_TYPEMASK_AX_IGNORE |
+    _M.POSITION_TARGET_TYPEMASK_AY_IGNORE | _M.POSITION_TARGET_TYPEMASK_AZ_IGNORE |
+    _M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 
 
 def encode_plan(blocks, umax: float) -> tuple[list[float], int]:
@@ -168,3 +180,32 @@ def parse_fdd_text(text: str):
     g = m.group(2)
     return FddEvent(float(m.group(3)), int(m.group(1)), "clear" if g is None else "detect",
                     None if g is None else float(g))
+
+
+VEHICLE_EVENT_RE = re.compile(r"(?:FAULT m(\d) LOE ([0-9.]+)|CRASH (.*)) t=([0-9.]+)$")
+
+
+def vehicle_event_text(ev) -> str:
+    """"FAULT m2 LOE 0.400 t=50.000" / "CRASH <reason> t=12.340": the vehicle's STATUSTEXT of
+    an events.FaultEvent or CrashEvent (<= 50 characters for our reasons)."""
+    if isinstance(ev, FaultEvent):
+        return f"FAULT m{ev.motor} LOE {ev.loe:.3f} t={ev.t_s:.3f}"
+    return f"CRASH {ev.reason} t={ev.t_s:.3f}"
+
+
+def parse_vehicle_event(text: str):
+    """The events.FaultEvent or CrashEvent of a :func:`vehicle_event_text`, else None."""
+    m = VEHICLE_EVENT_RE.match(text)
+    if m is None:
+        return None
+    if m.group(1) is not None:
+        return FaultEvent(float(m.group(4)), int(m.group(1)), float(m.group(2)))
+    return CrashEvent(float(m.group(4)), m.group(3))
+
+
+def mav_string(raw) -> str:
+    """A MAVLink char[] field (a param_id, a STATUSTEXT's text, a NAMED_VALUE's name) as text:
+    up to its first NUL (pymavlink gives str, or bytes for undecodable ones)."""
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return raw.split("\x00", 1)[0]

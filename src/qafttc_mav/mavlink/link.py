@@ -8,8 +8,10 @@ recently (so a GCS, ``qafttc-mav inject`` and a scenario driver can share one li
 
 from __future__ import annotations
 
+import json
 import logging
 import os
+import select
 import socket
 import struct
 import time
@@ -61,6 +63,16 @@ def frame_crc_ok(frame: bytes) -> bool:
     crc = mavlink2.x25crc(frame[1:10 + plen])
     crc.accumulate(bytes((cls.crc_extra,)))
     return crc.crc == (frame[10 + plen] | (frame[11 + plen] << 8))
+
+
+def reset_parser(parser) -> None:
+    """Empty a pymavlink parser: a datagram is decoded on its own, so that a truncated frame at
+    its end does not join the next datagram's bytes. pymavlink has no public reset; these are
+    the fields its constructor sets."""
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False
 
 
 def frame_msgid(frame: bytes) -> int | None:
@@ -239,7 +251,6 @@ class QuietLog:
 
 def write_counters(path, links, extra: dict | None = None) -> None:
     """Every link's counters as JSON, replaced atomically (``--counters FILE``)."""
-    import json
     data = {"links": {ln.name: ln.counters.snapshot() for ln in links}, **(extra or {})}
     tmp = f"{path}.tmp"
     with open(tmp, "w") as fh:
@@ -356,12 +367,6 @@ class UdpLink:
             except OSError as exc:   # e.g. ECONNREFUSED from a peer that went away
                 log.debug("%s: send to %s failed: %s", self.name, dest, exc)
 
-    def _reset_parser(self) -> None:
-        self.rx.buf = bytearray()
-        self.rx.buf_index = 0
-        self.rx.expected_length = mavlink2.HEADER_LEN_V1 + 2
-        self.rx.have_prefix_error = False
-
     def wait_readable(self, timeout: float, spin_s: float = 0.0) -> bool:
         """True when a datagram is waiting. Spins (non-blocking peeks) for up to ``spin_s``
         before blocking in select: in lockstep the answer usually comes within a fraction of a
@@ -381,8 +386,7 @@ class UdpLink:
                     break
                 os.sched_yield()         # other runnable processes first (several instances)
             timeout = max(0.0, timeout - spin_s)
-        import select as _select
-        r, _, _ = _select.select([self.sock], [], [], timeout)
+        r, _, _ = select.select([self.sock], [], [], timeout)
         return bool(r)
 
     def receive_raw(self) -> list:
@@ -412,7 +416,7 @@ class UdpLink:
     def decode(self, data: bytes, peer=None) -> list:
         """Decode one datagram robustly: its good messages; what is dropped is counted and
         logged (random bytes, bad CRC, unknown message ids, a truncated frame)."""
-        self._reset_parser()
+        reset_parser(self.rx)
         if self.signing is not None:
             self.signing.before_receive(self.rx)
         dropped: dict[str, tuple[str, str]] = {}      # reason -> (kind, detail), once per datagram
@@ -494,6 +498,5 @@ class UdpLink:
 
 def write_stats(path, series: dict) -> None:
     """Timing series (seconds) as JSON, for ``qafttc-mav bench``."""
-    import json
     with open(path, "w") as fh:
         json.dump({k: [float(v) for v in vals] for k, vals in series.items()}, fh)

@@ -27,9 +27,12 @@ from pymavlink.dialects.v20 import common as M
 from ..errors import ProcessFailed
 from ..scenario import Scenario
 from ..sim.runlog import RunLog
-from .driver import (DRIVER_COMPID, DRIVER_SYSID, FlightPorts, ProcessGroup, Recorder, _Driver,
-                     _py)
+from ..mavlink.ids import DRIVER_COMPID, DRIVER_SYSID
 from ..mavlink.link import UdpLink
+from ..params import load_vehicle_config
+from .driver import Driver
+from .recorder import Recorder
+from .supervision import FlightPorts, ProcessGroup, qafttc_command
 
 log = logging.getLogger(__name__)
 
@@ -37,19 +40,18 @@ log = logging.getLogger(__name__)
 class LockstepPair:
     def __init__(self, controller: str, log_dir: Path | None = None,
                  step_timeout_s: float = 20.0):
-        from ..params import load_vehicle_config
         self.controller = controller
         self.vcfg = load_vehicle_config()
         self.p = self.vcfg.vehicle
         self.step_timeout_s = step_timeout_s
         ports = FlightPorts.free()
         self.procs = ProcessGroup()
-        sitl = _py() + ["sitl", "--lockstep", "--hold-start",
+        sitl = qafttc_command() + ["sitl", "--lockstep", "--hold-start",
                         "--gcs-bind", f"127.0.0.1:{ports.sitl_gcs}",
                         "--gcs-remote", f"127.0.0.1:{ports.driver}",
                         "--offboard-bind", f"127.0.0.1:{ports.sitl_offboard}",
                         "--offboard-remote", f"127.0.0.1:{ports.companion}"]
-        comp = _py() + ["companion", "--controller", controller,
+        comp = qafttc_command() + ["companion", "--controller", controller,
                         "--bind", f"127.0.0.1:{ports.companion}",
                         "--remote", f"127.0.0.1:{ports.sitl_offboard}", "--max-idle", "120",
                         "--loe-interval", "0.02", "--predict", "0"]
@@ -60,18 +62,15 @@ class LockstepPair:
             self.procs.start("companion", comp,
                              log_dir / f"companion-{controller}.log" if log_dir else None)
             drv = self._driver(None, True)
-            drv.wait_heard(1, 30.0, "the SITL's first frames")
-            drv.wait_heard(191, 30.0, "the companion's first frames (routed by the SITL)")
-            for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE):
-                drv.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, self.p.dt_s * 1e6)
+            drv.handshake()
             drv.command(M.MAV_CMD_USER_1, 0.0, timeout=self.step_timeout_s)   # held at 0
         except BaseException:
             self.close()
             raise
         self.flights = 0
 
-    def _driver(self, scenario: Scenario | None, with_faults: bool, rec=None) -> _Driver:
-        return _Driver(self.link, rec or Recorder(1, self.p.dt_s, self.p.pwm_input_max),
+    def _driver(self, scenario: Scenario | None, with_faults: bool, rec=None) -> Driver:
+        return Driver(self.link, rec or Recorder(1, self.p.dt_s, self.p.pwm_input_max),
                        self.procs, scenario, with_faults, self.p.dt_s, self.step_timeout_s)
 
     def fly(self, scenario: Scenario, seed: int, with_faults: bool = True) -> RunLog:

@@ -19,15 +19,11 @@ from collections import deque
 import numpy as np
 from pymavlink.dialects.v20 import common as M
 
-from ..mavlink.frames import model_to_ned, predicted_count
+from ..mavlink.frames import POSITION_YAW_MASK, model_to_ned, predicted_count
 from ..mavlink.ids import COMPANION_COMPID
 from .status import VehicleStatus
 
 NAN21 = [float("nan")] + [0.0] * 20
-SP_MASK = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
-           M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE |
-           M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE |
-           M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 COMPANION_FRESH_S = 1.0       # pre-arm: a command from the companion within this long (wall)
 
 
@@ -121,7 +117,7 @@ class Offboard:
             self._sent_sp = sp
             out += tx.pack(tx.tx.set_position_target_local_ned_encode(
                 int(round(status.t_s * 1000)), self.sysid, COMPANION_COMPID,
-                M.MAV_FRAME_LOCAL_NED, SP_MASK, sp[0], sp[1], sp[2], 0, 0, 0, 0, 0, 0, sp[3], 0))
+                M.MAV_FRAME_LOCAL_NED, POSITION_YAW_MASK, sp[0], sp[1], sp[2], 0, 0, 0, 0, 0, 0, sp[3], 0))
         return out
 
     def _odometry(self, measured: np.ndarray):

@@ -21,6 +21,8 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as M
 
+from ..mavlink.frames import mav_string
+
 log = logging.getLogger(__name__)
 REPEAT_QUIET_S = 5.0      # the same rejected request within this long is a retry: not logged
 
@@ -36,9 +38,7 @@ class Param:
 
 
 def param_id(raw) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", "replace")
-    return raw.split("\x00", 1)[0].strip()
+    return mav_string(raw).strip()
 
 
 ANNOUNCE_BURST = 5         # rejections announced at once; then one a second

@@ -28,6 +28,7 @@ import time
 from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import decode_custom_mode
+from ..mavlink.frames import POS_IGNORE, YAW_IGNORE, mav_string
 from ..mavlink.ids import AUTOPILOT_COMPID as COMPID, COMPANION_COMPID
 from ..autopilot.navigator import Refused
 from .streams import global_to_ned
@@ -35,9 +36,6 @@ from .streams import global_to_ned
 log = logging.getLogger(__name__)
 PASSTHROUGH = frozenset({M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, M.MAVLINK_MSG_ID_HEARTBEAT})
 SETPOINTS = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
-POS_IGNORE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE |
-              M.POSITION_TARGET_TYPEMASK_Z_IGNORE)
-YAW_IGNORE = M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
 FTP_NAK, FTP_ERR_UNKNOWN_COMMAND = 129, 7
 GLOBAL_FRAMES = (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 # messages that describe a vehicle: arriving on the GCS link they are someone else's claim
@@ -144,9 +142,9 @@ class Router:
             v.offboard.on_controls(link, msg, v.plant.params.pwm_input_max)
             return
         if from_companion and mtype == "STATUSTEXT":
-            v.say(_text(msg.text), msg.severity, links=(v.gcs,))
+            v.say(mav_string(msg.text), msg.severity, links=(v.gcs,))
             return
-        if from_companion and mtype == "NAMED_VALUE_INT" and _text(msg.name) == "FDD":
+        if from_companion and mtype == "NAMED_VALUE_INT" and mav_string(msg.name) == "FDD":
             v.fdd_mask = int(msg.value) & 0xF
             other.queue_raw(raw)
             return
@@ -264,9 +262,3 @@ class Router:
         # as ArduPilot does: a COMMAND_ACK whose command is SET_MODE's message id
         link.send(link.tx.command_ack_encode(M.MAVLINK_MSG_ID_SET_MODE, result, 0, 0,
                                              msg.get_srcSystem(), msg.get_srcComponent()))
-
-
-def _text(raw) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", "replace")
-    return raw.split("\x00", 1)[0]

@@ -29,9 +29,12 @@ from pymavlink.dialects.v20 import common as mavlink2
 from ..autopilot.failsafe import Failsafe
 from ..autopilot.navigator import Landed, NavSettings, Navigator, VehicleView
 from ..errors import LockstepTimeout
-from ..mavlink.frames import model_to_ned
+from ..events import CrashEvent, FaultEvent
+from ..mavlink.frames import model_to_ned, vehicle_event_text
 from ..mavlink.ids import AUTOPILOT_COMPID as COMPID
 from ..mavlink.link import UdpLink, write_counters, write_stats
+from ..mavlink.ports import instance_ports
+from ..mavlink.signing import Signer
 from ..model.battery import battery_initial, battery_step
 from ..params import VehicleConfig
 from ..statevec import IF, VehicleState
@@ -105,7 +108,6 @@ class Stats:
 
 class Sitl:
     def __init__(self, vcfg: VehicleConfig, opts: SitlOptions):
-        from ..mavlink.ports import instance_ports
         self.vcfg, self.opts = vcfg, opts
         Plant(vcfg).step(np.full(4, vcfg.vehicle.hover_input))   # compile/load the plant kernel
         ports = instance_ports(opts.instance)
@@ -120,7 +122,6 @@ class Sitl:
         self.off.quiet = self.gcs.quiet
         self.signer = None
         if opts.signing_key:
-            from ..mavlink.signing import Signer
             self.signer = Signer(opts.signing_key, f"sitl{opts.instance}")
             self.signer.attach(self.gcs, 1)
             self.signer.attach(self.off, 2)
@@ -224,7 +225,7 @@ class Sitl:
         """A fault onset (or a repair): gamma of ``motor`` (eq. 8), announced with its time."""
         self.plant.set_loe(motor, loe)
         self.params.params[f"SIM_MOT{motor}_LOE"].value = loe
-        text = f"FAULT m{motor} LOE {loe:.3f} t={self.clock.t:.3f}"
+        text = vehicle_event_text(FaultEvent(self.clock.t, motor, loe))
         log.info("%s", text)
         self.say(text, M.MAV_SEVERITY_WARNING if loe > 0 else M.MAV_SEVERITY_INFO)
 
@@ -253,7 +254,7 @@ class Sitl:
         self.missions.step()
         if self.plant.crashed and not self.announced_crash:
             self.announced_crash = True
-            self.say(f"CRASH {self.plant.crash_reason} t={self.clock.t:.3f}",
+            self.say(vehicle_event_text(CrashEvent(self.clock.t, self.plant.crash_reason)),
                      M.MAV_SEVERITY_EMERGENCY)
         self.stats.add("physics_s", time.perf_counter() - t0)
 
