@@ -8,8 +8,8 @@ import numpy as np
 
 
 def warm_up(vcfg=None, ccfg=None, kinds=("afttcs", "mrac")) -> None:
-    """A throwaway plant step and two steps of each controller in ``kinds``, with the real
-    argument types."""
+    """A throwaway plant step, three steps of each controller in ``kinds`` and a lossy-link plan,
+    with the real argument types."""
     from ..afttcs.controller import load_controller_config, TrackingController
     from ..params import load_vehicle_config
     from ..vehicle.plant import Plant
@@ -23,3 +23,4 @@ def warm_up(vcfg=None, ccfg=None, kinds=("afttcs", "mrac")) -> None:
         for applied in (None, None, [None, None]):
             u = ctrl.step(y, np.array([0.0, 0.0, 1.0, 0.0]), applied).u
             plant.step(u)
+        ctrl.predicted_inputs(u, np.array([0.0, 0.0, 1.0, 0.0]), 2)   # the companion's plan
