@@ -4,13 +4,15 @@
   the best of 3 runs after a warm-up (and the slowest of them);
 - lockstep over UDP (SITL and companion as processes), scenario 2, 100 s: real-time factor per
   controller (the flight, from the first released step to the last; process start-up apart);
-- companion compute per control step (state in -> command out), split into ATSKF, MRAC and
-  RBFNN: median and p99 (from the lockstep afttcs flight);
+- companion compute per control step (state in -> command out), and of it the compiled control
+  period that flies (afttcs/period.py: ATSKF, law, fault monitor in one call): median and p99
+  (from the lockstep flights);
 - SITL physics per control step: median and p99;
 - real time at 50 Hz for 60 s: tick lateness (control-period jitter) p99, state-to-command
   latency p99, missed periods;
 - N instances in lockstep at once (N = 1, 2, 4): aggregate real-time factor.
-It prints the table and writes it as JSON for later comparison.
+It prints the table and writes it as JSON for later comparison. A figure whose run had an error
+is not printed (nor written): the row says what failed instead.
 """
 
 from __future__ import annotations
@@ -27,10 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-# the controller's timed parts (afttcs/controller.py Path): the FDD's model terms (Q^x_k, eq. 1's
-# remainder), the ATSKF (eq. 12-29), the control law (MRAC, RBFNN, compensation, reference model)
-PARTS = ("model", "atskf", "law")
-PART_LABEL = {"model": "FDD model terms", "atskf": "ATSKF", "law": "control law"}
+# the controller's timed parts (TrackingController.time_steps): the one compiled period
+PARTS = ("period",)
+PART_LABEL = {"period": "the compiled control period"}
 
 
 def _pct(xs, q) -> float | None:
@@ -73,14 +74,13 @@ def bench_lockstep(scenario, path, tmp: Path) -> tuple[dict, dict, dict]:
         c = json.loads(cs.read_text())
         s = json.loads(ss.read_text())
         comp[kind] = {"step": _stats_us(c["companion_step_s"]),
-                      **{part: _stats_us(c.get(f"controller_{part}_s", []))
-                         for part in PARTS}}
+                      **{part: _stats_us(c[f"controller_{part}_s"]) for part in PARTS}}
         phys[kind] = _stats_us(s["physics_s"])
     return out, comp, phys
 
 
 def bench_realtime(duration_s: float, tmp: Path) -> dict:
-    from .orchestration.driver import FlightPorts, ProcessGroup
+    from .orchestration.supervision import FlightPorts, ProcessGroup
     ports = FlightPorts.free()
     py = [sys.executable, "-m", "qafttc_mav"]
     ss, cs = tmp / "sitl-rt.json", tmp / "companion-rt.json"
@@ -121,11 +121,19 @@ def bench_instances(scenario, path, ns=(1, 2, 4)) -> dict:
             t.start()
         for t in threads:
             t.join()
-        walls = [r.flight_wall_s for r in results if r is not None]
-        span = max(walls) if walls else float("nan")
-        out[str(n)] = {"aggregate_rtf": n * scenario.duration_s / span if walls else None,
-                       "slowest_flight_wall_s": span, "errors": errors}
+        out[str(n)] = instances_figure(scenario.duration_s, results, errors)
     return out
+
+
+def instances_figure(duration_s: float, runs: list, errors: list[str]) -> dict:
+    """N flights at once: the aggregate real-time factor, or none when one of them failed (a
+    figure over fewer flights than N, or beside an error, is not N's)."""
+    if errors or any(r is None for r in runs):
+        return {"aggregate_rtf": None, "slowest_flight_wall_s": None,
+                "errors": errors or ["a flight returned nothing"]}
+    span = max(r.flight_wall_s for r in runs)
+    return {"aggregate_rtf": len(runs) * duration_s / span, "slowest_flight_wall_s": span,
+            "errors": []}
 
 
 # what bench_campaign flies: in process, the first 128 envelope cases (256 flights of 30 s and
@@ -152,10 +160,12 @@ def bench_campaign(tmp: Path) -> dict:
                              limit=limit, transport=transport, stream=open(os.devnull, "w"))
             total = time.perf_counter() - t0
             flying = s["run"]["wall_s"]
+            errors = sum(c["errors"] for c in s["controllers"].values())
             out[f"{transport}_{workers}"] = {
                 "campaign": name, "cases": limit, "flights": s["run"]["flights_flown"],
-                "wall_s": flying, "total_s": total,
-                "flights_per_min": 60.0 * s["run"]["flights_flown"] / flying}
+                "wall_s": flying, "total_s": total, "errors": errors,
+                # a campaign whose flights failed flew something else than its flights
+                "flights_per_min": None if errors else 60.0 * s["run"]["flights_flown"] / flying}
     pair = _mavlink_overhead()
     out["mavlink_flight_overhead_s"] = pair
     return out
@@ -225,14 +235,18 @@ def format_bench(r: dict) -> str:
     L.append(f"real time 50 Hz, {rt['duration_s']:.0f} s (afttcs): tick jitter p99 {f(rt['jitter_p99_us'])} us, "
              f"state-to-command latency p99 {f(rt['latency_p99_us'])} us, missed periods {rt['missed_periods']}")
     L.append("lockstep instances at once (afttcs, scenario2): " + ", ".join(
-        f"N={n}: aggregate RTF {f(v['aggregate_rtf'])}" for n, v in r["instances"].items()))
+        f"N={n}: " + (f"aggregate RTF {f(v['aggregate_rtf'])}" if not v["errors"] else
+                      f"failed ({v['errors'][0][:80]}), no figure")
+        for n, v in r["instances"].items()))
     c = r.get("campaign")
     if c:
         L.append("campaign throughput, flights/min over the flying phase (in-process: envelope's "
                  "first 128 cases, 256 flights + twins; mavlink: smoke's first 8): " + ", ".join(
-                     f"{k.replace('_', ' x')}: {f(v['flights_per_min'])}" for k, v in c.items()
-                     if isinstance(v, dict) and "flights_per_min" in v))
-        if c.get("inprocess_1") and c.get("inprocess_2"):
+                     f"{k.replace('_', ' x')}: " + (f(v['flights_per_min']) if not v["errors"]
+                                                    else f"{v['errors']} flights failed, no figure")
+                     for k, v in c.items() if isinstance(v, dict) and "flights_per_min" in v))
+        if c.get("inprocess_1", {}).get("flights_per_min") and \
+                c.get("inprocess_2", {}).get("flights_per_min"):
             L.append(f"  in-process speed-up 2 workers / 1: "
                      f"{c['inprocess_2']['flights_per_min'] / c['inprocess_1']['flights_per_min']:.2f}")
         o = c["mavlink_flight_overhead_s"]
