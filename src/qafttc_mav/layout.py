@@ -64,13 +64,15 @@ class Layout:
 
 
 class Buffer:
-    """A zeroed float64 buffer of a :class:`Layout`; ``view(name)`` is a slot's array."""
+    """A zeroed float64 buffer of a :class:`Layout`; ``view(name)`` is a slot's array (made once:
+    the data never moves)."""
 
     def __init__(self, layout: Layout):
         self.layout = layout
         raw = np.zeros(layout.size + ALIGN)
         start = (-raw.ctypes.data // 8) % ALIGN        # the first 64-byte-aligned entry
         self.data = raw[start:start + layout.size]
+        self._views: dict[str, np.ndarray] = {}
 
     @property
     def args(self) -> tuple[np.ndarray, np.ndarray]:
@@ -78,11 +80,14 @@ class Buffer:
         return self.data, self.layout.table
 
     def view(self, name: str) -> np.ndarray:
-        i = self.layout.slots.names.index(name)
-        off, rows, cols = (int(v) for v in self.layout.table[3 * i:3 * i + 3])
-        if cols == 0:
-            return self.data[off:off + rows]
-        return self.data[off:off + rows * cols].reshape(rows, cols)
+        v = self._views.get(name)
+        if v is None:
+            i = self.layout.slots.names.index(name)
+            off, rows, cols = (int(x) for x in self.layout.table[3 * i:3 * i + 3])
+            v = self.data[off:off + rows] if cols == 0 else \
+                self.data[off:off + rows * cols].reshape(rows, cols)
+            self._views[name] = v
+        return v
 
 
 @njit(cache=True)

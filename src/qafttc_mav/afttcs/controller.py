@@ -200,6 +200,7 @@ class TrackingController:
         self.u_prev = self.state.view("u_prev")
         self._count = self.state.view("count")
         self._timing: list[float] | None = None
+        self._one, self._known_one = np.zeros((1, 4)), np.ones(1)   # the common period's input
 
     @property
     def steps(self) -> int:
@@ -219,27 +220,34 @@ class TrackingController:
         Wrong sizes are a ValueError: the compiled code reads them unchecked."""
         y = np.asarray(y, dtype=float)
         r = np.asarray(r, dtype=float)
-        rows = [None] if applied is None or len(applied) == 0 else list(applied)
-        inputs = np.zeros((len(rows), 4))
-        known = np.zeros(len(rows))
-        for j, u in enumerate(rows):
+        inputs, known = self._inputs(applied)
+        if y.shape != (NP,) or r.shape != (NY,):
+            raise ValueError(f"step: y and r must have {NP} and {NY} entries, got {y.shape} and "
+                             f"{r.shape}")
+        t0 = perf_counter() if self._timing is not None else 0.0
+        period(*self.state.args, *self.consts.args, y, r, inputs, len(known), known,
+               *self.out.args)
+        if self._timing is not None:
+            self._timing.append(perf_counter() - t0)
+        return self._info(self.monitor.events(self.out))
+
+    def _inputs(self, applied) -> tuple[np.ndarray, np.ndarray]:
+        """The period kernel's ``inputs`` and ``known`` for :meth:`step`'s ``applied``."""
+        if applied is None or len(applied) == 0:
+            self._one[0] = self.u_prev                      # the controller's own last command
+            return self._one, self._known_one
+        if len(applied) == 1 and applied[0] is not None and np.shape(applied[0]) == (4,):
+            self._one[0] = applied[0]                       # the common period: one input known
+            return self._one, self._known_one
+        inputs, known = np.zeros((len(applied), 4)), np.zeros(len(applied))
+        for j, u in enumerate(applied):
             if u is None:
                 continue
             u = np.asarray(u, dtype=float)
             if u.shape != (4,):
                 raise ValueError(f"step: each applied input must have 4 entries, got {u.shape}")
             inputs[j], known[j] = u, 1.0
-        if applied is None or len(applied) == 0:
-            inputs[0], known[0] = self.u_prev, 1.0           # the controller's own last command
-        if y.shape != (NP,) or r.shape != (NY,):
-            raise ValueError(f"step: y and r must have {NP} and {NY} entries, got {y.shape} and "
-                             f"{r.shape}")
-        t0 = perf_counter() if self._timing is not None else 0.0
-        period(*self.state.args, *self.consts.args, y, r, inputs, len(rows), known,
-               *self.out.args)
-        if self._timing is not None:
-            self._timing.append(perf_counter() - t0)
-        return self._info(self.monitor.events(self.out))
+        return inputs, known
 
     def _info(self, events) -> StepInfo:
         o = self.out

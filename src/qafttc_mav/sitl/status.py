@@ -5,7 +5,9 @@ The services return messages made from it instead of reaching into the plant or 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Callable
 
 from ..autopilot.modes import Mode
 from ..autopilot.navigator import Landed
@@ -31,8 +33,14 @@ class VehicleStatus:
     battery: BatteryState
     battery_params: BatteryParams
     home: HomeParams
-    prearm_failures: tuple[str, ...]
     instance: int
+    # the pre-arm checks are evaluated when first read (most periods nobody reads them)
+    prearm_checks: Callable[[], list[str]] = field(repr=False, compare=False)
+
+    @cached_property
+    def prearm_failures(self) -> tuple[str, ...]:
+        """What the pre-arm checks refuse now, evaluated once per snapshot."""
+        return tuple(self.prearm_checks())
 
     @property
     def battery_low(self) -> bool:

@@ -81,14 +81,14 @@ class Streams:
         """A new flight: every stream due at time 0."""
         self.next_send = {mid: 0.0 for mid in self.intervals}
 
-    def send_due(self, link) -> bool:
-        """Queue the messages due now on ``link``; True when the heartbeat was among them (the
-        vehicle's counters go with it, once a second)."""
+    def send_due(self, link, status: VehicleStatus | None = None) -> bool:
+        """Queue the messages due now on ``link`` (made from ``status``, now if not given); True
+        when the heartbeat was among them (the vehicle's counters go with it, once a second)."""
         beat = False
         due = self.due()
         if not due:
             return False
-        status = self.v.status()
+        status = status or self.v.status()
         for mid in due:
             link.queue(self.message(mid, link.tx, status))
             if mid == M.MAVLINK_MSG_ID_HEARTBEAT:

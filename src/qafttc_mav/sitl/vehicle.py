@@ -218,8 +218,8 @@ class Sitl:
         return VehicleStatus(
             self.k, self.clock.t, self.clock.time_us, nav.armed, nav.mode, nav.landed,
             bool(plant.crashed), self.fdd_mask, self.failsafe.active, self.truth_ned(),
-            tuple(float(u) for u in plant.u_applied), plant.params.pwm_input_max, self.battery,
-            self.vcfg.battery, self.vcfg.home, tuple(self.prearm_failures()), self.opts.instance)
+            tuple(plant.u_applied.tolist()), plant.params.pwm_input_max, self.battery,
+            self.vcfg.battery, self.vcfg.home, self.opts.instance, self.prearm_failures)
 
     def set_loe(self, motor: int, loe: float) -> None:
         """A fault onset (or a repair): gamma of ``motor`` (eq. 8), announced with its time."""
@@ -258,13 +258,13 @@ class Sitl:
                      M.MAV_SEVERITY_EMERGENCY)
         self.stats.add("physics_s", time.perf_counter() - t0)
 
-    def _send_state(self) -> None:
-        self.offboard.send_state(self.status(), self.nav.target, self.plant.measure,
+    def _send_state(self, status: VehicleStatus | None = None) -> None:
+        self.offboard.send_state(status or self.status(), self.nav.target, self.plant.measure,
                                  (self.streams.heartbeat, self.streams.extended_sys_state),
                                  self.plant.params.pwm_input_max)
 
-    def _streams(self) -> None:
-        if self.streams.send_due(self.gcs):          # the heartbeat went: once a second
+    def _streams(self, status: VehicleStatus | None = None) -> None:
+        if self.streams.send_due(self.gcs, status):  # the heartbeat went: once a second
             if self.signer is not None:
                 self.signer.tick()
             self._once_a_second()
@@ -317,11 +317,12 @@ class Sitl:
             if self.stop:
                 break
             self.router.poll(0.0)
-            self._send_state()            # first: the companion starts computing at once
+            status = self.status()        # this step's snapshot, for the companion and the GCS
+            self._send_state(status)      # first: the companion starts computing at once
             t_sent = time.perf_counter()
             if self._t_cmd is not None:
                 self.stats.add("critical_s", t_sent - self._t_cmd)
-            self._streams()               # GCS telemetry of the same step meanwhile; it leaves
+            self._streams(status)         # GCS telemetry of the same step meanwhile; it leaves
             self.gcs.flush_if_due(0.02)   # with the routed frames every 20 ms of wall time
             self.stats.add("offpath_s", time.perf_counter() - t_sent)
             wait_start = last_send = time.monotonic()
@@ -368,8 +369,9 @@ class Sitl:
             if now - next_tick > 1.0:        # fell far behind (suspended): do not burst
                 next_tick = now + period
             u = self._realtime_input(now)
-            self._send_state()
-            self._streams()
+            status = self.status()
+            self._send_state(status)
+            self._streams(status)
             self.gcs.flush()
             self.off.flush()
             self._advance(u)
