@@ -29,6 +29,17 @@ from pathlib import Path
 
 import numpy as np
 
+from .afttcs.controller import design, load_controller_config
+from .campaign.runner import run_campaign
+from .config import REPO_CONFIGS
+from .orchestration.driver import fly
+from .orchestration.pair import LockstepPair
+from .orchestration.supervision import FlightPorts, ProcessGroup
+from .params import load_vehicle_config
+from .scenario import load_scenario, resolve_scenario_path
+from .sim.simulate import simulate_run
+from .sim.warmup import warm_up
+
 # the controller's timed parts (TrackingController.time_steps): the one compiled period
 PARTS = ("period",)
 PART_LABEL = {"period": "the compiled control period"}
@@ -46,8 +57,6 @@ INPROCESS_REPEATS = 3      # single runs vary by a quarter on a shared 2-vCPU ma
 
 
 def bench_inprocess(scenario, vcfg, ccfg) -> dict:
-    from .afttcs.controller import design
-    from .sim.simulate import simulate_run
     out = {}
     for kind in ("afttcs", "mrac"):
         d = design(vcfg.vehicle, ccfg, kind)
@@ -64,7 +73,6 @@ def bench_inprocess(scenario, vcfg, ccfg) -> dict:
 
 
 def bench_lockstep(scenario, path, tmp: Path) -> tuple[dict, dict, dict]:
-    from .orchestration.driver import fly
     out, comp, phys = {}, {}, {}
     for kind in ("afttcs", "mrac"):
         cs, ss = tmp / f"companion-{kind}.json", tmp / f"sitl-{kind}.json"
@@ -80,7 +88,6 @@ def bench_lockstep(scenario, path, tmp: Path) -> tuple[dict, dict, dict]:
 
 
 def bench_realtime(duration_s: float, tmp: Path) -> dict:
-    from .orchestration.supervision import FlightPorts, ProcessGroup
     ports = FlightPorts.free()
     py = [sys.executable, "-m", "qafttc_mav"]
     ss, cs = tmp / "sitl-rt.json", tmp / "companion-rt.json"
@@ -106,7 +113,6 @@ def bench_realtime(duration_s: float, tmp: Path) -> dict:
 
 
 def bench_instances(scenario, path, ns=(1, 2, 4)) -> dict:
-    from .orchestration.driver import fly
     out = {}
     for n in ns:
         results, errors = [None] * n, []
@@ -149,8 +155,6 @@ def bench_campaign(tmp: Path) -> dict:
     ~1000 times real time, smoke's 20 flights take 0.2 s, less than the pool's start. Per-flight
     overhead over MAVLink, measured apart on one warm pair: wall time per flight minus the
     flight itself."""
-    from .campaign.runner import run_campaign
-    from .config import REPO_CONFIGS
     out = {}
     for transport, (name, limit) in CAMPAIGN_RUNS.items():
         path = REPO_CONFIGS / "campaigns" / name
@@ -174,8 +178,6 @@ def bench_campaign(tmp: Path) -> dict:
 def _mavlink_overhead(flights: int = 6) -> dict:
     """A persistent lockstep pair flying the hover scenario ``flights`` times: wall per flight
     minus the flight's own wall time (the reset on the wire, decoding the telemetry)."""
-    from .orchestration.pair import LockstepPair
-    from .scenario import load_scenario
     sc = load_scenario("hover")
     pair = LockstepPair("afttcs")
     try:
@@ -257,10 +259,6 @@ def format_bench(r: dict) -> str:
 
 
 def run_bench(out_json: Path | None, realtime_s: float = 60.0, instances=(1, 2, 4)) -> dict:
-    from .afttcs.controller import load_controller_config
-    from .params import load_vehicle_config
-    from .scenario import load_scenario, resolve_scenario_path
-    from .sim.warmup import warm_up
     warm_up()
     t0 = time.perf_counter()
     path = resolve_scenario_path("scenario2")

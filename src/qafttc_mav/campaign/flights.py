@@ -17,20 +17,27 @@ A row holds the case's axes, the controller and, from the flight and its fault-f
 
 from __future__ import annotations
 
+import atexit
 import enum
 import functools
+import logging
 import math
 import os
 import traceback
+from multiprocessing import util
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..afttcs.controller import design, load_controller_config
 from ..analysis import metrics as M
+from ..orchestration.pair import LockstepPair
+from ..params import load_vehicle_config
 from ..sim.runlog import RunLog
+from ..sim.simulate import simulate_run
 from ..statevec import IX, IY, IZ
-from .spec import Campaign, Case
+from .spec import Campaign, Case, load_campaign
 
 RESULT_COLUMNS = ("crashed", "crash_time_s", "detection_delay_s", "isolated",
                   "worst_estimate_error_after_2s", "false_detections", "false_alarm_max",
@@ -74,10 +81,6 @@ class Task:
 
 @functools.lru_cache(maxsize=4)
 def _context(campaign_path: str):
-    from ..afttcs.controller import load_controller_config
-    from ..params import load_vehicle_config
-    from .spec import load_campaign
-    import logging
     # a crash is one of a campaign's results, not a warning to print (it is in the table)
     logging.getLogger("qafttc_mav.vehicle.plant").setLevel(logging.ERROR)
     return load_campaign(campaign_path), load_vehicle_config(), load_controller_config()
@@ -85,7 +88,6 @@ def _context(campaign_path: str):
 
 @functools.lru_cache(maxsize=8)
 def _design(campaign_path: str, controller: str):
-    from ..afttcs.controller import design
     _, vcfg, ccfg = _context(campaign_path)
     return design(p=vcfg.vehicle, cfg=ccfg, kind=controller)
 
@@ -96,9 +98,6 @@ _PAIRS: dict = {}        # controller -> LockstepPair of this worker process (ma
 def _pair(controller: str):
     pair = _PAIRS.get(controller)
     if pair is None:
-        import atexit
-        from multiprocessing import util
-        from ..orchestration.pair import LockstepPair
         pair = _PAIRS[controller] = LockstepPair(controller)
         # stopped when this worker exits: a process-pool worker runs multiprocessing's
         # finalizers but not atexit; a Ray worker or the main process runs atexit
@@ -109,10 +108,8 @@ def _pair(controller: str):
 
 def fly(campaign: Campaign, case: Case | None, controller: str, twin_key, vcfg, ccfg, d,
         transport: str = "inprocess") -> RunLog:
-    from ..sim.simulate import simulate_run
     if case is None:
-        from .spec import Case as C
-        case = C("twin", (), 0.0, 0.0, twin_key[0], twin_key[1])
+        case = Case("twin", (), 0.0, 0.0, twin_key[0], twin_key[1])
         sc = campaign.flight(case, with_faults=False)
     else:
         sc = campaign.flight(case)

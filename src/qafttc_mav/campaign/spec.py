@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..afttcs.controller import CONTROLLER_KINDS
 from ..config import from_mapping, load_yaml, short
 from ..errors import ConfigError
 from ..faults import Fault
@@ -122,7 +123,6 @@ class CampaignFile:
     description: str = ""
 
     def validate(self) -> None:
-        from ..afttcs.controller import CONTROLLER_KINDS
         if not self.name.replace("-", "").replace("_", "").isalnum():
             raise ValueError("name", "must be a word (letters, digits, - and _)")
         c = self.controllers

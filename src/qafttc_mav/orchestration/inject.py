@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import time
 
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
 from ..errors import ProcessFailed
 from ..mavlink.frames import mav_string
 from ..mavlink.ids import DRIVER_COMPID, DRIVER_SYSID
+from ..mavlink.signing import UNSIGNED_OK, load_key
 
 
 def inject(connect: str, motor: int | None, loe: float | None, off: bool, clear: bool,
@@ -27,12 +29,10 @@ def inject(connect: str, motor: int | None, loe: float | None, off: bool, clear:
             raise ValueError(f"inject: --motor must be 0..4 (0: all motors), got {motor}")
     elif not 1 <= motor <= 4 or not 0.0 <= loe <= 1.0:     # (NaN fails the comparison)
         raise ValueError("inject: --motor must be 1..4 and --loe within [0, 1]")
-    from pymavlink import mavutil
     url = connect if ":" in connect and not connect[0].isdigit() else f"udpout:{connect}"
     conn = mavutil.mavlink_connection(url, source_system=DRIVER_SYSID,
                                       source_component=DRIVER_COMPID, dialect="common")
     if signing_key:
-        from ..mavlink.signing import UNSIGNED_OK, load_key
         conn.setup_signing(load_key(signing_key), sign_outgoing=True,
                            allow_unsigned_callback=lambda _m, msgid: msgid in UNSIGNED_OK)
     try:

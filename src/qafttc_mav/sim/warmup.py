@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..afttcs.controller import TrackingController, load_controller_config
+from ..params import load_vehicle_config
+from ..vehicle.plant import Plant
+
 
 def warm_up(vcfg=None, ccfg=None, kinds=("afttcs", "mrac")) -> None:
     """A throwaway plant step, three steps of each controller in ``kinds`` and a lossy-link plan,
     with the real argument types."""
-    from ..afttcs.controller import load_controller_config, TrackingController
-    from ..params import load_vehicle_config
-    from ..vehicle.plant import Plant
     vcfg = vcfg or load_vehicle_config()
     ccfg = ccfg or load_controller_config()
     plant = Plant(vcfg)
