@@ -1,6 +1,6 @@
 # Quanser QBall-X4 parameters (SI units, names carry the unit).
-# Sources: Zhong et al. (the paper, eq. 1-6) and the Concordia NAV-Lab QBall-X4 figures quoted in
-# DESIGN.md section 6 (m, K, omega, L, I). Values marked "chosen" are ours; the reason is given.
+# Sources: Zhong et al. (the paper, eq. 1-6) and the Concordia NAV-Lab QBall-X4 figures (m, K, omega, L, I;
+# docs/design-choices.md, "Vehicle figures we chose"). Values marked "chosen" are ours; the reason is given.
 vehicle:
   mass_kg: 1.4                  # Quanser / Concordia
   gravity_mps2: 9.81

@@ -36,7 +36,11 @@ def test_every_cited_document_and_section_exists():
 
 def test_nothing_cites_the_brief():
     for path in _sources() + [REPO / "README.md", REPO / "sitl" / "README.md",
-                              *sorted((REPO / "docs").glob("*.md"))]:
+                              *sorted((REPO / "docs").glob("*.md")),
+                              *sorted((REPO / "tests").glob("*.py")),
+                              *sorted((REPO / "configs").rglob("*.yaml"))]:
+        if path.name == "test_docs.py":
+            continue
         assert "DESIGN" not in path.read_text(), path
 
 

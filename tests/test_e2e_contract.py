@@ -1,4 +1,4 @@
-"""End to end: the rest of the SITL's GCS-side wire contract (DESIGN section 2) with a companion
+"""End to end: the rest of the SITL's GCS-side wire contract (docs/mavlink.md, "Contract") with a companion
 flying the vehicle in real time: HEARTBEAT, default stream rates, MAV_CMD_SET_MESSAGE_INTERVAL,
 MAV_CMD_REQUEST_MESSAGE, the mission and command protocols, and the companion's messages routed
 through the SITL to the GCS side.

@@ -1,5 +1,5 @@
 """End to end, lockstep: faults injected over the wire land on the scheduled control step, the
-companion's estimate converges, and a MAVLink run reproduces ``simulate`` (DESIGN sections 2-4).
+companion's estimate converges, and a MAVLink run reproduces ``simulate`` (docs/architecture.md, "One control period").
 
 Flights are short (3.5-6 s of simulated time): a lockstep flight runs much faster than real time,
 so process start-up dominates.

@@ -1,4 +1,4 @@
-"""End to end: the SITL's parameter protocol and fault injection (DESIGN section 2), against a
+"""End to end: the SITL's parameter protocol and fault injection (docs/mavlink.md, "Contract"), against a
 real ``qafttc-mav sitl`` process in real time over loopback UDP; ``qafttc-mav inject`` as a process.
 
 One SITL serves the whole module (no companion: the vehicle holds hover thrust, which is enough

@@ -1,5 +1,6 @@
 """End to end, real time: the SITL on the wall clock (``--speed``) with a companion, and the
-link-loss failsafe when the companion is killed mid-flight (DESIGN section 2, "Timing modes")."""
+link-loss failsafe when the companion is killed mid-flight (docs/architecture.md, "Processes and
+links")."""
 
 from __future__ import annotations
 

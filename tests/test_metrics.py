@@ -1,4 +1,4 @@
-"""The "honest metrics" of DESIGN section 4 (issue 7, item 4) on hand-built RunLogs with known
+"""The "honest metrics" of docs/metrics.md on hand-built RunLogs with known
 answers, the --seeds summary, the Recorder's FDD events, and ``simulate --seeds`` end to end."""
 
 from __future__ import annotations

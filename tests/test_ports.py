@@ -1,5 +1,5 @@
-"""Ports of instance i as in PX4 SITL (DESIGN section 1, issue #8 item 5): exhaustively over the
-valid instances 0..99, no port is shared except the GCS's 14550."""
+"""Ports of instance i as in PX4 SITL (docs/architecture.md, "Processes and links"): exhaustively
+over the valid instances 0..99, no port is shared except the GCS's 14550."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Smoke test of ``qafttc-mav simulate`` on a short scenario: artefacts (DESIGN section 4),
+"""Smoke test of ``qafttc-mav simulate`` on a short scenario: artefacts (docs/metrics.md),
 metrics, determinism. 9 s instead of the paper's 100 s keeps the whole module at a few seconds."""
 
 from __future__ import annotations
