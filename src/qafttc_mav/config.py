@@ -106,7 +106,12 @@ def _convert(value: Any, hint: Any, path: Path, key: str) -> Any:
         args = [a for a in typing.get_args(hint) if a is not type(None)]
         if value is None:
             return None
-        return _convert(value, args[0], path, key)
+        # a list goes to the union's tuple member (``float | tuple[float, ...]``)
+        seq = [a for a in args if typing.get_origin(a) is tuple]
+        if isinstance(value, (list, tuple)) and seq:
+            return _convert(value, seq[0], path, key)
+        scalar = [a for a in args if typing.get_origin(a) is not tuple]
+        return _convert(value, (scalar or args)[0], path, key)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(path, key, f"must be a number, got {short(value)}")

@@ -70,6 +70,9 @@ class VehicleParams:
     physics_substeps: int                  # RK4 steps per control period
     crash_speed_mps: float                 # touchdown faster than this is a crash
     crash_tilt_rad: float                  # tilt beyond this is a crash (vehicle lost)
+    # how the truth differs from the nominal vehicle (uncertainty.py; the nominal has neither)
+    motor_thrust_scale: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    cog_offset_m: tuple[float, float] = (0.0, 0.0)   # centre of gravity [x, y], body frame
 
     def validate(self) -> None:
         require_positive(self, "mass_kg", "gravity_mps2", "arm_length_m", "ixx_kgm2", "iyy_kgm2",
@@ -90,6 +93,8 @@ class VehicleParams:
         for name in ("drag_translational_nspm", "drag_rotational"):
             if any(k < 0 for k in getattr(self, name)):
                 raise ValueError(name, "drag coefficients must be >= 0")
+        if not all(v > 0 for v in self.motor_thrust_scale):
+            raise ValueError("motor_thrust_scale", "must be > 0")
 
     @property
     def dt_s(self) -> float:

@@ -1,5 +1,9 @@
 """Scenario configs (configs/scenarios/*.yaml): references, faults, model uncertainty, plant kind.
 
+Model uncertainty is the ``uncertainty:`` block (uncertainty.py: delta_a, mass_scale,
+thrust_gain_scale, inertia_scale, cog_offset_m); a top-level ``delta_a`` is the same as the
+block's and may not be given with it. :attr:`Scenario.truth` is the uncertainty that applies.
+
 References are piecewise constant (square waves are steps): ``reference.initial`` gives
 [x, y, z, psi] (z-up, metres and radians) and each entry of ``reference.steps`` changes the named
 axes from ``t_s`` on.
@@ -15,9 +19,11 @@ import numpy as np
 from .config import REPO_CONFIGS, from_mapping, load_yaml
 from .errors import ConfigError
 from .faults import Fault, gamma_at
+from .uncertainty import Uncertainty
 
 SCENARIO_DIR = REPO_CONFIGS / "scenarios"
 INJECTION_METHODS = ("param", "command")
+PLANTS = ("nonlinear", "linear")        # vehicle/plant.py
 # what a run can hold: every flight keeps per-step arrays of its whole duration in memory (and
 # the reference is evaluated against every step of it), so the sizes are capped at load
 MAX_DURATION_S = 36000.0        # 10 h of simulated time
@@ -53,11 +59,19 @@ class Scenario:
     description: str
     duration_s: float
     plant: str                          # "nonlinear" | "linear"
-    delta_a: float                      # model uncertainty: delta A = delta_a * A
     initial_position_m: tuple[float, float, float]
     reference: Reference
     faults: tuple[Fault, ...] = ()
     fault_injection: str = "param"      # over MAVLink: PARAM_SET SIM_MOTn_LOE or MAV_CMD_INJECT_FAILURE
+    delta_a: float = 0.0                # model uncertainty: delta A = delta_a * A (or in the block)
+    uncertainty: Uncertainty = Uncertainty()
+
+    @property
+    def truth(self) -> Uncertainty:
+        """The model uncertainty of the simulated vehicle (the top-level delta_a folded in)."""
+        if self.delta_a == 0.0:
+            return self.uncertainty
+        return replace(self.uncertainty, delta_a=self.delta_a)
 
     def validate(self) -> None:
         if not 0 < self.duration_s <= MAX_DURATION_S:
@@ -68,10 +82,13 @@ class Scenario:
                                                 f"{len(self.reference.steps)}")
         if len(self.faults) > MAX_FAULTS:
             raise ValueError("faults", f"at most {MAX_FAULTS} faults, got {len(self.faults)}")
-        if self.plant not in ("nonlinear", "linear"):
+        if self.plant not in PLANTS:
             raise ValueError("plant", "must be 'nonlinear' or 'linear'")
         if not -0.9 < self.delta_a < 1.0:
             raise ValueError("delta_a", "must be within (-0.9, 1)")
+        if self.delta_a != 0.0 and self.uncertainty.delta_a != 0.0:
+            raise ValueError("delta_a", "given both at the top level and in uncertainty: give it "
+                                        "once")
         if self.initial_position_m[2] < 0:
             raise ValueError("initial_position_m", "z must be >= 0 (z up)")
         if self.fault_injection not in INJECTION_METHODS:

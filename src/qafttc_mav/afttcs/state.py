@@ -16,6 +16,7 @@ Python objects (controller.py) keep views of the same slots. Which object owns w
 from __future__ import annotations
 
 from ..layout import Slots, fields
+from ..model.rigid_body import BODY
 
 STATE = Slots("ST", "x_bar gamma Px Pg V res res_cov K_x K_gamma xa unmodelled "
                     "xm e1 r_shaped ramping K1 W detected announced u_prev count")
@@ -34,8 +35,8 @@ K = fields("K", "q_gamma adaptive alpha_min alpha_max u0 rate dead_zone dt n_ada
 
 # the nominal parameters of the FDD's model terms (CT.fdd; kernels.model_terms): eq. 1's body
 # parameters first, as model.rigid_body.BODY lays them out, then the motors and the FDD settings
-M = fields("M", "m g L ky ixx iyy izz c1 c2 c3 c4 c5 c6 w kw fd_lo fd_hi F0 dt unc margin hold "
-                "q_unmodelled q_missing")
+M = fields("M", BODY._fields + ("w", "kw", "fd_lo", "fd_hi", "F0", "dt", "unc", "margin", "hold",
+                                "q_unmodelled", "q_missing"))
 
 # the output of one period (period.period)
 OUTPUT = Slots("O", "u gamma_hat x_abs e_norm events n_events")

@@ -10,8 +10,8 @@ def _scenario_vehicle_options(args) -> dict:
         return {}
     from ..scenario import load_scenario
     sc = load_scenario(args.scenario)
-    return {"plant": sc.plant, "delta_a": sc.delta_a, "initial_position_m": sc.initial_position_m,
-            "start_in_air": True}
+    return {"plant": sc.plant, "delta_a": sc.truth.delta_a, "uncertainty": sc.truth,
+            "initial_position_m": sc.initial_position_m, "start_in_air": True}
 
 
 def cmd_sitl(args) -> int:

@@ -18,9 +18,10 @@ from numba import njit
 from ..layout import fields
 from ..params import VehicleParams
 
-# eq. 1's parameters: mass, gravity, arm, yaw moment per thrust, inertias, and the drag terms
-# as eq. 1 uses them (c1..c3 = k1..k3 / m, c4 = L k4 / Ixx, c5 = L k5 / Iyy, c6 = k6 / Izz)
-BODY = fields("BODY", "m g L ky ixx iyy izz c1 c2 c3 c4 c5 c6")
+# eq. 1's parameters: mass, gravity, arm, yaw moment per thrust, inertias, the drag terms as
+# eq. 1 uses them (c1..c3 = k1..k3 / m, c4 = L k4 / Ixx, c5 = L k5 / Iyy, c6 = k6 / Izz) and the
+# centre of gravity's offset (cx, cy; zero on the nominal vehicle: uncertainty.py)
+BODY = fields("BODY", "m g L ky ixx iyy izz c1 c2 c3 c4 c5 c6 cx cy")
 
 
 def pack_body(p: VehicleParams) -> list[float]:
@@ -30,7 +31,7 @@ def pack_body(p: VehicleParams) -> list[float]:
     m = p.mass_kg
     return [m, p.gravity_mps2, p.arm_length_m, p.yaw_moment_coeff_m, p.ixx_kgm2, p.iyy_kgm2,
             p.izz_kgm2, k1 / m, k2 / m, k3 / m, p.arm_length_m * k4 / p.ixx_kgm2,
-            p.arm_length_m * k5 / p.iyy_kgm2, k6 / p.izz_kgm2]
+            p.arm_length_m * k5 / p.iyy_kgm2, k6 / p.izz_kgm2, *p.cog_offset_m]
 
 
 @njit(cache=True)
@@ -47,9 +48,12 @@ def body_accel(x, F, P, hc, out):
     (statevec order: angles x[6], x[8], x[10]; velocities and rates x[1], x[3], ..., x[11]),
     the motor thrusts ``F`` (4) and the parameters ``P`` (BODY first). ``hc`` scales the
     tilt-to-horizontal-acceleration terms: 1 for the nominal vehicle; how model uncertainty on
-    those entries of A is realised (vehicle/plant.py)."""
+    those entries of A is realised (vehicle/plant.py). A centre of gravity off the rotors'
+    centre (cx, cy) gives the total thrust a moment about it: roll -cy U1, pitch +cx U1."""
     m, g = P[BODY.m], P[BODY.g]
     u1, u2, u3, u4 = allocate(F[0], F[1], F[2], F[3], P[BODY.L], P[BODY.ky])
+    u2 -= P[BODY.cy] * u1
+    u3 += P[BODY.cx] * u1
     phi, theta, psi = x[6], x[8], x[10]
     cphi, sphi = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(theta), math.sin(theta)

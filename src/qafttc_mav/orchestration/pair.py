@@ -18,6 +18,7 @@ A flight flown so equals a fresh ``run`` of the same scenario and seed (lockstep
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from pathlib import Path
@@ -76,10 +77,15 @@ class LockstepPair:
     def fly(self, scenario: Scenario, seed: int, with_faults: bool = True) -> RunLog:
         """One lockstep flight of ``scenario`` (its faults only if ``with_faults``)."""
         sc = scenario if with_faults else scenario.without_faults()
+        truth = scenario.truth
+        if not dataclasses.replace(truth, delta_a=0.0).nominal:
+            raise ValueError("a persistent lockstep pair varies only delta_a from flight to "
+                             "flight; fly mass, thrust-gain, inertia or centre-of-gravity "
+                             "uncertainty in process or with `run`")
         x, y, z = scenario.initial_position_m
         reset = self._driver(None, True)
         self.link.send(self.link.tx.command_long_encode(
-            1, 1, M.MAV_CMD_USER_2, 0, float(seed), float(scenario.delta_a), float(x), float(y),
+            1, 1, M.MAV_CMD_USER_2, 0, float(seed), float(truth.delta_a), float(x), float(y),
             float(z), 1.0 if scenario.plant == "linear" else 0.0, 0.0))
         ack = reset.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and
                              m.command == M.MAV_CMD_USER_2, self.step_timeout_s,

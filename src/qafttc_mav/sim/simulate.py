@@ -48,7 +48,7 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
                     d: Design | None = None, compiled_loop: bool = True) -> Flight:
     """:func:`simulate_run`, keeping the plant and the controller."""
     p = vcfg.vehicle
-    plant = Plant(vcfg, delta_a=scenario.delta_a, kind=scenario.plant, seed=seed,
+    plant = Plant(vcfg, uncertainty=scenario.truth, kind=scenario.plant, seed=seed,
                   initial=VehicleState.hover(scenario.initial_position_m,
                                              p.hover_thrust_n))
     n_steps = int(round(scenario.duration_s / p.dt_s))

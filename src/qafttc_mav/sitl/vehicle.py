@@ -21,6 +21,7 @@ import logging
 import math
 import signal
 import time
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,7 @@ from ..mavlink.signing import Signer
 from ..model.battery import battery_initial, battery_step
 from ..params import VehicleConfig
 from ..statevec import IF, VehicleState
+from ..uncertainty import Uncertainty
 from ..vehicle.plant import Plant
 from .clock import Clock
 from .commands import CommandService
@@ -68,6 +70,7 @@ class SitlOptions:
     seed: int = 0
     plant: str = "nonlinear"
     delta_a: float = 0.0
+    uncertainty: Uncertainty | None = None     # a scenario's (its delta_a is the one above)
     initial_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_in_air: bool = False             # a scenario's start: armed, flying, GUIDED
     gcs_bind: tuple[str, int] | None = None
@@ -127,7 +130,8 @@ class Sitl:
             self.signer.attach(self.off, 2)
         p = vcfg.vehicle
         thrust0 = p.hover_thrust_n if opts.start_in_air else 0.0
-        self.plant = Plant(vcfg, delta_a=opts.delta_a, kind=opts.plant, seed=opts.seed,
+        self.plant = Plant(vcfg, uncertainty=self._truth_for(opts.delta_a), kind=opts.plant,
+                           seed=opts.seed,
                            initial=VehicleState.hover(opts.initial_position_m, thrust0))
         self.dt = p.dt_s
         self.clock = Clock(self.dt, opts.lockstep, opts.hold_start)
@@ -157,6 +161,10 @@ class Sitl:
         return self.clock.k
 
     # ------------------------------------------------------------------ a new flight
+    def _truth_for(self, delta_a: float) -> Uncertainty:
+        """The scenario's model uncertainty with this flight's delta A."""
+        return dataclasses.replace(self.opts.uncertainty or Uncertainty(), delta_a=delta_a)
+
     def reset_flight(self, seed: int, delta_a: float, position_m, plant: str) -> int:
         """MAV_CMD_USER_2: the vehicle as a fresh ``sitl --lockstep --hold-start --scenario``
         started with this seed, delta A, start position and plant kind would be: a new plant
@@ -169,7 +177,7 @@ class Sitl:
                 and position_m[2] >= 0):
             return M.MAV_RESULT_DENIED
         p = self.vcfg.vehicle
-        self.plant = Plant(self.vcfg, delta_a=delta_a, kind=plant, seed=seed,
+        self.plant = Plant(self.vcfg, uncertainty=self._truth_for(delta_a), kind=plant, seed=seed,
                            initial=VehicleState.hover(tuple(position_m), p.hover_thrust_n))
         self.parameters.new_flight(delta_a)
         self.clock.restart()                      # held at 0; this command's ACK is the answer

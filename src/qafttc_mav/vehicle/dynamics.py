@@ -28,7 +28,8 @@ def state_derivative(t: float, x: np.ndarray, u_eff: np.ndarray, p: VehicleParam
     del t  # time-invariant; kept in the signature f(t, x, u, params)
     P = pack_params(p)
     xd = np.empty(NA)
-    derivative(np.asarray(x, dtype=float), P[PL.kw] * np.asarray(u_eff, dtype=float), P,
+    kwu = P[PL.kw] * np.asarray(u_eff, dtype=float) * np.asarray(p.motor_thrust_scale)
+    derivative(np.asarray(x, dtype=float), kwu, P,
                float(horizontal_coupling), xd)
     return xd
 

@@ -14,7 +14,9 @@ from ..layout import fields
 from ..model.rigid_body import BODY, body_accel, pack_body
 
 # the plant's parameter vector: eq. 1's (BODY), then the motors' and the crash limits
-PL = fields("PL", BODY._fields + ("w", "kw", "fd_lo", "fd_hi", "fmax", "crash_v", "crash_tilt"))
+# (s1..s4: each motor's thrust scale, uncertainty.py; 1 on the nominal vehicle)
+PL = fields("PL", BODY._fields + ("w", "kw", "fd_lo", "fd_hi", "fmax", "crash_v", "crash_tilt",
+                                  "s1", "s2", "s3", "s4"))
 
 
 def pack_params(p) -> np.ndarray:
@@ -22,7 +24,7 @@ def pack_params(p) -> np.ndarray:
     return np.array(pack_body(p) + [
         p.motor_bandwidth_radps, p.thrust_gain_n * p.motor_bandwidth_radps,
         p.thrust_rate_min_nps, p.thrust_rate_max_nps, p.thrust_max_n, p.crash_speed_mps,
-        p.crash_tilt_rad])
+        p.crash_tilt_rad, *p.motor_thrust_scale])
 
 
 @njit(cache=True)
@@ -44,13 +46,14 @@ def thrust_rate(F, kwu, w, lo, hi, fmax):
 @njit(cache=True)
 def derivative(s, kwu, P, hc, out):
     """The 16-state derivative of eq. 1 with the motors of eq. 5-6 into ``out``; ``kwu`` is
-    K omega (1 - gamma) u per motor (eq. 8 applied)."""
+    K omega (1 - gamma) u per motor (eq. 8 and the motor's thrust scale applied); a motor's
+    maximum thrust is F-bar times its thrust scale."""
     for i in range(6):                         # positions and angles: their rates
         out[2 * i] = s[2 * i + 1]
     body_accel(s, s[12:16], P, hc, out)
     for i in range(4):
         out[12 + i] = thrust_rate(s[12 + i], kwu[i], P[PL.w], P[PL.fd_lo], P[PL.fd_hi],
-                                  P[PL.fmax])
+                                  P[PL.fmax] * P[PL.s1 + i])
 
 
 @njit(cache=True)
@@ -68,7 +71,7 @@ def control_period(x, u, gamma, umax, u_applied, P, hc, h, n, crashed):
         else:
             v = min(max(v, 0.0), umax)
         u_applied[i] = v
-        kwu[i] = P[PL.kw] * ((1.0 - gamma[i]) * v)
+        kwu[i] = P[PL.kw] * ((1.0 - gamma[i]) * v) * P[PL.s1 + i]
     k1 = np.empty(16)
     k2 = np.empty(16)
     k3 = np.empty(16)
@@ -94,7 +97,7 @@ def control_period(x, u, gamma, umax, u_applied, P, hc, h, n, crashed):
         for i in range(16):
             x[i] = x[i] + h6 * (((k1[i] + 2 * k2[i]) + 2 * k3[i]) + k4[i])
         for i in range(12, 16):
-            x[i] = min(max(x[i], 0.0), fmax)
+            x[i] = min(max(x[i], 0.0), fmax * P[PL.s1 + i - 12])
         # ground contact and crash (Plant._contact)
         tilt = max(abs(x[6]), abs(x[8]))
         if not crashed and tilt > P[PL.crash_tilt]:

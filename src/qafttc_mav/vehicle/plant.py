@@ -27,6 +27,7 @@ from ..faults import apply_loe
 from ..model.linear import actuator_model, uncertain
 from ..params import VehicleConfig, VehicleParams
 from ..statevec import IF, IPHI, IPHID, IPSID, ITH, ITHD, IXD, IYD, IZ, IZD, NA, NP, VehicleState
+from ..uncertainty import Uncertainty
 from .dynamics import motor_thrust_rate, rk4_step
 from .kernels import control_period, pack_params
 
@@ -47,24 +48,24 @@ class Plant:
     """One vehicle. ``step(u)`` advances one control period with PWM inputs ``u`` held (ZOH)."""
 
     def __init__(self, cfg: VehicleConfig, *, delta_a: float = 0.0, kind: str = "nonlinear",
-                 seed: int = 0, initial: VehicleState | None = None):
+                 seed: int = 0, initial: VehicleState | None = None,
+                 uncertainty: Uncertainty | None = None):
         if kind not in PLANT_KINDS:
             raise ValueError(f"plant kind must be one of {PLANT_KINDS}, got {kind!r}")
-        if not -0.9 < delta_a < 1.0:
-            raise ValueError(f"delta_a must be within (-0.9, 1), got {delta_a}")
+        if uncertainty is not None and delta_a not in (0.0, uncertainty.delta_a):
+            raise ValueError("give delta_a either alone or in the uncertainty, not both")
+        truth = uncertainty if uncertainty is not None else Uncertainty(delta_a=delta_a)
+        if not -0.9 < truth.delta_a < 1.0:
+            raise ValueError(f"delta_a must be within (-0.9, 1), got {truth.delta_a}")
         self.cfg = cfg
         self.nominal = cfg.vehicle
         self.kind = kind
-        self.delta_a = delta_a
-        self.params = realise_uncertainty(cfg.vehicle, delta_a) if kind == "nonlinear" else cfg.vehicle
-        self.horizontal_coupling = 1.0 + delta_a if kind == "nonlinear" else 1.0
+        self.uncertainty = truth
+        self._realise()
         p = self.params
         self._h = p.dt_s / p.physics_substeps
         self._sigma = np.array(cfg.noise.state_sigma())
         self._rng = np.random.default_rng(seed)
-        if kind == "linear":
-            lin = uncertain(actuator_model(cfg.vehicle), delta_a)
-            self._A, self._B = lin.A, lin.B
         if initial is None:
             initial = VehicleState.hover((0.0, 0.0, 1.0), p.hover_thrust_n)
         self.x = initial.to_array()
@@ -89,15 +90,26 @@ class Plant:
         if delta_a is not None:
             if not -0.9 < delta_a < 1.0:
                 raise ValueError(f"delta_a must be within (-0.9, 1), got {delta_a}")
-            self.delta_a = delta_a
-        v = self.cfg.vehicle
-        self.params = realise_uncertainty(v, self.delta_a) if self.kind == "nonlinear" else v
-        self.horizontal_coupling = 1.0 + self.delta_a if self.kind == "nonlinear" else 1.0
+            self.uncertainty = dataclasses.replace(self.uncertainty, delta_a=delta_a)
+        self._realise()
         self._h = self.params.dt_s / self.params.physics_substeps
+
+    @property
+    def delta_a(self) -> float:
+        return self.uncertainty.delta_a
+
+    def _realise(self) -> None:
+        """The truth's parameters from the nominal ones and the uncertainty: the nonlinear
+        plant's physical parameters, or the linear plant's matrices and constant forcing."""
+        u, nominal = self.uncertainty, self.cfg.vehicle
+        truth = u.physical(nominal)
+        self.nominal = nominal
+        self.params = realise_uncertainty(truth, u.delta_a) if self.kind == "nonlinear" else truth
+        self.horizontal_coupling = 1.0 + u.delta_a if self.kind == "nonlinear" else 1.0
         self._packed = None
+        self._fmax = truth.thrust_max_n * np.asarray(truth.motor_thrust_scale)
         if self.kind == "linear":
-            lin = uncertain(actuator_model(v), self.delta_a)
-            self._A, self._B = lin.A, lin.B
+            self._A, self._B, self._c = linear_truth(nominal, truth, u.delta_a)
 
     # -- faults -----------------------------------------------------------------------------
     def set_loe(self, motor: int, loe: float) -> None:
@@ -111,9 +123,9 @@ class Plant:
         p = self.nominal
         dev = x.copy()
         dev[IF] -= p.hover_thrust_n
-        xd = self._A @ dev + self._B @ (u_eff - p.hover_input)
+        xd = self._A @ dev + self._B @ (u_eff - p.hover_input) + self._c
         for i in range(4):  # eq. 5-6 limits on the thrust states
-            xd[12 + i] = _limit_rate(xd[12 + i], x[12 + i], p)
+            xd[12 + i] = _limit_rate(xd[12 + i], x[12 + i], p, self._fmax[i])
         return xd
 
     def step(self, u: np.ndarray) -> None:
@@ -138,7 +150,7 @@ class Plant:
             u_eff = apply_loe(self.u_applied, self.gamma)                 # eq. 8
             for _ in range(p.physics_substeps):
                 self.x = rk4_step(self._linear_derivative, self.t, self.x, self._h, u_eff)
-                np.clip(self.x[IF], 0.0, p.thrust_max_n, out=self.x[IF])
+                np.clip(self.x[IF], 0.0, self._fmax, out=self.x[IF])
                 self._contact(self.x)
                 self.t += self._h
         self.step_count += 1
@@ -225,9 +237,35 @@ class Plant:
         return self.x[IF].copy()
 
 
-def _limit_rate(fd: float, thrust: float, p: VehicleParams) -> float:
+def linear_truth(nominal: VehicleParams, truth: VehicleParams, delta_a: float):
+    """The linear plant (eq. 9) of the truth's parameters about the nominal hover trim: (A, B, c)
+    with x_dot = A x + B (u - u_h) + c, x the deviation from the nominal trim. A is eq. 7's of the
+    truth (its mass, inertias) with the centre of gravity's moments (roll -cy U1, pitch +cx U1)
+    and then (1 + delta_a) A; B carries each motor's thrust scale; c is what the nominal trim
+    leaves unbalanced: gravity against the nominal hover thrust (g (m / m_true - 1)), the
+    offset's moments of it, and each motor's thrust scale at the trim input. All zero, and A and
+    B eq. 7's exactly, on the nominal vehicle."""
+    lin = actuator_model(truth)
+    A = lin.A.copy()
+    cx, cy = truth.cog_offset_m
+    A[IPHID, IF] -= cy / truth.ixx_kgm2
+    A[ITHD, IF] += cx / truth.iyy_kgm2
+    A = uncertain(dataclasses.replace(lin, A=A), delta_a).A
+    scale = np.asarray(truth.motor_thrust_scale)
+    B = lin.B * scale[None, :]
+    c = np.zeros(NA)
+    lift = 4.0 * nominal.hover_thrust_n
+    c[IZD] = nominal.gravity_mps2 * (nominal.mass_kg / truth.mass_kg - 1.0)
+    c[IPHID] = -cy * lift / truth.ixx_kgm2
+    c[ITHD] = cx * lift / truth.iyy_kgm2
+    c[IF] = (nominal.motor_bandwidth_radps * nominal.thrust_gain_n * nominal.hover_input
+             * (scale - 1.0))
+    return A, B, c
+
+
+def _limit_rate(fd: float, thrust: float, p: VehicleParams, fmax: float) -> float:
     fd = min(max(fd, p.thrust_rate_min_nps), p.thrust_rate_max_nps)
-    if (thrust >= p.thrust_max_n and fd > 0) or (thrust <= 0 and fd < 0):
+    if (thrust >= fmax and fd > 0) or (thrust <= 0 and fd < 0):
         return 0.0
     return fd
 
