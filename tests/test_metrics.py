@@ -326,7 +326,8 @@ def test_simulate_hover_two_seeds(tmp_path):
     leaf = {"mean", "std", "worst", "n", "nulls"}
     for kind, s in m["summary"].items():
         assert set(s) == {"rms_error_m", "crashed", "faults", "false_alarm_max",
-                          "false_detections", "max_overshoot_m"}
+                          "false_detections", "max_overshoot_m", "final_error_m"}
+        assert set(s["final_error_m"]) == leaf and s["final_error_m"]["n"] == 2
         assert all(set(v) == leaf for v in s["rms_error_m"].values())
         assert set(s["crashed"]) == {"count", "any", "n"} and s["crashed"]["n"] == 2
         assert set(s["false_detections"]) == leaf and set(s["false_alarm_max"]) == leaf
@@ -380,3 +381,12 @@ def test_lockstep_run_gives_the_same_detections_as_simulate(tmp_path, vcfg, ccfg
     got, want = controller_metrics(run, None), controller_metrics(ref, None)
     assert got["false_detections"] == want["false_detections"]
     assert got["faults"][0]["detection_delay_s"] == want["faults"][0]["detection_delay_s"]
+
+
+def test_final_error_is_the_mean_distance_over_the_last_two_seconds():
+    run = make_run(10.0)
+    run.x[:, IZ] = 5.0                               # before the last 2 s: does not count
+    run.x[k_of(8.0):, IZ] = 0.3
+    run.x[k_of(8.0):, IX] = 0.4                      # |(0.4, 0, 0.3)| = 0.5
+    run.x[-1, IY] = 1.2                              # one sample at 1.3: the mean moves by 0.8/20
+    assert controller_metrics(run, None)["final_error_m"] == pytest.approx(0.5 + 0.8 / 20)

@@ -67,6 +67,19 @@ def rms_errors(run: RunLog) -> dict:
     return {"x": float(rms[0]), "y": float(rms[1]), "z": float(rms[2]), "psi_rad": float(rms[3])}
 
 
+FINAL_WINDOW_S = 2.0
+
+
+def final_error(run: RunLog) -> float:
+    """Mean distance |position - reference| (m, 3-D) over the last FINAL_WINDOW_S of the flight:
+    where the vehicle settled."""
+    n = len(run.t)
+    dt = float(run.t[1] - run.t[0]) if n > 1 else 1.0
+    k = max(0, n - max(1, int(round(FINAL_WINDOW_S / dt))))
+    err = run.r[k:, :3] - run.x[k:][:, [IX, IY, IZ]]
+    return float(np.mean(np.linalg.norm(err, axis=1)))
+
+
 def _window_end(run: RunLog, t0: float, motor: int,
                 all_onsets: list[tuple[float, int, float]]) -> tuple[float | None, int]:
     """Time of that motor's next fault event after ``t0`` (None if none) and the step index where
@@ -189,6 +202,7 @@ def controller_metrics(run: RunLog, twin: RunLog | None) -> dict:
         "false_alarm_max": false_alarm_max(run),
         "false_detections": false_detections(run),
         "max_overshoot_m": max_overshoot(run),
+        "final_error_m": final_error(run),
     }
 
 
@@ -269,6 +283,7 @@ def _rows(first: dict) -> list[tuple[str, tuple]]:
     rows += [("crashed", ("crashed",)), ("false alarm max", ("false_alarm_max",)),
              ("false detections", ("false_detections",))]
     rows += [(f"max overshoot {a}", ("max_overshoot_m", a)) for a in AXES]
+    rows += [("final error (last 2 s)", ("final_error_m",))]
     for i, f in enumerate(first["faults"]):
         tag = _fault_tag(f)
         rows += [(f"{tag} err 2s", ("faults", i, "estimate_abs_error", "after_2s")),

@@ -11,7 +11,10 @@ A row holds the case's axes, the controller and, from the flight and its fault-f
   2 s to the end;
 - ``false_detections``, ``false_alarm_max`` (as metrics.json);
 - ``peak_deviation_m`` (largest distance to the twin in the 10 s after onset) and per axis;
-- ``rms_x_m`` .. ``rms_psi_rad`` and ``max_overshoot_{x,y,z}_m`` (as metrics.json);
+- ``rms_x_m`` .. ``rms_psi_rad``, ``max_overshoot_{x,y,z}_m`` and ``final_error_m`` (as
+  metrics.json);
+- the uncertainty it flew: ``plant``, ``mass_scale``, ``thrust_gain_scale`` (the mean of the
+  four motors'), ``inertia_scale`` (Campaign.case_axes);
 - ``error``: the exception's text for a task that raised (its other results null).
 """
 
@@ -43,9 +46,10 @@ RESULT_COLUMNS = ("crashed", "crash_time_s", "detection_delay_s", "isolated",
                   "worst_estimate_error_after_2s", "false_detections", "false_alarm_max",
                   "peak_deviation_m", "peak_deviation_x_m", "peak_deviation_y_m",
                   "peak_deviation_z_m", "rms_x_m", "rms_y_m", "rms_z_m", "rms_psi_rad",
-                  "max_overshoot_x_m", "max_overshoot_y_m", "max_overshoot_z_m", "flight_s",
-                  "error")
-AXIS_COLUMNS = ("motor", "n_motors", "loe", "onset_s", "delta_a", "seed")
+                  "max_overshoot_x_m", "max_overshoot_y_m", "max_overshoot_z_m", "final_error_m",
+                  "flight_s", "error")
+AXIS_COLUMNS = ("motor", "n_motors", "loe", "onset_s", "delta_a", "seed", "plant", "mass_scale",
+                "thrust_gain_scale", "inertia_scale")
 COLUMNS = ("case_id", "controller") + AXIS_COLUMNS + RESULT_COLUMNS
 
 
@@ -69,13 +73,14 @@ class Task:
     campaign_path: str
     case: Case | None           # None: the twin of (controller, delta_a, seed)
     controller: str
-    twin_key: tuple[float, int]
+    twin_key: tuple                  # Case.twin_key: (delta_a, seed[, variant])
     transport: str = "inprocess"     # or "mavlink": this worker's persistent lockstep pair
 
     @property
     def key(self) -> str:
         if self.case is None:
-            return f"twin:{self.controller}:{self.twin_key[0]!r}:{self.twin_key[1]}"
+            extra = f":{self.twin_key[2]!r}" if len(self.twin_key) > 2 else ""
+            return f"twin:{self.controller}:{self.twin_key[0]!r}:{self.twin_key[1]}{extra}"
         return f"{self.case.case_id}:{self.controller}"
 
 
@@ -109,7 +114,8 @@ def _pair(controller: str):
 def fly(campaign: Campaign, case: Case | None, controller: str, twin_key, vcfg, ccfg, d,
         transport: str = "inprocess") -> RunLog:
     if case is None:
-        case = Case("twin", (), 0.0, 0.0, twin_key[0], twin_key[1])
+        case = Case("twin", (), 0.0, 0.0, twin_key[0], twin_key[1],
+                    twin_key[2] if len(twin_key) > 2 else ())
         sc = campaign.flight(case, with_faults=False)
     else:
         sc = campaign.flight(case)
@@ -138,8 +144,10 @@ def _f(v) -> float | None:
     return None if v is None or not math.isfinite(float(v)) else float(v)
 
 
-def row_of(case: Case, controller: str, run: RunLog, twin: RunLog | None) -> dict:
-    """The results of one faulted flight (see the module docstring)."""
+def row_of(case: Case, controller: str, run: RunLog, twin: RunLog | None,
+           axes: dict | None = None) -> dict:
+    """The results of one faulted flight (see the module docstring); ``axes`` its columns
+    (Campaign.case_axes; the case's own axes if not given)."""
     cm = M.controller_metrics(run, twin)
     onset = case.onset_s
     motors = set(case.motors)
@@ -169,7 +177,7 @@ def row_of(case: Case, controller: str, run: RunLog, twin: RunLog | None) -> dic
     rms = cm["rms_error_m"]
     ov = cm["max_overshoot_m"]
     return {
-        "case_id": case.case_id, "controller": controller, **case.axes(),
+        "case_id": case.case_id, "controller": controller, **(axes or case.axes()),
         "crashed": bool(cm["crashed"]), "crash_time_s": _f(run.crash_time_s) if run.crashed else None,
         "detection_delay_s": _f(delay), "isolated": isolated,
         "worst_estimate_error_after_2s": worst,
@@ -178,14 +186,16 @@ def row_of(case: Case, controller: str, run: RunLog, twin: RunLog | None) -> dic
         "peak_deviation_y_m": peak["y"], "peak_deviation_z_m": peak["z"],
         "rms_x_m": rms["x"], "rms_y_m": rms["y"], "rms_z_m": rms["z"], "rms_psi_rad": rms["psi_rad"],
         "max_overshoot_x_m": ov["x"], "max_overshoot_y_m": ov["y"], "max_overshoot_z_m": ov["z"],
+        "final_error_m": _f(cm["final_error_m"]),
         "flight_s": float(run.t[-1] + (run.t[1] - run.t[0])) if len(run.t) > 1 else 0.0,
         "error": None,
     }
 
 
-def error_row(case: Case, controller: str, exc: BaseException | str) -> dict:
+def error_row(case: Case, controller: str, exc: BaseException | str,
+              axes: dict | None = None) -> dict:
     row = {c: None for c in COLUMNS}
-    row.update(case_id=case.case_id, controller=controller, **case.axes())
+    row.update(case_id=case.case_id, controller=controller, **(axes or case.axes()))
     text = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
     row["error"] = text[:500]
     return row
@@ -219,9 +229,15 @@ def run_task(task: Task, twin: dict | None = None):
         run = fly(campaign, task.case, task.controller, task.twin_key, vcfg, ccfg, d,
                   task.transport)
         tw = twin_from_arrays(twin, task.controller) if twin is not None else None
-        return TaskResult(ResultKind.ROW, task.key, row_of(task.case, task.controller, run, tw))
+        return TaskResult(ResultKind.ROW, task.key, row_of(task.case, task.controller, run, tw,
+                                                           campaign.case_axes(task.case)))
     except Exception as exc:  # noqa: BLE001 - recorded in the table, the campaign goes on
         if task.case is None:
             return TaskResult(ResultKind.TWIN_ERROR, task.key,
                               f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")
-        return TaskResult(ResultKind.ROW, task.key, error_row(task.case, task.controller, exc))
+        try:
+            axes = _context(task.campaign_path)[0].case_axes(task.case)
+        except Exception:  # noqa: BLE001 - the row says why the flight failed, not this
+            axes = None
+        return TaskResult(ResultKind.ROW, task.key, error_row(task.case, task.controller, exc,
+                                                              axes))

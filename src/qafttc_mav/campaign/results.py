@@ -27,6 +27,7 @@ from .flights import COLUMNS
 
 TYPES = {"case_id": "string", "controller": "string", "motor": "string", "n_motors": "int64",
          "loe": "float64", "onset_s": "float64", "delta_a": "float64", "seed": "int64",
+         "plant": "string",
          "crashed": "bool", "crash_time_s": "float64", "detection_delay_s": "float64",
          "isolated": "bool", "false_detections": "int64", "error": "string"}
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..errors import ConfigError, QafttcError
 from .flights import COLUMNS, ResultKind, Task, TaskResult, error_row, run_task
-from .spec import Campaign, load_campaign, spec_changes
+from .spec import UNCERTAINTY_AXES, Campaign, load_campaign, spec_changes
 
 log = logging.getLogger(__name__)
 
@@ -255,6 +255,10 @@ def run_campaign(campaign_path: str | Path, out: str | Path, workers: int | None
         campaign = load_campaign(campaign_path)
     if transport not in ("inprocess", "mavlink"):
         raise CampaignError(f"--transport must be inprocess or mavlink, got {transport!r}")
+    varied = [k for k in UNCERTAINTY_AXES if k in campaign.spec["axes"]]
+    if transport == "mavlink" and varied:
+        raise CampaignError(f"--transport mavlink varies only delta_a and plant from flight to "
+                            f"flight, not {', '.join(varied)}: fly this campaign in process")
     out = Path(out)
     journal = Journal(out, campaign)
     cases = campaign.cases[:limit] if limit else campaign.cases

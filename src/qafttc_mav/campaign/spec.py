@@ -12,13 +12,18 @@ axes:
   onset_s: [8.0]
   delta_a: [0.0]
   seed: [0, 1]
+  # optional: mass_scale, thrust_gain_scale, inertia_scale (uncertainty.py), plant
 ```
 
 Grid: every combination of the axes, in that order (motor slowest). Random: ``cases`` draws
 with numpy's PCG64 seeded by ``seed``: motor and seed are chosen from their lists; loe, onset_s
 and delta_a uniformly in [lo, hi] when given two numbers, else chosen from the list. Every case
 replaces the base scenario's faults with its own (the motors at ``onset_s`` with ``loe``) and
-its delta A; references, plant and start stay the base scenario's.
+its delta A; references, plant and start stay the base scenario's. ``loe: [0.0]`` makes a case
+without a fault (a fault-free campaign). The optional axes ``mass_scale``, ``thrust_gain_scale``
+(every motor), ``inertia_scale`` and ``plant`` replace the base scenario's uncertainty and plant
+kind where given (random sampling draws them after the others, so a file without them draws the
+same cases as before).
 """
 
 from __future__ import annotations
@@ -35,9 +40,12 @@ from ..afttcs.controller import CONTROLLER_KINDS
 from ..config import from_mapping, load_yaml, short
 from ..errors import ConfigError
 from ..faults import Fault
-from ..scenario import Scenario, load_scenario, resolve_scenario_path
+from ..scenario import PLANTS, Scenario, load_scenario, resolve_scenario_path
+from ..uncertainty import SCALE_RANGE
 
 AXES = ("motor", "loe", "onset_s", "delta_a", "seed")
+UNCERTAINTY_AXES = ("mass_scale", "thrust_gain_scale", "inertia_scale")
+OPTIONAL_AXES = UNCERTAINTY_AXES + ("plant",)
 MAX_CASES = 100_000
 
 
@@ -49,10 +57,11 @@ class Case:
     onset_s: float
     delta_a: float
     seed: int
+    variant: tuple[tuple[str, float | str], ...] = ()    # the optional axes given, by name
 
-    def twin_key(self) -> tuple[float, int]:
+    def twin_key(self) -> tuple:
         """Cases with the same key share their fault-free twin (per controller)."""
-        return (self.delta_a, self.seed)
+        return (self.delta_a, self.seed) + ((self.variant,) if self.variant else ())
 
     def axes(self) -> dict:
         return {"motor": "+".join(str(m) for m in self.motors), "n_motors": len(self.motors),
@@ -70,9 +79,22 @@ class Campaign:
     spec: dict                  # the file's content, normalised (compared on resume)
 
     def flight(self, case: Case, with_faults: bool = True) -> Scenario:
-        faults = tuple(Fault(case.onset_s, m, case.loe) for m in case.motors) if with_faults else ()
-        return replace(self.scenario, delta_a=case.delta_a, faults=faults,
+        faults = tuple(Fault(case.onset_s, m, case.loe) for m in case.motors) \
+            if with_faults and case.loe > 0 else ()
+        v = dict(case.variant)
+        truth = replace(self.scenario.truth, delta_a=case.delta_a,
+                        **{k: v[k] for k in UNCERTAINTY_AXES if k in v})
+        return replace(self.scenario, delta_a=0.0, uncertainty=truth, faults=faults,
+                       plant=v.get("plant", self.scenario.plant),
                        name=f"{self.name}-{case.case_id}" if with_faults else f"{self.name}-twin")
+
+    def case_axes(self, case: Case) -> dict:
+        """A case's columns: its axes, and the plant and uncertainty it flies (the base
+        scenario's where not an axis; a per-motor thrust scale as the mean of the four)."""
+        sc = self.flight(case, with_faults=False)
+        t = sc.truth
+        return {**case.axes(), "plant": sc.plant, "mass_scale": t.mass_scale,
+                "thrust_gain_scale": sum(t.thrust_gains) / 4, "inertia_scale": t.inertia_scale}
 
 
 @dataclass(frozen=True)
@@ -84,6 +106,14 @@ class Axes:
     onset_s: tuple[float, ...]
     delta_a: tuple[float, ...]
     seed: tuple[int, ...]
+    mass_scale: tuple[float, ...] | None = None
+    thrust_gain_scale: tuple[float, ...] | None = None
+    inertia_scale: tuple[float, ...] | None = None
+    plant: tuple[str, ...] | None = None
+
+    def given(self) -> tuple[str, ...]:
+        """The optional axes this file gives."""
+        return tuple(a for a in OPTIONAL_AXES if getattr(self, a) is not None)
 
     def validate(self) -> None:
         if not isinstance(self.motor, list) or not self.motor:
@@ -97,8 +127,16 @@ class Axes:
                                 for x in group) or len(set(group)) != len(group):
                 raise ValueError(f"motor[{i}]", "must be a motor 1..4 or a list of distinct "
                                  f"motors, got {short(m)}")
-        if any(not 0 < v <= 1 for v in self.loe):
-            raise ValueError("loe", "every LOE must be within (0, 1]")
+        if any(not 0 <= v <= 1 for v in self.loe):
+            raise ValueError("loe", "every LOE must be within [0, 1] (0: no fault)")
+        for name in self.given():
+            if not getattr(self, name):
+                raise ValueError(name, "must be a non-empty list")
+        for name in UNCERTAINTY_AXES:
+            if any(not SCALE_RANGE[0] <= v <= SCALE_RANGE[1] for v in getattr(self, name) or ()):
+                raise ValueError(name, f"every scale must be within {list(SCALE_RANGE)}")
+        if any(k not in PLANTS for k in self.plant or ()):
+            raise ValueError("plant", f"every plant must be one of {', '.join(PLANTS)}")
         if any(not -0.9 < v < 1.0 for v in self.delta_a):
             raise ValueError("delta_a", "every delta A must be within (-0.9, 1)")
         if any(v < 0 for v in self.seed):
@@ -136,7 +174,7 @@ class CampaignFile:
             for k in ("cases", "seed"):
                 if getattr(self, k) is not None:
                     raise ValueError(k, "only with sampling: random")
-            n = math.prod(len(getattr(self.axes, a)) for a in AXES)
+            n = math.prod(len(getattr(self.axes, a)) for a in AXES + self.axes.given())
             if n > MAX_CASES:                      # counted before a single case is built
                 raise ValueError("axes", f"{n} cases: at most {MAX_CASES}")
         elif self.sampling == "random":
@@ -148,10 +186,12 @@ class CampaignFile:
             raise ValueError("sampling", f"must be grid or random, got {short(self.sampling)}")
 
     def combos(self) -> list[tuple]:
-        """(motors, loe, onset, delta A, seed) of every case, in order."""
-        a, motors = self.axes, self.axes.motors()
+        """(motors, loe, onset, delta A, seed, variant) of every case, in order (the optional
+        axes vary fastest)."""
+        a, motors, given = self.axes, self.axes.motors(), self.axes.given()
         if self.sampling == "grid":
-            return list(itertools.product(motors, a.loe, a.onset_s, a.delta_a, a.seed))
+            return [(*c[:5], tuple(zip(given, c[5:]))) for c in itertools.product(
+                motors, a.loe, a.onset_s, a.delta_a, a.seed, *(getattr(a, g) for g in given))]
         rng = np.random.Generator(np.random.PCG64(self.seed or 0))
 
         def draw(vals):
@@ -161,8 +201,11 @@ class CampaignFile:
         out = []
         for _ in range(self.cases):
             m = motors[int(rng.integers(len(motors)))]
-            out.append((m, round(draw(a.loe), 4), round(draw(a.onset_s), 3),
-                        round(draw(a.delta_a), 4), int(a.seed[int(rng.integers(len(a.seed)))])))
+            row = (m, round(draw(a.loe), 4), round(draw(a.onset_s), 3),
+                   round(draw(a.delta_a), 4), int(a.seed[int(rng.integers(len(a.seed)))]))
+            variant = tuple((g, getattr(a, g)[int(rng.integers(len(getattr(a, g))))]
+                             if g == "plant" else round(draw(getattr(a, g)), 4)) for g in given)
+            out.append((*row, variant))
         return out
 
 
@@ -180,7 +223,8 @@ def load_campaign(path: str | Path) -> Campaign:
         sc = replace(sc, duration_s=f.duration_s)
     if any(not 0 <= v < sc.duration_s for v in f.axes.onset_s):
         raise ConfigError(path, "axes.onset_s", f"every onset must be within [0, {sc.duration_s:g}) s")
-    cases = tuple(Case(f"c{i:05d}", m, l, t, d, s) for i, (m, l, t, d, s) in enumerate(f.combos()))
+    cases = tuple(Case(f"c{i:05d}", m, l, t, d, s, v)
+                  for i, (m, l, t, d, s, v) in enumerate(f.combos()))
     a = f.axes
     spec = {"name": f.name, "scenario": f.scenario,
             "scenario_sha256": hashlib.sha256(Path(sc_path).read_bytes()).hexdigest(),
@@ -188,7 +232,7 @@ def load_campaign(path: str | Path) -> Campaign:
             "sampling": f.sampling, "cases": f.cases, "seed": f.seed,
             "axes": {"motor": [list(m) for m in a.motors()], "loe": list(a.loe),
                      "onset_s": list(a.onset_s), "delta_a": list(a.delta_a),
-                     "seed": list(a.seed)}}
+                     "seed": list(a.seed), **{g: list(getattr(a, g)) for g in a.given()}}}
     return Campaign(f.name, sc, str(sc_path), f.controllers, cases, spec)
 
 
