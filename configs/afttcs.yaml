@@ -35,6 +35,7 @@ fdd:                              # where the ATSKF knows its input model is wro
   unmodelled_hold_steps: 5        # and for 5 periods (0.1 s) after
   uncertainty: 0.4                # relative uncertainty of the entries delta A scales (scenario 1: 40 %)
   q_thrust_missing: 1.0           # Q^x of every thrust in a period whose applied input is unknown
+  ground_height_m: 0.03           # measured height at or below this: in ground contact, gamma-hat not learned
 rbfnn:                            # eq. 37-40, 43
   input_index: [5, 7, 9, 11]      # z', phi', theta', psi'
   input_scale: [1.0, 1.0, 1.0, 1.0]

@@ -104,7 +104,8 @@ class ATSKF:
         return sel
 
     def step(self, u: np.ndarray, y_next: np.ndarray, E: np.ndarray, A: np.ndarray | None = None,
-             Q: np.ndarray | None = None, f: np.ndarray | None = None) -> None:
+             Q: np.ndarray | None = None, f: np.ndarray | None = None,
+             learn: bool = True) -> None:
         """One cycle: predict with the input ``u`` applied over [k, k+1] and its fault matrix
         ``E`` = E_k (eq. 10, -B U_k), then correct with the measurement ``y_next`` = y_{k+1}.
 
@@ -112,7 +113,8 @@ class ATSKF:
         k: the controller schedules A_k on the heading and raises Q^x_k where it knows its input
         model is wrong). ``f`` is a known forcing added to the state prediction of eq. 19 (the
         controller's remainder of eq. 1 beyond its linearisation); the covariances are those of
-        the linear model, as in an extended Kalman filter.
+        the linear model, as in an extended Kalman filter. Unless ``learn``, the fault filter is
+        not corrected (gamma kept, P^gamma predicted only, K_gamma 0).
 
         When C selects state entries (the measurement is part of the state, as here), products
         with C are row/column selections: the same equations with fewer operations."""
@@ -120,7 +122,7 @@ class ATSKF:
         A = self.A if A is None else A
         Q = self.Q if Q is None else Q
         f = self._no_forcing if f is None else np.asarray(f, dtype=float)
-        self._reference_step(u, y_next, E, A, Q, f, sel)
+        self._reference_step(u, y_next, E, A, Q, f, sel, learn)
 
     def predict(self, u: np.ndarray, E: np.ndarray, A: np.ndarray | None = None,
                 Q: np.ndarray | None = None, f: np.ndarray | None = None) -> None:
@@ -164,7 +166,7 @@ class ATSKF:
         Px_pred = A @ self.Px @ A.T + Q + WmV @ WPg.T
         return Pg_pred, V_pred, x_pred, Px_pred
 
-    def _reference_step(self, u, y_next, E, A, Q, f, sel) -> None:
+    def _reference_step(self, u, y_next, E, A, Q, f, sel, learn=True) -> None:
         """The numpy reference of :meth:`step` (any C, any Q^gamma)."""
         C = self.C
         Pg_pred, V_pred, x_pred, Px_pred = self._prediction(u, E, A, Q, f)
@@ -179,11 +181,14 @@ class ATSKF:
         Px = Px_pred - K_x @ CP                                             # eq. 23
         self.Px = 0.5 * (Px + Px.T)     # keep it symmetric: rounding would break eq. 15's eigh
         # fault filter correction, eq. 16-18
-        HPg = H @ Pg_pred
-        S = HPg @ H.T + S_bar
-        K_g = np.linalg.solve(S, HPg).T                                     # eq. 16
-        self.gamma = self.gamma + K_g @ (r - H @ self.gamma)                # eq. 17
-        Pg = Pg_pred - K_g @ HPg                                            # eq. 18
+        if learn:
+            HPg = H @ Pg_pred
+            S = HPg @ H.T + S_bar
+            K_g = np.linalg.solve(S, HPg).T                                 # eq. 16
+            self.gamma = self.gamma + K_g @ (r - H @ self.gamma)            # eq. 17
+            Pg = Pg_pred - K_g @ HPg                                        # eq. 18
+        else:
+            S, K_g, Pg = S_bar, np.zeros((self.p, len(r))), Pg_pred
         self.Pg = 0.5 * (Pg + Pg.T)
         self.V = V_pred - K_x @ H                                           # eq. 27
         self.r, self.S, self.K_x, self.K_gamma = r, S, K_x, K_g

@@ -196,7 +196,8 @@ class ReferenceController:
             if j < last:
                 self.filter.predict(u - self.u0, E, A, Q, f)
             else:
-                self.filter.step(u - self.u0, y, E, A, Q, f)
+                self.filter.step(u - self.u0, y, E, A, Q, f,
+                                 learn=y[IZ] > self.cfg.fdd.ground_height_m)
 
     def predicted_inputs(self, u, r, n):
         xa = np.array(self.filter.x, dtype=float)

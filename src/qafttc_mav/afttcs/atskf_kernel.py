@@ -230,12 +230,14 @@ def atskf_predict(S, LS, C, LC, A, Q, f, u, E):
 
 
 @njit(cache=True, fastmath=FMA)
-def atskf_step(S, LS, C, LC, A, Q, f, u, y, E):
+def atskf_step(S, LS, C, LC, A, Q, f, u, y, E, learn):
     """One ATSKF cycle (eq. 14-27): predict with the input ``u`` (deviation from the trim)
     applied over the period and its fault matrix ``E`` (eq. 10, -B U_k), ``f`` a known forcing
     added to eq. 19's prediction, then correct with the measurement ``y`` (C = [I 0]: the
     leading entries of the state). Updates the filter's slots of the state buffer, with the
-    residual, its covariance and the gains (res, res_cov, K_x, K_gamma)."""
+    residual, its covariance and the gains (res, res_cov, K_x, K_gamma). Unless ``learn``, the
+    fault filter is not corrected (gamma kept, its covariance predicted only, K_gamma 0): a
+    period the model does not hold for (FDDConfig)."""
     x_bar, gamma = vec(S, LS, ST.x_bar), vec(S, LS, ST.gamma)
     Px, Pg, V = mat(S, LS, ST.Px), mat(S, LS, ST.Pg), mat(S, LS, ST.V)
     R = mat(C, LC, CT.R)
@@ -265,30 +267,36 @@ def atskf_step(S, LS, C, LC, A, Q, f, u, y, E):
             Px_new[i, j] = Px_new[j, i] = v
     # eq. 16-18 (eq. 26: H = C V_pred)
     H = np.ascontiguousarray(V_pred[:m])
-    HPg = matmul(H, Pg_pred)
-    Sc = S_bar.copy()
-    for i in range(m):
-        for j in range(m):
-            v = 0.0
+    if learn:
+        HPg = matmul(H, Pg_pred)
+        Sc = S_bar.copy()
+        for i in range(m):
+            for j in range(m):
+                v = 0.0
+                for c in range(p):
+                    v += HPg[i, c] * H[j, c]
+                Sc[i, j] += v
+        K_gT = cholesky_solve(Sc, HPg)                    # S^-1 H Pg_pred  (m x p)
+        K_g = np.ascontiguousarray(K_gT.T)
+        innov = r.copy()
+        for i in range(m):
             for c in range(p):
-                v += HPg[i, c] * H[j, c]
-            Sc[i, j] += v
-    K_gT = cholesky_solve(Sc, HPg)                    # S^-1 H Pg_pred  (m x p)
-    K_g = np.ascontiguousarray(K_gT.T)
-    innov = r.copy()
-    for i in range(m):
-        for c in range(p):
-            innov[i] -= H[i, c] * gamma[c]
-    g_new = gamma.copy()
-    add_product(g_new, K_g, innov)
-    Pg_new = np.empty((p, p))
-    for i in range(p):
-        for j in range(i, p):
-            a_, b_ = Pg_pred[i, j], Pg_pred[j, i]
-            for c in range(m):
-                a_ -= K_g[i, c] * HPg[c, j]
-                b_ -= K_g[j, c] * HPg[c, i]
-            Pg_new[i, j] = Pg_new[j, i] = 0.5 * (a_ + b_)
+                innov[i] -= H[i, c] * gamma[c]
+        g_new = gamma.copy()
+        add_product(g_new, K_g, innov)
+        Pg_new = np.empty((p, p))
+        for i in range(p):
+            for j in range(i, p):
+                a_, b_ = Pg_pred[i, j], Pg_pred[j, i]
+                for c in range(m):
+                    a_ -= K_g[i, c] * HPg[c, j]
+                    b_ -= K_g[j, c] * HPg[c, i]
+                Pg_new[i, j] = Pg_new[j, i] = 0.5 * (a_ + b_)
+    else:
+        Sc = S_bar.copy()
+        K_g = np.zeros((p, m))
+        g_new = gamma.copy()
+        Pg_new = Pg_pred.copy()
     V_new = V_pred.copy()                             # eq. 27
     for i in range(n):
         for j in range(p):

@@ -48,18 +48,24 @@ class FDDConfig:
       Q^x of the rates they drive gets (uncertainty * |term| * dt)^2, zero in a steady hover, so
       a fault at hover is still seen at once;
     - a period whose applied input is unknown (a lost state without the input history) gets
-      ``q_thrust_missing`` on every thrust."""
+      ``q_thrust_missing`` on every thrust.
+
+    And where the model does not hold at all, the fault filter does not learn: with the measured
+    height at or below ``ground_height_m`` the vehicle is in ground contact (the ground holds it;
+    eq. 1 has no ground), and gamma-hat keeps its value while its covariance grows (eq. 14-15,
+    as for a lost state); the state filter runs on."""
 
     rate_margin: float
     q_thrust_unmodelled: float
     unmodelled_hold_steps: int
     uncertainty: float
     q_thrust_missing: float
+    ground_height_m: float
 
     def validate(self) -> None:
         if not 0 < self.rate_margin <= 1:
             raise ValueError("rate_margin", "must be within (0, 1]")
-        for n in ("q_thrust_unmodelled", "uncertainty", "q_thrust_missing"):
+        for n in ("q_thrust_unmodelled", "uncertainty", "q_thrust_missing", "ground_height_m"):
             if getattr(self, n) < 0:
                 raise ValueError(n, "must be >= 0")
         if self.unmodelled_hold_steps < 0:

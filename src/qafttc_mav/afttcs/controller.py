@@ -87,7 +87,8 @@ def _constants(p: VehicleParams, cfg: ControllerConfig, d: Design, kind: str):
         "u_max": p.pwm_input_max, "limit": cfg.integral_limit, "gate": cfg.integral_gate,
         "integral": d.features.integral, "rbfnn": d.features.rbfnn,
         "compensation": d.features.compensation, "F0": p.hover_thrust_n,
-        "detect": cfg.detect_threshold, "clear": cfg.clear_threshold, "fdd": kind != "mrac"}
+        "detect": cfg.detect_threshold, "clear": cfg.clear_threshold, "fdd": kind != "mrac",
+        "ground": fc.ground_height_m}
     values = {
         "Ad": d.Ad, "Bd": d.Bd, "R": np.diag(ac.r_meas), "q0": np.array(ac.q_state),
         "fdd": np.array(fdd), "P": d.P, "BtP": d.B.T @ d.P, "lo": lo, "hi": hi,

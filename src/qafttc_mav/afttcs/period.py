@@ -30,18 +30,18 @@ import numpy as np
 from numba import njit
 
 from ..layout import mat, vec
-from ..statevec import IPSI
+from ..statevec import IPSI, IZ
 from .atskf_kernel import atskf_predict, atskf_step
 from .kernels import heading_model, law, limited, model_terms, tracking_error, wrap
 from .state import CT, K, O, ST, N_PERIODS
 
 
 @njit(cache=True)
-def estimate(S, LS, C, LC, y, u, known, last, c, s):
+def estimate(S, LS, C, LC, y, u, known, last, c, s, learn):
     """The ATSKF over one period with input ``u`` (total; ``known``: whether it is the input
     the vehicle applied) at the heading (c, s) of the estimate before the first period since
-    the last state: the full cycle with the measurement ``y`` if ``last``, else a prediction
-    only. Then eq. 28's estimate into ST.xa."""
+    the last state: the full cycle with the measurement ``y`` if ``last`` (the fault filter
+    corrected only if ``learn``), else a prediction only. Then eq. 28's estimate into ST.xa."""
     k = vec(C, LC, CT.scal)
     xa = vec(S, LS, ST.xa)
     Bd = mat(C, LC, CT.Bd)
@@ -58,7 +58,7 @@ def estimate(S, LS, C, LC, y, u, known, last, c, s):
     for j in range(nu):
         du[j] = u[j] - k[K.u0]
     if last:
-        atskf_step(S, LS, C, LC, A, Q, f, du, y, E)
+        atskf_step(S, LS, C, LC, A, Q, f, du, y, E, learn)
     else:
         atskf_predict(S, LS, C, LC, A, Q, f, du, E)
     xa[:] = vec(S, LS, ST.x_bar) + mat(S, LS, ST.V) @ gamma      # eq. 28
@@ -103,9 +103,10 @@ def period(S, LS, C, LC, y_meas, r_cmd, inputs, n_inputs, known, out, LO):
         y[10] = xa[10] + wrap(y[10] - xa[10])             # continuous with the estimate
         guess = u_prev.copy()
         c, s = np.cos(xa[IPSI]), np.sin(xa[IPSI])
+        learn = y[IZ] > k[K.ground]                       # not in ground contact (FDDConfig)
         for j in range(n_inputs):
             u = inputs[j] if known[j] != 0.0 else guess
-            estimate(S, LS, C, LC, y, u, known[j] != 0.0, j == n_inputs - 1, c, s)
+            estimate(S, LS, C, LC, y, u, known[j] != 0.0, j == n_inputs - 1, c, s, learn)
             guess = u.copy()
     out[:] = 0.0
     gh = vec(out, LO, O.gamma_hat)
