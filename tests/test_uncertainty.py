@@ -166,3 +166,16 @@ def test_a_campaign_without_the_new_axes_draws_the_same_cases(tmp_path):
                                         "random")).cases
     assert [k.__dict__ | {"variant": ()} for k in more] == [k.__dict__ for k in plain]
     assert all(0.8 <= dict(k.variant)["inertia_scale"] <= 1.2 for k in more)
+
+
+def test_the_uncertainty_campaign_is_the_grid_it_says():
+    from qafttc_mav.campaign.spec import load_campaign
+    from conftest import REPO
+    c = load_campaign(REPO / "configs" / "campaigns" / "uncertainty.yaml")
+    assert len(c.cases) == 2 * 4 * 3 * 3 * 3 and all(k.loe == 0.0 for k in c.cases)
+    flights = [c.flight(k) for k in c.cases]
+    assert all(f.faults == () for f in flights)
+    assert {(f.plant, f.truth.delta_a, f.truth.mass_scale, f.truth.thrust_gain_scale)
+            for f in flights} == {(p, d, m, g) for p in ("linear", "nonlinear")
+                                  for d in (-0.6, -0.4, 0.0, 0.3) for m in (0.8, 1.0, 1.3)
+                                  for g in (0.8, 1.0, 1.2)}
