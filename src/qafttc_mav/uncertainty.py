@@ -63,9 +63,8 @@ class Uncertainty:
 
     @property
     def nominal(self) -> bool:
-        return self == Uncertainty() or (
-            self.delta_a == 0.0 and self.mass_scale == 1.0 and self.inertia_scale == 1.0
-            and self.thrust_gains == (1.0,) * 4 and tuple(self.cog_offset_m) == (0.0, 0.0))
+        return (self.delta_a == 0.0 and self.mass_scale == 1.0 and self.inertia_scale == 1.0
+                and self.thrust_gains == (1.0,) * 4 and tuple(self.cog_offset_m) == (0.0, 0.0))
 
     def physical(self, p):
         """The vehicle parameters ``p`` (params.VehicleParams) of the truth, delta_a aside (the

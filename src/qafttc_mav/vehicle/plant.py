@@ -55,15 +55,12 @@ class Plant:
         if uncertainty is not None and delta_a not in (0.0, uncertainty.delta_a):
             raise ValueError("give delta_a either alone or in the uncertainty, not both")
         truth = uncertainty if uncertainty is not None else Uncertainty(delta_a=delta_a)
-        if not -0.9 < truth.delta_a < 1.0:
-            raise ValueError(f"delta_a must be within (-0.9, 1), got {truth.delta_a}")
+        _check_delta_a(truth.delta_a)
         self.cfg = cfg
-        self.nominal = cfg.vehicle
         self.kind = kind
         self.uncertainty = truth
         self._realise()
         p = self.params
-        self._h = p.dt_s / p.physics_substeps
         self._sigma = np.array(cfg.noise.state_sigma())
         self._rng = np.random.default_rng(seed)
         if initial is None:
@@ -76,23 +73,19 @@ class Plant:
         self.crashed = False
         self.crash_reason = ""
         self.on_ground = self.x[IZ] <= 0.0
-        self._packed = None
 
     def reconfigure(self, vehicle: VehicleParams | None = None, delta_a: float | None = None,
                     noise=None) -> None:
         """Change physical parameters, uncertainty or noise in flight (the state is kept)."""
         if vehicle is not None:
             self.cfg = dataclasses.replace(self.cfg, vehicle=vehicle)
-            self.nominal = vehicle
         if noise is not None:
             self.cfg = dataclasses.replace(self.cfg, noise=noise)
             self._sigma = np.array(noise.state_sigma())
         if delta_a is not None:
-            if not -0.9 < delta_a < 1.0:
-                raise ValueError(f"delta_a must be within (-0.9, 1), got {delta_a}")
+            _check_delta_a(delta_a)
             self.uncertainty = dataclasses.replace(self.uncertainty, delta_a=delta_a)
         self._realise()
-        self._h = self.params.dt_s / self.params.physics_substeps
 
     @property
     def delta_a(self) -> float:
@@ -106,6 +99,7 @@ class Plant:
         self.nominal = nominal
         self.params = realise_uncertainty(truth, u.delta_a) if self.kind == "nonlinear" else truth
         self.horizontal_coupling = 1.0 + u.delta_a if self.kind == "nonlinear" else 1.0
+        self._h = self.params.dt_s / self.params.physics_substeps
         self._packed = None
         self._fmax = truth.thrust_max_n * np.asarray(truth.motor_thrust_scale)
         if self.kind == "linear":
@@ -235,6 +229,11 @@ class Plant:
     @property
     def thrust_n(self) -> np.ndarray:
         return self.x[IF].copy()
+
+
+def _check_delta_a(delta_a: float) -> None:
+    if not -0.9 < delta_a < 1.0:
+        raise ValueError(f"delta_a must be within (-0.9, 1), got {delta_a}")
 
 
 def linear_truth(nominal: VehicleParams, truth: VehicleParams, delta_a: float):
