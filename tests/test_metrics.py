@@ -326,7 +326,8 @@ def test_simulate_hover_two_seeds(tmp_path):
     leaf = {"mean", "std", "worst", "n", "nulls"}
     for kind, s in m["summary"].items():
         assert set(s) == {"rms_error_m", "crashed", "faults", "false_alarm_max",
-                          "false_detections", "max_overshoot_m", "final_error_m"}
+                          "false_detections", "max_overshoot_m", "final_error_m",
+                          "thrust_margin", "gamma_hat_min", "gamma_hat_max"}
         assert set(s["final_error_m"]) == leaf and s["final_error_m"]["n"] == 2
         assert all(set(v) == leaf for v in s["rms_error_m"].values())
         assert set(s["crashed"]) == {"count", "any", "n"} and s["crashed"]["n"] == 2
@@ -390,3 +391,23 @@ def test_final_error_is_the_mean_distance_over_the_last_two_seconds():
     run.x[k_of(8.0):, IX] = 0.4                      # |(0.4, 0, 0.3)| = 0.5
     run.x[-1, IY] = 1.2                              # one sample at 1.3: the mean moves by 0.8/20
     assert controller_metrics(run, None)["final_error_m"] == pytest.approx(0.5 + 0.8 / 20)
+
+
+def test_thrust_margin_and_the_estimate_range_after_take_off():
+    """thrust_margin: the FDD's hover thrust over the maximum, mean of the last 2 s;
+    gamma_hat_min / max: over all motors from the first step above AIRBORNE_M (the estimate on
+    the ground before take-off does not count); the seed summary's worst of the minimum is the
+    lowest seed."""
+    run = make_run(duration=10.0, onsets=[(5.0, 2, 0.3)])
+    run.x[:, IZ] = np.where(run.t >= 1.0, 1.0, 0.0)
+    run.gamma_hat[:10, 0] = -0.4                         # on the ground: not counted
+    run.gamma_hat[60, 3] = 0.07
+    run.thrust_margin = np.linspace(0.5, 0.7, len(run.t))
+    m = controller_metrics(run, None)
+    assert m["thrust_margin"] == pytest.approx(np.mean(run.thrust_margin[-20:]))
+    assert (m["gamma_hat_min"], m["gamma_hat_max"]) == (0.0, 0.3)
+    none = controller_metrics(make_run(estimates=False, controller="mrac"), None)
+    assert none["thrust_margin"] is None and none["gamma_hat_min"] is None
+    s = seed_summary([{"controllers": {"a": {"gamma_hat_min": v, "gamma_hat_max": v}}}
+                      for v in (0.1, -0.2, 0.05)])["a"]
+    assert s["gamma_hat_min"]["worst"] == -0.2 and s["gamma_hat_max"]["worst"] == 0.1

@@ -10,8 +10,10 @@ import pytest
 
 from qafttc_mav.afttcs.controller import TrackingController, design
 from qafttc_mav.afttcs.heading import wrap_angle
+from qafttc_mav.uncertainty import Uncertainty
 from qafttc_mav.vehicle.plant import Plant
-from reference.controller import ReferenceController
+from reference.atskf import project_unit_box as reference_projection
+from reference.controller import ReferenceController, relative_loss
 
 
 def _tight(ccfg):
@@ -19,11 +21,13 @@ def _tight(ccfg):
     return replace(ccfg, adaptation=replace(ccfg.adaptation, bound_rel=0.0, bound_abs=1e-4))
 
 
-def _fly(vcfg, ccfg, kind, steps=900):
+def _fly(vcfg, ccfg, kind, steps=900, payload=False):
     """The same flight through the compiled controller and the reference; the plant follows
-    the compiled one's commands, both see the same states and applied inputs."""
+    the compiled one's commands, both see the same states and applied inputs. ``payload``: a
+    vehicle 25 % heavier than the controller's model (a common thrust deficit)."""
     p = vcfg.vehicle
-    plant = Plant(vcfg, delta_a=-0.2, seed=4)
+    plant = Plant(vcfg, seed=4, uncertainty=Uncertainty(delta_a=-0.2,
+                                                        mass_scale=1.25 if payload else 1.0))
     y0 = plant.measure()
     d = design(p, ccfg, kind)
     ctrl, ref = TrackingController(p, ccfg, kind, y0, d=d), ReferenceController(p, ccfg, kind, y0, d=d)
@@ -60,11 +64,14 @@ def _fly(vcfg, ccfg, kind, steps=900):
     return worst, events, ctrl, ref, plant
 
 
-@pytest.mark.parametrize("kind,tight", [("afttcs", False), ("mrac", False), ("afttcs", True)])
+@pytest.mark.parametrize("kind,tight,payload", [("afttcs", False, False), ("mrac", False, False),
+                                                ("afttcs", True, False), ("afttcs", False, True)])
 def test_the_compiled_period_is_the_reference_through_losses_faults_and_a_turn(vcfg, ccfg, kind,
-                                                                              tight):
-    worst, events, ctrl, ref, plant = _fly(vcfg, _tight(ccfg) if tight else ccfg, kind)
-    print(f"PERIOD {kind}{' tight' if tight else ''}: worst difference {worst:.2e}")
+                                                                              tight, payload):
+    worst, events, ctrl, ref, plant = _fly(vcfg, _tight(ccfg) if tight else ccfg, kind,
+                                           payload=payload)
+    print(f"PERIOD {kind}{' tight' if tight else ''}{' payload' if payload else ''}: worst "
+          f"difference {worst:.2e}, events {[(e.motor, e.kind) for e in events]}")
     assert worst < 1e-9                 # the same algebra; summation order may differ
     for a, b in ((ctrl.law.K1, ref.gains.K1), (ctrl.law.xm, ref.xm), (ctrl.law.e1, ref.e1),
                  (ctrl.estimator.Px, ref.filter.Px), (ctrl.estimator.gamma, ref.filter.gamma)):
@@ -75,6 +82,34 @@ def test_the_compiled_period_is_the_reference_through_losses_faults_and_a_turn(v
     if kind == "afttcs":                        # ... and the FDD announced and cleared
         assert [e.kind for e in events if e.motor == 3][:1] == ["detect"]
         assert any(e.motor == 3 and e.kind == "clear" for e in events)
+        assert all(e.motor == 3 for e in events if e.kind == "detect")
+    thrust = [e for e in events if e.kind == "thrust"]
+    if payload:                                 # the common deficit: announced once, as such
+        assert len(thrust) == 1 and thrust[0].motor == 0
+        assert 1.25 * ctrl.p.hover_input / ctrl.p.pwm_input_max == pytest.approx(
+            thrust[0].gamma_hat, rel=0.1)
+    else:
+        assert thrust == []
+
+
+def test_the_fault_estimate_is_projected_onto_the_unit_box_in_its_covariance_metric():
+    """atskf_kernel.project_unit_box (coordinate descent) against a bounded least-squares
+    solver (scipy's BVLS) on correlated covariances: the same constrained optimum, the estimate
+    kept where it is inside, and not a clip (a motor held at 0 moves a correlated one)."""
+    from qafttc_mav.afttcs.atskf_kernel import project_unit_box
+    rng = np.random.default_rng(20)
+    moved = 0
+    for _ in range(300):
+        M = rng.standard_normal((4, 4))
+        Pg = M @ M.T * 10.0 ** rng.uniform(-5, -2) + 1e-6 * np.eye(4)
+        g = rng.uniform(-0.6, 1.6, 4)
+        got, want = project_unit_box(g.copy(), Pg), reference_projection(g.copy(), Pg)
+        assert np.all((got >= 0.0) & (got <= 1.0))
+        np.testing.assert_allclose(got, want, atol=1e-7)
+        moved += int(np.any(np.abs(got - np.clip(g, 0.0, 1.0)) > 1e-3))
+        inside = rng.uniform(0.0, 1.0, 4)
+        assert np.array_equal(project_unit_box(inside.copy(), Pg), inside)
+    assert moved > 100                  # the metric matters: most cases are not the clip
 
 
 def test_the_parts_are_views_of_the_state_buffer(vcfg, ccfg):
@@ -86,7 +121,8 @@ def test_the_parts_are_views_of_the_state_buffer(vcfg, ccfg):
     for arr in (ctrl.estimator.Px, ctrl.estimator.gamma, ctrl.estimator.x, ctrl.law.xm,
                 ctrl.law.K1, ctrl.law.W, ctrl.monitor.detected):
         assert np.shares_memory(arr, ctrl.state.data)
-    assert np.array_equal(info.gamma_hat, ctrl.estimator.gamma)
+    assert np.array_equal(info.gamma_hat, relative_loss(ctrl.estimator.gamma,
+                                                         ctrl.monitor.common[0]))
 
 
 def test_a_malformed_step_is_an_error_not_a_memory_read(vcfg, ccfg):

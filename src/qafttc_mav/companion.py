@@ -34,8 +34,8 @@ from .afttcs.controller import ControllerConfig, TrackingController, design
 from .params import VehicleConfig
 from .afttcs.heading import wrap_angle
 from .mavlink.ids import COMPANION_COMPID as COMPID
-from .mavlink.frames import (POS_IGNORE, PREDICTED_BLOCKS, YAW_IGNORE, encode_plan, fdd_text,
-                             ned_to_model, reference_from_ned)
+from .mavlink.frames import (POS_IGNORE, PREDICTED_BLOCKS, THRUST_MARGIN_NAME, YAW_IGNORE,
+                             encode_plan, fdd_text, ned_to_model, reference_from_ned)
 from .mavlink.link import UdpLink, write_counters, write_stats
 from .mavlink.ports import instance_ports
 from .mavlink.signing import Signer
@@ -373,6 +373,8 @@ class Companion:
             self.next_loe_s = t_s + self.opts.loe_interval_s - 1e-6
             for i, g in enumerate(info.gamma_hat):
                 self.link.queue(self.link.tx.named_value_float_encode(tb, f"LOE{i + 1}".encode(), float(g)))
+            self.link.queue(self.link.tx.named_value_float_encode(
+                tb, THRUST_MARGIN_NAME.encode(), float(info.thrust_margin)))
         if self.landed_state == M.MAV_LANDED_STATE_LANDING and y[4] < TOUCHDOWN_QUIET_M:
             # touching down: the ground's reaction looks like a change of thrust to the ATSKF;
             # the diagnosis is kept as it was and nothing is announced
@@ -382,7 +384,8 @@ class Companion:
         for ev in info.events:
             text = fdd_text(ev, t_s)               # the step's time: runs rebuild events from it
             log.info("%s", text)
-            self.link.queue(self.link.tx.statustext_encode(M.MAV_SEVERITY_WARNING, text[:50].encode()))
+            severity = M.MAV_SEVERITY_NOTICE if ev.kind == "thrust" else M.MAV_SEVERITY_WARNING
+            self.link.queue(self.link.tx.statustext_encode(severity, text[:50].encode()))
         self._publish_fdd()
         # LOE and STATUSTEXT leave with the next answer (one datagram, one wake-up of the SITL),
         # or when the link goes idle

@@ -9,12 +9,14 @@ from typing import NamedTuple
 
 
 class FddEvent(NamedTuple):
-    """A detection or a clearing of the fault monitor, at the time of its control period."""
+    """A detection or a clearing of the fault monitor, at the time of its control period, or
+    its announcement of a thrust deficit common to every motor (not a fault: motor 0, kind
+    "thrust", ``gamma_hat`` the hover thrust as a fraction of the maximum)."""
 
     t_s: float
-    motor: int                      # 1..4
-    kind: str                       # "detect" (also a detected fault's estimate that moved) or "clear"
-    gamma_hat: float | None = None  # the estimate of a detection
+    motor: int                      # 1..4 (0: all motors, kind "thrust")
+    kind: str                       # "detect" (also a detected fault's estimate that moved), "clear", "thrust"
+    gamma_hat: float | None = None  # a detection's loss (relative to the other motors); "thrust": the margin
 
 
 class Detection(NamedTuple):

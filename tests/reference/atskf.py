@@ -6,8 +6,19 @@ src/qafttc_mav/afttcs/atskf.py has the equations and the reading of eq. 15."""
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import cholesky, solve_triangular
+from scipy.optimize import lsq_linear
 
 from qafttc_mav.afttcs.atskf import ATSKFConfig
+
+
+def project_unit_box(g: np.ndarray, Pg: np.ndarray) -> np.ndarray:
+    """argmin (gamma - g)^T Pg^-1 (gamma - g) over [0, 1]^p (estimate projection), as a
+    bounded least-squares problem: with Pg = L L^T it is min |L^-1 gamma - L^-1 g|^2."""
+    if np.all((g >= 0.0) & (g <= 1.0)):
+        return g
+    Linv = solve_triangular(cholesky(Pg, lower=True), np.eye(len(g)), lower=True)
+    return lsq_linear(Linv, Linv @ g, bounds=(0.0, 1.0), method="bvls", tol=1e-14).x
 
 
 def adapted_eigen(P_gamma: np.ndarray, alpha_min: float, alpha_max: float):
@@ -30,6 +41,7 @@ class ATSKF:
     covariance H P H^T + S-bar) and the gains ``K_x``, ``K_gamma``."""
 
     def __init__(self, A, B, C, cfg: ATSKFConfig, x0=None, gamma0=None):
+        self.bounded = True             # eq. 17's estimate projected onto [0, 1] (the product's)
         self.A, self.B, self.C = (np.ascontiguousarray(m, dtype=float) for m in (A, B, C))
         n, p = self.B.shape
         self.n, self.p = n, p
@@ -53,11 +65,13 @@ class ATSKF:
     @classmethod
     def with_covariances(cls, A, B, C, Q, R, Qg, P0x, P0g, x0, gamma0, adaptive=False,
                          alpha_min=1e-4, alpha_max=1e-2):
-        """Full-matrix constructor (tests, and users with correlated noise)."""
+        """Full-matrix constructor (tests, and users with correlated noise); unbounded: the
+        two-stage filter that equals the augmented Kalman filter."""
         n, p = np.asarray(B).shape
         cfg = ATSKFConfig(tuple(np.diag(Q)) if n == 16 else (1.0,) * 16, tuple(np.diag(R)),
                           1.0, 1.0, 1.0, adaptive, alpha_min, alpha_max)
         f = cls.__new__(cls)
+        f.bounded = False
         f.A, f.B, f.C = (np.ascontiguousarray(m, dtype=float) for m in (A, B, C))
         f.n, f.p, f.cfg = n, p, cfg
         f.Q, f.R, f.Qg = (np.ascontiguousarray(m, dtype=float) for m in (Q, R, Qg))
@@ -187,6 +201,8 @@ class ATSKF:
             K_g = np.linalg.solve(S, HPg).T                                 # eq. 16
             self.gamma = self.gamma + K_g @ (r - H @ self.gamma)            # eq. 17
             Pg = Pg_pred - K_g @ HPg                                        # eq. 18
+            if self.bounded:
+                self.gamma = project_unit_box(self.gamma, 0.5 * (Pg + Pg.T))
         else:
             S, K_g, Pg = S_bar, np.zeros((self.p, len(r))), Pg_pred
         self.Pg = 0.5 * (Pg + Pg.T)

@@ -15,6 +15,7 @@ from qafttc_mav.afttcs.compensation import CompensationConfig
 from qafttc_mav.afttcs.design import design
 from qafttc_mav.afttcs.heading import PAIRS_X, rotate, scheduled, to_heading, wrap_angle
 from qafttc_mav.afttcs.mrac import AdaptationConfig
+from qafttc_mav.afttcs.period import THRUST_SETTLE_S
 from qafttc_mav.afttcs.rbfnn import RBFNNConfig
 from qafttc_mav.events import Detection
 from qafttc_mav.model.linear import fault_input_matrix
@@ -26,6 +27,20 @@ from .dynamics import rigid_body_accel
 
 _ACC = (IXD, IYD, IZD, IPHID, ITHD, IPSID)     # the rows eq. 1 gives accelerations for
 _POS = (IX, IY, IZ, IPHI, ITH, IPSI)
+
+
+
+def common_mode(g: np.ndarray, held: float, th: float) -> float:
+    """The thrust deficit common to every motor: the mean of the two smallest estimates while
+    all lie within ``th`` of each other, else ``held`` (period.common_mode)."""
+    if g.max() - g.min() > th:
+        return held
+    return float(min(max(np.sort(g)[:2].mean(), 0.0), 1.0))
+
+
+def relative_loss(g: np.ndarray, c: float) -> np.ndarray:
+    """Each motor's loss relative to the common deficit ``c``, never below 0."""
+    return g.copy() if c >= 1.0 else np.maximum(1.0 - (1.0 - g) / (1.0 - c), 0.0)
 
 
 class AdaptiveGains:
@@ -155,6 +170,8 @@ class ReferenceController:
         self._ramping = np.zeros(NY)
         self.detected = np.zeros(4)
         self.announced = np.zeros(4)
+        self.thrust_low = 0
+        self.common = 0.0
         self.unmodelled = np.zeros(4)
         self.steps = 0
         self._r_step = np.array(cfg.reference_rate_limit) * self.dt
@@ -173,7 +190,11 @@ class ReferenceController:
         self.steps += 1
         x_abs = xa.copy()
         x_abs[IF] += self.F0
-        events = () if self.kind == "mrac" else self._detections(gamma_hat)
+        events = ()
+        if self.kind != "mrac":
+            self.common = common_mode(gamma_hat, self.common, self.cfg.detect_threshold)
+            gamma_hat = relative_loss(gamma_hat, self.common)   # the FDD's per-motor estimate
+            events = self._detections(gamma_hat, self.common)
         return u, gamma_hat, x_abs, e_norm, bool(self.rbfnn is not None and self.rbfnn.applied), events
 
     def _estimate(self, y, applied) -> None:
@@ -197,7 +218,7 @@ class ReferenceController:
                 self.filter.predict(u - self.u0, E, A, Q, f)
             else:
                 self.filter.step(u - self.u0, y, E, A, Q, f,
-                                 learn=y[IZ] > self.cfg.fdd.ground_height_m)
+                                 learn=y[IZ] > self.cfg.fdd.ground_height_m and u.min() > 0.0)
 
     def predicted_inputs(self, u, r, n):
         xa = np.array(self.filter.x, dtype=float)
@@ -368,21 +389,32 @@ class ReferenceController:
             u = compensate(u, gamma_hat, self.cfg.compensation)
         return np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
 
-    def _detections(self, g: np.ndarray) -> tuple:
-        """A detection when gamma-hat crosses ``detect_threshold``; a new detection when a
-        detected fault's estimate moves by more than ``detect_threshold`` from the value last
-        announced (a fault that grows, 0.20 -> 0.36, is announced again); cleared below
+    def _detections(self, loss: np.ndarray, c: float) -> tuple:
+        """gamma-hat as a common thrust deficit c (common_mode) and each motor's loss relative
+        to it, ``loss`` = max(0, 1 - (1 - g_i) / (1 - c)). A detection when a motor's
+        loss crosses ``detect_threshold``; a new detection when a detected fault's loss moves by
+        more than ``detect_threshold`` from the value last announced (a fault that grows, 0.20
+        -> 0.36, is announced again); cleared below ``clear_threshold``. The common deficit is
+        announced once (motor 0, "thrust", the hover input over the maximum) when c has been
+        above ``detect_threshold`` for THRUST_SETTLE_S, again only after it fell below
         ``clear_threshold``."""
         events = []
         th = self.cfg.detect_threshold
-        g = g.tolist()                       # Python floats: the same values, faster to compare
+        loss = loss.tolist()
         for i in range(4):
-            if self.detected[i] and g[i] < self.cfg.clear_threshold:
+            if self.detected[i] and loss[i] < self.cfg.clear_threshold:
                 self.detected[i] = False
                 events.append(Detection(i + 1, "clear"))
-            elif g[i] > th and (not self.detected[i] or abs(g[i] - self.announced[i]) > th):
+            elif loss[i] > th and (not self.detected[i] or abs(loss[i] - self.announced[i]) > th):
                 self.detected[i] = True
-                self.announced[i] = g[i]
-                events.append(Detection(i + 1, "detect", g[i]))
+                self.announced[i] = loss[i]
+                events.append(Detection(i + 1, "detect", loss[i]))
+        if c > th and self.thrust_low >= 0:         # periods above threshold; -1: announced
+            self.thrust_low += 1
+            if self.thrust_low * self.dt >= THRUST_SETTLE_S - 1e-9:
+                self.thrust_low = -1
+                events.append(Detection(0, "thrust", self.u0 / (self.p.pwm_input_max * (1.0 - c))))
+        elif c < self.cfg.clear_threshold or (c <= th and self.thrust_low > 0):
+            self.thrust_low = 0
         return tuple(events)
 

@@ -150,6 +150,82 @@ def add_sparse_product(out, A, nz, cnt, X):
 
 
 @njit(cache=True, fastmath=FMA)
+def project_unit_box(g, Pg):
+    """The constrained estimate of eq. 17: the gamma in [0, 1]^p nearest to ``g`` in the metric
+    of its covariance, argmin (gamma - g)^T Pg^-1 (gamma - g) (estimate projection, Simon,
+    "Kalman filtering with state constraints: a survey of linear and nonlinear algorithms",
+    IET Control Theory Appl. 4(8), 2010, section 2.3). ``g`` itself when it is inside; else the
+    one active set (each motor free, at 0 or at 1: 3^p of them, 81 for 4 motors) whose
+    solution meets the Karush-Kuhn-Tucker conditions, exact for this strictly convex problem.
+    A motor held at a bound moves the others by their correlation: not a clip."""
+    p = g.shape[0]
+    inside = True
+    for i in range(p):
+        if g[i] < 0.0 or g[i] > 1.0:
+            inside = False
+    if inside:
+        return g
+    W = cholesky_solve(Pg, np.eye(p))
+    best = np.empty(p)
+    for i in range(p):
+        best[i] = min(max(g[i], 0.0), 1.0)
+    best_cost = np.inf
+    x = np.empty(p)
+    state = np.empty(p, dtype=np.int64)            # 0 free, 1 at 0, 2 at 1
+    for code in range(3 ** p):
+        c = code
+        n_free = 0
+        for i in range(p):
+            state[i] = c % 3
+            c //= 3
+            if state[i] == 0:
+                n_free += 1
+        for i in range(p):
+            x[i] = 0.0 if state[i] == 1 else 1.0 if state[i] == 2 else g[i]
+        if n_free:                                  # W_FF (x_F - g_F) = -W_FB (x_B - g_B)
+            free = np.empty(n_free, dtype=np.int64)
+            t = 0
+            for i in range(p):
+                if state[i] == 0:
+                    free[t] = i
+                    t += 1
+            Wff = np.empty((n_free, n_free))
+            rhs = np.empty((n_free, 1))
+            for a_ in range(n_free):
+                i = free[a_]
+                v = 0.0
+                for j in range(p):
+                    if state[j] != 0:
+                        v -= W[i, j] * (x[j] - g[j])
+                rhs[a_, 0] = v
+                for b_ in range(n_free):
+                    Wff[a_, b_] = W[i, free[b_]]
+            d = cholesky_solve(Wff, rhs)
+            for a_ in range(n_free):
+                x[free[a_]] = g[free[a_]] + d[a_, 0]
+        ok = True
+        for i in range(p):                          # feasible, and the multipliers' signs
+            grad = 0.0
+            for j in range(p):
+                grad += W[i, j] * (x[j] - g[j])
+            if state[i] == 0 and (x[i] < -1e-12 or x[i] > 1.0 + 1e-12):
+                ok = False
+            elif (state[i] == 1 and grad < -1e-12 * W[i, i]) or \
+                    (state[i] == 2 and grad > 1e-12 * W[i, i]):
+                ok = False
+        if ok:
+            cost = 0.0
+            for i in range(p):
+                for j in range(p):
+                    cost += (x[i] - g[i]) * W[i, j] * (x[j] - g[j])
+            if cost < best_cost:
+                best_cost = cost
+                for i in range(p):
+                    best[i] = min(max(x[i], 0.0), 1.0)
+    return best
+
+
+@njit(cache=True, fastmath=FMA)
 def _prediction(A, B, Q, k, x_bar, gamma, Px, Pg, V, u, E, f):
     """Eq. 14-15, 19-20, 24-25: (P^gamma_{k+1|k}, its inverse, V_{k+1|k}, W P^gamma, x-bar_{k+1|k},
     P^x_{k+1|k}), with eq. 15's eigenvalue floor (the module doc of atskf.py)."""
@@ -235,7 +311,8 @@ def atskf_step(S, LS, C, LC, A, Q, f, u, y, E, learn):
     applied over the period and its fault matrix ``E`` (eq. 10, -B U_k), ``f`` a known forcing
     added to eq. 19's prediction, then correct with the measurement ``y`` (C = [I 0]: the
     leading entries of the state). Updates the filter's slots of the state buffer, with the
-    residual, its covariance and the gains (res, res_cov, K_x, K_gamma). Unless ``learn``, the
+    residual, its covariance and the gains (res, res_cov, K_x, K_gamma). Eq. 17's estimate is
+    kept in the physical range [0, 1] by :func:`project_unit_box`. Unless ``learn``, the
     fault filter is not corrected (gamma kept, its covariance predicted only, K_gamma 0): a
     period the model does not hold for (FDDConfig)."""
     x_bar, gamma = vec(S, LS, ST.x_bar), vec(S, LS, ST.gamma)
@@ -292,6 +369,7 @@ def atskf_step(S, LS, C, LC, A, Q, f, u, y, E, learn):
                     a_ -= K_g[i, c] * HPg[c, j]
                     b_ -= K_g[j, c] * HPg[c, i]
                 Pg_new[i, j] = Pg_new[j, i] = 0.5 * (a_ + b_)
+        g_new = project_unit_box(g_new, Pg_new)
     else:
         Sc = S_bar.copy()
         K_g = np.zeros((p, m))

@@ -42,11 +42,13 @@ class StepInfo:
     """What one control step produced (for logs, telemetry and MAVLink)."""
 
     u: np.ndarray                  # commanded PWM inputs, total (trim included), [0, u_max]
-    gamma_hat: np.ndarray | None   # ATSKF LOE estimates (None for mrac, which has no FDD)
+    gamma_hat: np.ndarray | None   # the FDD's LOE per motor, relative to the common thrust
+                                   # deficit (period.monitor; None for mrac, which has no FDD)
     x_hat: np.ndarray              # estimated x_a (absolute thrusts, world frame)
     model_error: float             # |e|
     rbfnn_applied: bool
     events: tuple[Detection, ...]  # the fault monitor's detections and clearings
+    thrust_margin: float | None = None   # hover thrust over the maximum, as the FDD estimates it
 
 
 def _state_buffer(d: Design, cfg: ControllerConfig, y0: np.ndarray):
@@ -59,7 +61,7 @@ def _state_buffer(d: Design, cfg: ControllerConfig, y0: np.ndarray):
         "res_cov": (NP, NP), "K_x": (NA, NP), "K_gamma": (4, NP), "xa": NA, "unmodelled": 4,
         "xm": n, "e1": NY, "r_shaped": NY, "ramping": NY, "K1": d.K1.shape,
         "W": (n_centers, len(cfg.rbfnn.output_index)), "detected": 4, "announced": 4,
-        "u_prev": 4, "count": 4}).new()
+        "common": 2, "u_prev": 4, "count": 4}).new()
     buf.view("x_bar")[:NP] = y0
     buf.view("Px")[...] = cfg.atskf.p0_state * np.eye(NA)
     buf.view("Pg")[...] = cfg.atskf.p0_gamma * np.eye(4)
@@ -154,18 +156,25 @@ class TrackingLaw(_Views):
 
 
 class FaultMonitor(_Views):
-    """Which motors are diagnosed faulty (``detected``) and the estimate last announced for
-    each; :meth:`events` reads a period's detections and clearings from its output."""
+    """Which motors are diagnosed faulty (``detected``), the relative loss last announced for
+    each, the thrust deficit common to every motor and its announcement (``common``;
+    period.monitor);
+    :meth:`events` reads a period's detections and clearings from its output: a motor's with
+    its loss relative to the others, the common deficit's (motor 0, kind "thrust") with the
+    hover thrust it leaves as a fraction of the maximum."""
 
-    SLOTS = ("detected", "announced")
+    SLOTS = ("detected", "announced", "common")
 
     def events(self, out) -> tuple[Detection, ...]:
         n = out.view("n_events")[0]
         if not n:
             return ()
         ev, g = out.view("events").tolist(), out.view("gamma_hat").tolist()
-        return tuple(Detection(i + 1, "clear") if ev[i] < 0 else Detection(i + 1, "detect", g[i])
-                     for i in range(4) if ev[i])
+        found = [Detection(i + 1, "clear") if ev[i] < 0 else Detection(i + 1, "detect", g[i])
+                 for i in range(4) if ev[i]]
+        if ev[4]:
+            found.append(Detection(0, "thrust", float(out.view("thrust_margin")[0])))
+        return tuple(found)
 
 
 class Predictor:
@@ -258,7 +267,7 @@ class TrackingController:
         if self.kind == "mrac":          # the normal controller has no FDD: no estimates out
             return StepInfo(u, None, x_abs, e_norm, False, ())
         return StepInfo(u, o.view("gamma_hat").copy(), x_abs, e_norm,
-                        self.law.rbfnn_applied, events)
+                        self.law.rbfnn_applied, events, float(o.view("thrust_margin")[0]))
 
     def predicted_inputs(self, u: np.ndarray, r: np.ndarray, n: int) -> list[np.ndarray]:
         """The inputs for the ``n`` periods after this one's, if no state came (Predictor)."""

@@ -10,10 +10,14 @@ where its input is not known), and makes, in this order:
    period whose state was lost, then the full cycle with this state. Each period uses A_k at the
    estimate's heading, Q^x_k and eq. 1's remainder f_k (kernels.model_terms) and E_k = -B U_k
    (eq. 10) of the input applied in it; an unknown input is taken as the last one known (the
-   vehicle holds its last command);
+   vehicle holds its last command). The fault filter is corrected only where its model holds:
+   not in ground contact, not with a motor commanded to zero (FDDConfig); its estimate stays
+   in [0, 1] (atskf_kernel.project_unit_box);
 3. eq. 28's estimate;
 4. the tracking law (kernels.law: shaping, eq. 30-44, 37-40, 51);
-5. the fault monitor: a detection when gamma-hat crosses the threshold, again when a detected
+5. the fault monitor (:func:`monitor`): gamma-hat split into the thrust deficit common to all
+   motors and each motor's loss relative to it; a detection when a motor's relative loss crosses
+   the threshold, again when a detected
    fault's estimate moves by more than it, a clearing below the clear threshold.
 
 The first period of a controller initialises (its state is the filter's initial estimate: no
@@ -64,16 +68,55 @@ def estimate(S, LS, C, LC, y, u, known, last, c, s, learn):
     xa[:] = vec(S, LS, ST.x_bar) + mat(S, LS, ST.V) @ gamma      # eq. 28
 
 
+THRUST_SETTLE_S = 1.0        # a common thrust deficit is announced after this long above threshold
+
+
 @njit(cache=True)
-def monitor(S, LS, k, gamma_hat, out, LO):
-    """The fault monitor's detections and clearings of this period: ``out``'s events entry per
-    motor is 1 (detected, or detected again), -1 (cleared) or 0."""
+def common_mode(gamma_hat, held, th):
+    """The thrust deficit common to every motor. While the estimates lie within ``th`` of each
+    other (no motor can be diagnosed weaker than another), the mean of the two smallest (a fault
+    on one or two motors that is still growing leaves two motors that carry only the common
+    part); once they spread further, a fault is there and the deficit is ``held`` as it was
+    before it (a fault on three motors is not read as a common deficit)."""
+    a, b = np.inf, np.inf
+    hi = -np.inf
+    for g in gamma_hat:
+        hi = max(hi, g)
+        if g < a:
+            a, b = g, a
+        elif g < b:
+            b = g
+    if hi - a > th:
+        return held
+    return min(max(0.5 * (a + b), 0.0), 1.0)
+
+
+@njit(cache=True)
+def monitor(S, LS, k, out, LO):
+    """The fault monitor of this period. The filter's gamma-hat (in ``out``'s gamma_hat on entry)
+    is read as a thrust deficit common to every motor, c (:func:`common_mode`, held in the
+    state's common[0]: payload, thrust gain, battery sag) and each motor's loss relative to it, max(0, 1 - (1 - gamma-hat_i) /
+    (1 - c)): a fault is a motor weaker than the others. The losses replace gamma_hat in
+    ``out`` (the FDD's per-motor estimate: telemetry, record), the hover thrust it leaves as a
+    fraction of the maximum, u0 / (u_max (1 - c)), goes to its thrust_margin. ``out``'s events
+    entry per motor is 1 (detected, or detected again), -1 (cleared) or 0; its fifth entry is 1
+    when the common deficit has been above the detection threshold for THRUST_SETTLE_S
+    (announced once, the estimate settled; re-armed below the clear threshold)."""
     det, ann = vec(S, LS, ST.detected), vec(S, LS, ST.announced)
     events = vec(out, LO, O.events)
     n = vec(out, LO, O.n_events)
+    loss = vec(out, LO, O.gamma_hat)
     th = k[K.detect]
+    common = vec(S, LS, ST.common)
+    c = common_mode(loss, common[0], th)
+    common[0] = c
     for i in range(4):
-        g = gamma_hat[i]
+        if c < 1.0:
+            loss[i] = max(1.0 - (1.0 - loss[i]) / (1.0 - c), 0.0)
+    margin = vec(out, LO, O.thrust_margin)
+    margin[0] = k[K.u0] / (k[K.u_max] * max(1.0 - c, 1e-9))
+    for i in range(4):
+        g = loss[i]
         if det[i] != 0.0 and g < k[K.clear]:
             det[i] = 0.0
             events[i] = -1.0
@@ -83,6 +126,15 @@ def monitor(S, LS, k, gamma_hat, out, LO):
             ann[i] = g
             events[i] = 1.0
             n[0] += 1.0
+    # common[1]: periods the deficit has been above the threshold, -1 once announced
+    if c > th and common[1] >= 0.0:
+        common[1] += 1.0
+        if common[1] * k[K.dt] >= THRUST_SETTLE_S - 1e-9:
+            common[1] = -1.0
+            events[4] = 1.0
+            n[0] += 1.0
+    elif c < k[K.clear] or (c <= th and common[1] > 0.0):
+        common[1] = 0.0
 
 
 @njit(cache=True)
@@ -103,9 +155,10 @@ def period(S, LS, C, LC, y_meas, r_cmd, inputs, n_inputs, known, out, LO):
         y[10] = xa[10] + wrap(y[10] - xa[10])             # continuous with the estimate
         guess = u_prev.copy()
         c, s = np.cos(xa[IPSI]), np.sin(xa[IPSI])
-        learn = y[IZ] > k[K.ground]                       # not in ground contact (FDDConfig)
+        aloft = y[IZ] > k[K.ground]                       # not in ground contact (FDDConfig)
         for j in range(n_inputs):
             u = inputs[j] if known[j] != 0.0 else guess
+            learn = aloft and u.min() > 0.0               # a motor commanded to zero: no E column
             estimate(S, LS, C, LC, y, u, known[j] != 0.0, j == n_inputs - 1, c, s, learn)
             guess = u.copy()
     out[:] = 0.0
@@ -122,7 +175,7 @@ def period(S, LS, C, LC, y_meas, r_cmd, inputs, n_inputs, known, out, LO):
         xabs[i] += k[K.F0]
     vec(out, LO, O.e_norm)[0] = e_norm
     if k[K.fdd] != 0.0:
-        monitor(S, LS, k, gh, out, LO)
+        monitor(S, LS, k, out, LO)
 
 
 @njit(cache=True)

@@ -8,7 +8,8 @@ Python objects (controller.py) keep views of the same slots. Which object owns w
   with its residual, its covariance and the gains after each cycle, as filterpy keeps them),
   xa (eq. 28's estimate after the last period) and unmodelled (the FDD's model terms);
 - the tracking law (eq. 30-44, 37-40, 51): xm, e1, r_shaped, ramping, K1, W;
-- the fault monitor: detected, announced;
+- the fault monitor: detected, announced (per motor), common (the thrust deficit common to all
+  motors, and its announcement's counter);
 - the period itself: u_prev (the last command), count (periods flown, projection hits, and the
   last period's adaptation and RBFNN flags).
 """
@@ -19,7 +20,7 @@ from ..layout import Slots, fields
 from ..model.rigid_body import BODY
 
 STATE = Slots("ST", "x_bar gamma Px Pg V res res_cov K_x K_gamma xa unmodelled "
-                    "xm e1 r_shaped ramping K1 W detected announced u_prev count")
+                    "xm e1 r_shaped ramping K1 W detected announced common u_prev count")
 ST = STATE.ids
 # count's entries
 N_PERIODS, N_CLIPPED, ACTIVE, APPLIED = range(4)
@@ -39,10 +40,10 @@ M = fields("M", BODY._fields + ("w", "kw", "fd_lo", "fd_hi", "F0", "dt", "unc", 
                                 "q_unmodelled", "q_missing"))
 
 # the output of one period (period.period)
-OUTPUT = Slots("O", "u gamma_hat x_abs e_norm events n_events")
+OUTPUT = Slots("O", "u gamma_hat x_abs e_norm events n_events thrust_margin")
 O = OUTPUT.ids
 
 
 def output_layout():
-    return OUTPUT.layout({"u": 4, "gamma_hat": 4, "x_abs": 16, "e_norm": 1, "events": 4,
-                          "n_events": 1})
+    return OUTPUT.layout({"u": 4, "gamma_hat": 4, "x_abs": 16, "e_norm": 1, "events": 5,
+                          "n_events": 1, "thrust_margin": 1})

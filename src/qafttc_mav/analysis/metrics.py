@@ -80,6 +80,34 @@ def final_error(run: RunLog) -> float:
     return float(np.mean(np.linalg.norm(err, axis=1)))
 
 
+def thrust_margin(run: RunLog) -> float | None:
+    """Mean over the last FINAL_WINDOW_S of the FDD's hover thrust over the maximum (null
+    without an FDD)."""
+    m = run.thrust_margin
+    if m is None or not np.isfinite(m).any():
+        return None
+    n = len(m)
+    dt = float(run.t[1] - run.t[0]) if n > 1 else 1.0
+    tail = m[max(0, n - max(1, int(round(FINAL_WINDOW_S / dt)))):]
+    return _num(float(np.nanmean(tail))) if np.isfinite(tail).any() else None
+
+
+AIRBORNE_M = 0.1          # "after take-off": from the first step the vehicle is above this
+
+
+def gamma_hat_range(run: RunLog) -> tuple[float | None, float | None]:
+    """The smallest and largest LOE estimate over all motors and every step from take-off on
+    (null without estimates, or if it never took off)."""
+    if not has_estimates(run):
+        return None, None
+    up = np.flatnonzero(run.x[:, IZ] > AIRBORNE_M)
+    if not len(up):
+        return None, None
+    g = run.gamma_hat[up[0]:]
+    g = g[np.isfinite(g)]
+    return (float(g.min()), float(g.max())) if g.size else (None, None)
+
+
 def _window_end(run: RunLog, t0: float, motor: int,
                 all_onsets: list[tuple[float, int, float]]) -> tuple[float | None, int]:
     """Time of that motor's next fault event after ``t0`` (None if none) and the step index where
@@ -203,6 +231,9 @@ def controller_metrics(run: RunLog, twin: RunLog | None) -> dict:
         "false_detections": false_detections(run),
         "max_overshoot_m": max_overshoot(run),
         "final_error_m": final_error(run),
+        "thrust_margin": thrust_margin(run),
+        "gamma_hat_min": gamma_hat_range(run)[0],
+        "gamma_hat_max": gamma_hat_range(run)[1],
     }
 
 
@@ -212,14 +243,18 @@ def scenario_metrics(name: str, seed: int, runs: dict, twins: dict) -> dict:
 
 
 # ------------------------------------------------------------------ several seeds
-def summarize_leaf(values: list) -> dict:
+WORST_IS_LOWEST = frozenset({"gamma_hat_min"})    # the one figure whose worst is its minimum
+
+
+def summarize_leaf(values: list, worst_is_lowest: bool = False) -> dict:
     """One leaf over the seeds.
 
     Boolean (``crashed``): {count: seeds where true, any, n: seeds with a value}.
     Numeric: {mean, std, worst, n, nulls}: mean and sample standard deviation (ddof 1; null
     unless n >= 2) over the n seeds that have a value; ``nulls`` = seeds where it is null (or
     missing). Every numeric figure is an error, a delay, an overshoot or a count, so worst = the
-    maximum, and worst is null as soon as one seed is null: a null delay means "never detected"
+    maximum (the minimum for the figures of WORST_IS_LOWEST, which bound from below), and worst
+    is null as soon as one seed is null: a null delay means "never detected"
     (or never within 0.05), which no finite value may hide. ``nulls`` > 0 with n > 0 flags that.
     """
     if any(isinstance(v, bool) for v in values):
@@ -230,7 +265,8 @@ def summarize_leaf(values: list) -> dict:
     arr = np.array(vals, dtype=float)
     worst = None
     if arr.size and nulls == 0:
-        worst = max(vals) if all(isinstance(v, int) for v in vals) else float(arr.max())
+        pick = min if worst_is_lowest else max
+        worst = pick(vals) if all(isinstance(v, int) for v in vals) else float(pick(arr))
     return {
         "mean": float(arr.mean()) if arr.size else None,
         "std": float(arr.std(ddof=1)) if arr.size >= 2 else None,
@@ -240,7 +276,7 @@ def summarize_leaf(values: list) -> dict:
     }
 
 
-def _summarize(values: list):
+def _summarize(values: list, key: str = ""):
     present = [v for v in values if v is not None]
     if present and all(isinstance(v, dict) for v in present):
         keys = list(dict.fromkeys(k for v in present for k in v))
@@ -250,13 +286,13 @@ def _summarize(values: list):
             if k in FAULT_ID_KEYS:
                 out[k] = next(c for c in col if c is not None)     # identity, not a figure
             else:
-                out[k] = _summarize(col)
+                out[k] = _summarize(col, k)
         return out
     if present and all(isinstance(v, list) for v in present):
         n = max(len(v) for v in present)
         return [_summarize([v[i] if isinstance(v, list) and i < len(v) else None for v in values])
                 for i in range(n)]
-    return summarize_leaf(values)
+    return summarize_leaf(values, key in WORST_IS_LOWEST)
 
 
 def seed_summary(per_seed: list[dict]) -> dict:
@@ -283,7 +319,9 @@ def _rows(first: dict) -> list[tuple[str, tuple]]:
     rows += [("crashed", ("crashed",)), ("false alarm max", ("false_alarm_max",)),
              ("false detections", ("false_detections",))]
     rows += [(f"max overshoot {a}", ("max_overshoot_m", a)) for a in AXES]
-    rows += [("final error (last 2 s)", ("final_error_m",))]
+    rows += [("final error (last 2 s)", ("final_error_m",)),
+             ("thrust margin (last 2 s)", ("thrust_margin",)),
+             ("LOE estimate min", ("gamma_hat_min",)), ("LOE estimate max", ("gamma_hat_max",))]
     for i, f in enumerate(first["faults"]):
         tag = _fault_tag(f)
         rows += [(f"{tag} err 2s", ("faults", i, "estimate_abs_error", "after_2s")),

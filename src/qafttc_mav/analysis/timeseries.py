@@ -26,6 +26,9 @@ def write_timeseries(runs: dict[str, RunLog], path: Path) -> None:
         header += [f"{kind}.gamma{i}" for i in range(1, 5)]
         header += [f"{kind}.gamma_hat{i}" for i in range(1, 5)]
         blocks += [run.x[:n], run.u[:n], run.pwm_us[:n], run.gamma[:n], run.gamma_hat[:n]]
+        if run.thrust_margin is not None:
+            header.append(f"{kind}.thrust_margin")
+            blocks.append(run.thrust_margin[:n, None])
     data = np.hstack(blocks)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="") as fh:

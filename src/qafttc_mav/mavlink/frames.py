@@ -162,18 +162,30 @@ def reference_from_ned(x, y, z, yaw):
 # ---------------------------------------------------------------------------------------------
 # The fault monitor's events as STATUSTEXT: the only place they become text, and are read back.
 FDD_RE = re.compile(r"FDD: motor (\d) (?:LOE (-?[0-9.]+)|fault cleared)(?: t=([0-9.]+))?\s*$")
+THRUST_MARGIN_NAME = "THR_MARGIN"   # NAMED_VALUE_FLOAT: hover thrust over the maximum (FDD)
+THRUST_RE = re.compile(r"FDD: thrust low, hover at (\d+)% of max(?: t=([0-9.]+))?\s*$")
 
 
 def fdd_text(ev, t_s: float | None = None) -> str:
-    """"FDD: motor 4 LOE 0.40" (a detection) / "FDD: motor 4 fault cleared", with " t=T" (the
-    control period's time, s) when ``t_s`` is given; ``ev`` an events.Detection or FddEvent."""
-    text = (f"FDD: motor {ev.motor} fault cleared" if ev.kind == "clear"
-            else f"FDD: motor {ev.motor} LOE {ev.gamma_hat:.2f}")
+    """"FDD: motor 4 LOE 0.40" (a detection) / "FDD: motor 4 fault cleared" / "FDD: thrust
+    low, hover at 62% of max" (a deficit common to every motor, not a fault), with " t=T" (the
+    control period's time, s) when ``t_s`` is given; ``ev`` an events.Detection or FddEvent.
+    At most 50 characters with the time (one STATUSTEXT)."""
+    if ev.kind == "thrust":
+        text = f"FDD: thrust low, hover at {min(ev.gamma_hat, 9.99) * 100:.0f}% of max"
+    elif ev.kind == "clear":
+        text = f"FDD: motor {ev.motor} fault cleared"
+    else:
+        text = f"FDD: motor {ev.motor} LOE {ev.gamma_hat:.2f}"
     return text if t_s is None else f"{text} t={t_s:.3f}"
 
 
 def parse_fdd_text(text: str):
     """The events.FddEvent of an FDD text with its time (:func:`fdd_text`), else None."""
+    m = THRUST_RE.match(text)
+    if m is not None:
+        return None if m.group(2) is None else FddEvent(float(m.group(2)), 0, "thrust",
+                                                        int(m.group(1)) / 100.0)
     m = FDD_RE.match(text)
     if m is None or m.group(3) is None:
         return None

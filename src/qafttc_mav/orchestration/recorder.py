@@ -8,7 +8,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..events import CrashEvent, FaultEvent, FddEvent
-from ..mavlink.frames import attitude_to_model, mav_string, parse_fdd_text, parse_vehicle_event
+from ..mavlink.frames import (THRUST_MARGIN_NAME, attitude_to_model, mav_string, parse_fdd_text,
+                              parse_vehicle_event)
 from ..mavlink.ids import DRIVER_COMPID, DRIVER_SYSID
 from ..scenario import Scenario
 from ..sim.runlog import RunLog
@@ -54,6 +55,7 @@ class Recorder:
         self.x = np.full((n_steps, NA), np.nan)
         self.u = np.full((n_steps, 4), np.nan)
         self.gh = np.full((n_steps, 4), np.nan)
+        self.margin = np.full(n_steps, np.nan)
         self.onsets: list[FaultEvent] = []
         self.crash: CrashEvent | None = None
         self.statustexts: list[str] = []
@@ -90,6 +92,10 @@ class Recorder:
                 k = self._k(msg.time_boot_ms)
                 if k is not None:
                     self.gh[k, int(name[3]) - 1] = msg.value
+            elif name == THRUST_MARGIN_NAME:
+                k = self._k(msg.time_boot_ms)
+                if k is not None:
+                    self.margin[k] = msg.value
         elif t == "STATUSTEXT":
             text = mav_string(msg.text)
             self.statustexts.append(text)
@@ -120,11 +126,14 @@ class Recorder:
         u = _ffill(self.u)
         # estimates whenever the companion sent any LOEi (mrac sends none: all NaN)
         gh = _ffill(self.gh) if not np.all(np.isnan(self.gh)) else self.gh.copy()
+        margin = _ffill(self.margin[:, None])[:, 0] if not np.all(np.isnan(self.margin)) \
+            else self.margin.copy()
         crashed = self.crash is not None
         return RunLog(controller, t, r, x, u, gamma, gh, crashed,
                       self.crash.t_s if crashed else None, self.crash.reason if crashed else "",
                       sorted(self.onsets), self.u_max,
-                      detections=sorted(self.detections, key=lambda d: d[0]))
+                      detections=sorted(self.detections, key=lambda d: d[0]),
+                      thrust_margin=margin)
 
 
 def _ffill(a: np.ndarray) -> np.ndarray:

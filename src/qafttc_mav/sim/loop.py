@@ -39,13 +39,13 @@ def fly_stretch(k0, k1, dt, r, noise, plant, plant_consts, ctrl, rec, with_gamma
     u_applied), updated in place; ``plant_consts`` (umax, parameters, coupling, h, substeps,
     crashed) the rest of control_period's arguments; ``ctrl`` the controller's buffers
     (state, its table, constants, theirs, output, its table: period.period's); ``rec`` the
-    record's (t, r, x, u, gamma, gamma-hat) arrays, whose rows k0.. are written. Writes the
+    record's (t, r, x, u, gamma, gamma-hat, thrust margin) arrays, whose rows k0.. are written. Writes the
     results vector ``res`` (R_*: the next period, the plant's event and value from
     control_period, on_ground)."""
     x, gamma, u_applied = plant
     umax, P, hc, h, n_sub, crashed = plant_consts
     S, LS, C, LC, out, LO = ctrl
-    rec_t, rec_r, rec_x, rec_u, rec_gamma, rec_gamma_hat = rec
+    rec_t, rec_r, rec_x, rec_u, rec_gamma, rec_gamma_hat, rec_margin = rec
     inputs = np.empty((1, 4))
     known = np.ones(1)
     u = vec(out, LO, O.u)
@@ -61,6 +61,7 @@ def fly_stretch(k0, k1, dt, r, noise, plant, plant_consts, ctrl, rec, with_gamma
         rec_gamma[k] = gamma
         if with_gamma_hat:
             rec_gamma_hat[k] = vec(out, LO, O.gamma_hat)
+            rec_margin[k] = vec(out, LO, O.thrust_margin)[0]
         event, value, on_ground = control_period(x, u, gamma, umax, u_applied, P, hc, h, n_sub,
                                                  crashed)
         res[R_K] = k + 1

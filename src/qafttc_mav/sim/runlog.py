@@ -17,7 +17,7 @@ class RunLog:
     x: np.ndarray             # (N, 16) true state x_a at t (z-up)
     u: np.ndarray             # (N, 4) commanded PWM inputs
     gamma: np.ndarray         # (N, 4) true LOE
-    gamma_hat: np.ndarray     # (N, 4) estimated LOE (NaN for mrac)
+    gamma_hat: np.ndarray     # (N, 4) the FDD's LOE per motor (NaN for mrac)
     crashed: bool = False
     crash_time_s: float | None = None
     crash_reason: str = ""
@@ -26,6 +26,8 @@ class RunLog:
     flight_wall_s: float | None = None   # wall time of the flight itself (MAVLink runs)
     # the fault monitor's events as the controller reported them
     detections: list[FddEvent] = field(default_factory=list)
+    # (N,) hover thrust over the maximum as the FDD estimates it (NaN for mrac; None: not recorded)
+    thrust_margin: np.ndarray | None = None
 
     @property
     def pwm_us(self) -> np.ndarray:
@@ -44,9 +46,10 @@ class RunRecorder:
         self.u = np.zeros((n_steps, 4))
         self.gamma = np.zeros((n_steps, 4))
         self.gamma_hat = np.full((n_steps, 4), np.nan)
+        self.thrust_margin = np.full(n_steps, np.nan)
         self.k = 0
 
-    def add(self, t, r, x, u, gamma, gamma_hat) -> None:
+    def add(self, t, r, x, u, gamma, gamma_hat, thrust_margin=None) -> None:
         k = self.k
         self.t[k] = t
         self.r[k] = r
@@ -55,6 +58,8 @@ class RunRecorder:
         self.gamma[k] = gamma
         if gamma_hat is not None:
             self.gamma_hat[k] = gamma_hat
+        if thrust_margin is not None:
+            self.thrust_margin[k] = thrust_margin
         self.k += 1
 
     def finish(self, crashed=False, crash_time_s=None, crash_reason="", fault_onsets=(),
@@ -62,5 +67,6 @@ class RunRecorder:
         k = self.k
         return RunLog(self.controller, self.t[:k], self.r[:k], self.x[:k], self.u[:k],
                       self.gamma[:k], self.gamma_hat[:k], crashed, crash_time_s, crash_reason,
-                      list(fault_onsets), self.pwm_max, detections=list(detections))
+                      list(fault_onsets), self.pwm_max, detections=list(detections),
+                      thrust_margin=self.thrust_margin[:k])
 

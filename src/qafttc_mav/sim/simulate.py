@@ -85,7 +85,8 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
             res = np.empty(N_RES)
             fly_stretch(k, max(end, k + 1), p.dt_s, r, noise,
                         (plant.x, plant.gamma, plant.u_applied), (*plant_args, plant.crashed),
-                        ctrl_args, (rec.t, rec.r, rec.x, rec.u, rec.gamma, rec.gamma_hat),
+                        ctrl_args, (rec.t, rec.r, rec.x, rec.u, rec.gamma, rec.gamma_hat,
+                                     rec.thrust_margin),
                         kind != "mrac", res)
             k_next = int(res[R_K])
             rec.k = k_next
@@ -98,7 +99,7 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
                 ctrl = TrackingController(p, ccfg, kind, y, d=d)
             info = ctrl.step(y, r, [plant.u_applied] if k else None)  # the input it applied
             _add_detections(detections, t, info.events)
-            rec.add(t, r, plant.x, info.u, plant.gamma, info.gamma_hat)
+            rec.add(t, r, plant.x, info.u, plant.gamma, info.gamma_hat, info.thrust_margin)
             plant.step(info.u)
             k_next = k + 1
         if plant.crashed and crash_t is None:
