@@ -88,8 +88,15 @@ def test_companion_loe_estimates_reach_the_gcs(sample):
                      pid_str(m.name) == f"LOE{i}")
         # 10 Hz by default: enough for a GCS, a fifth of the link load of every step
         assert 8.0 <= rate <= 10.5, f"NAMED_VALUE_FLOAT LOE{i} at {rate:.1f} Hz"
-    vals = [m.value for _, m in sample if m.get_type() == "NAMED_VALUE_FLOAT"]
+    vals = [m.value for _, m in sample if m.get_type() == "NAMED_VALUE_FLOAT" and
+            pid_str(m.name).startswith("LOE")]
     assert max(abs(v) for v in vals) < 0.1, "no fault, yet gamma-hat is large"
+    # the FDD's hover thrust over the maximum, with the estimates: the nominal vehicle's here
+    margin = [m.value for _, m in sample if m.get_type() == "NAMED_VALUE_FLOAT" and
+              pid_str(m.name) == "THR_MARGIN"]
+    assert 8.0 <= _rate(sample, lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and
+                        pid_str(m.name) == "THR_MARGIN") <= 10.5
+    assert all(0.42 < v < 0.53 for v in margin), margin
     # the diagnosis as one number (no motor diagnosed faulty), on change and at 1 Hz
     fdd = [m for _, m in sample if m.get_type() == "NAMED_VALUE_INT" and pid_str(m.name) == "FDD"]
     assert fdd and all(m.value == 0 for m in fdd)

@@ -15,7 +15,8 @@ from qafttc_mav import cli
 FAULT = {"t_s": 3.0, "motor": 2, "loe": 0.3}
 DURATION = 9.0
 CONTROLLER_KEYS = {"rms_error_m", "crashed", "faults", "false_alarm_max", "false_detections",
-                   "max_overshoot_m", "final_error_m"}
+                   "max_overshoot_m", "final_error_m", "thrust_margin", "gamma_hat_min",
+                   "gamma_hat_max"}
 FAULT_KEYS = {"t_s", "motor", "loe", "estimate_abs_error", "time_to_within_0p05_s",
               "detection_delay_s", "peak_deviation_m"}
 STATE = ("x", "vx", "y", "vy", "z", "vz", "phi", "phi_rate", "theta", "theta_rate", "psi",
@@ -70,6 +71,7 @@ def test_timeseries_columns(runs, p):
         expected += [f"{kind}.pwm{i}_us" for i in range(1, 5)]
         expected += [f"{kind}.gamma{i}" for i in range(1, 5)]
         expected += [f"{kind}.gamma_hat{i}" for i in range(1, 5)]
+        expected += [f"{kind}.thrust_margin"]
         assert set(expected) <= set(header)
     n = int(round(DURATION / p.dt_s))
     assert len(cols["t_s"]) == n
@@ -81,6 +83,10 @@ def test_timeseries_columns(runs, p):
         assert np.all(g[:k] == 0.0) and np.all(g[k:] == 0.3)
     assert np.all(np.isnan(cols["mrac.gamma_hat2"]))
     assert np.all(np.isfinite(cols["afttcs.gamma_hat2"]))
+    # the FDD's hover thrust over the maximum: the nominal vehicle's (no payload here)
+    assert np.all(np.isnan(cols["mrac.thrust_margin"]))
+    np.testing.assert_allclose(cols["afttcs.thrust_margin"], p.hover_input / p.pwm_input_max,
+                               atol=0.03)
     # PWM in microseconds within 1000..2000
     pwm = cols["afttcs.pwm1_us"]
     assert pwm.min() >= 1000.0 and pwm.max() <= 2000.0

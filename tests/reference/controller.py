@@ -261,9 +261,9 @@ class ReferenceController:
                 self.rbfnn.update(e, self.d.P, self.dt)
         u = self._limited(u, gamma_hat)                              # eq. 51, limits
         # eq. 37 (32 without the RBFNN) in error coordinates: r is constant over the period
-        xm_next = self.d.Amd @ xm + self.d.Bmd_mod @ term
-        if self.features.integral:                                   # eq. 30: e1' = r - y
-            self._integrate(xm, xm_next, xa, r)
+        xm_next = self.d.Amd @ xm + self.d.Bmd_mod @ term            # integral states stay 0
+        if self.features.integral:                                   # eq. 30: e1' = y_m - y
+            self._integrate(e, xm, xa, u, c, s)
         self.xm = rotate(xm_next, c, s, self.pairs)
         return u, float(np.sqrt(e @ e))
 
@@ -331,26 +331,24 @@ class ReferenceController:
         x[IPSI] = wrap_angle(x[IPSI])
         return to_heading(x, c, s, self.pairs)
 
-    def _integrate(self, xm: np.ndarray, xm_next: np.ndarray, xa: np.ndarray,
-                   r: np.ndarray) -> None:
-        """Eq. 30's e1' = r - y, with anti-wind-up (conditional integration): an axis integrates
-        only while its shaped reference is at the set-point and the reference model's output is
-        within ``integral_gate`` of it (not while the reference ramps or the reference model is
-        still on its way: that lag is the designed response, not a model error), and |e1| is
-        clamped. The reference model's own integral states (eq. 32) get the same gate and clamp,
-        so the model error e carries no wind-up. Without the gate a 6 m move wound e1 up to its
-        clamp and the vehicle settled 0.65 m off the set-point (issue 7)."""
-        lim, gate, dt = self.cfg.integral_limit, self.cfg.integral_gate, self.dt
+    def _integrate(self, e: np.ndarray, xm: np.ndarray, xa: np.ndarray, u: np.ndarray,
+                   c: float, s: float) -> None:
+        """Eq. 30 on the output the reference model does not explain: e1' = y_m - y in the
+        world frame (``e`` = x_m - x in the heading frame), r - y once the model has settled.
+        Anti-wind-up: nothing integrates in a period with a motor at its limit, an axis only
+        once its shaped reference has stopped and the reference model (``xm``, heading frame)
+        is within ``integral_model_settled`` of it and the vehicle (``xa``) moves on that axis
+        at less than ``integral_rate_settled``; |e1| is clamped."""
+        if np.any(u <= 0.0) or np.any(u >= self.p.pwm_input_max):
+            return
+        ew = rotate(e, c, s, self.pairs)
+        err = [ew[IX], ew[IY], ew[IZ], wrap_angle(ew[IPSI])]
+        lim, band = self.cfg.integral_limit, self.cfg.integral_model_settled
+        xm_w = rotate(xm, c, s, self.pairs)             # the model relative to the shaped r
         for i, idx in enumerate(self._out):
-            err = float(r[i] - xa[idx])
-            if i == 3:
-                err = wrap_angle(err)
-            # xm is in error coordinates: its output entries are y_m - r
-            if self._ramping[i] or abs(xm[idx]) > gate or abs(err) > gate:
-                xm_next[NA + i] = xm[NA + i]                     # hold both integrals
-            else:
-                self.e1[i] = min(max(self.e1[i] + dt * err, -lim), lim)
-                xm_next[NA + i] = min(max(xm_next[NA + i], -lim), lim)
+            if not self._ramping[i] and abs(xm_w[idx]) <= band and \
+                    abs(xa[idx + 1]) <= self.cfg.integral_rate_settled:
+                self.e1[i] = min(max(self.e1[i] + self.dt * err[i], -lim), lim)
 
     def _unwrap_heading(self, y: np.ndarray) -> np.ndarray:
         """A measured yaw in (-pi, pi] made continuous with the estimate (the models need psi

@@ -53,7 +53,7 @@ class Design:
     Am: np.ndarray
     Bm: np.ndarray
     P: np.ndarray
-    Amd: np.ndarray     # ZOH of the reference model (eq. 32)
+    Amd: np.ndarray     # ZOH of the reference model (eq. 32) on the proportional loop
     Bmd_mod: np.ndarray  # ZOH input matrix of the RBFNN term (eq. 37)
     Ad: np.ndarray      # ZOH of eq. 7 for the ATSKF (eq. 12), at psi = 0
     Bd: np.ndarray
@@ -90,7 +90,11 @@ def design(p: VehicleParams, cfg: ControllerConfig, kind: str) -> Design:
     Am_p = act.A + act.B @ K1[:, :NA]
     P = np.zeros((n, n))
     P[:NA, :NA] = lyapunov_P(Am_p, cfg.adaptation.lyapunov_q * np.eye(NA))
-    Amd, Bmd_mod = discretize(Am, np.eye(n), p.dt_s)
+    # the reference model flies the proportional loop: its integral states stay 0 (eq. 30's
+    # integral acts on what the model does not explain, kernels.integrate), so with integral
+    # action the model is eq. 32 on A_a + B K_1[:, x_a], the same model as mrac's
+    Amd, Bmd_mod = np.zeros((n, n)), np.zeros((n, n))
+    Amd[:NA, :NA], Bmd_mod[:NA, :NA] = discretize(Am_p, np.eye(NA), p.dt_s)
     Ad, Bd = discretize(act.A, act.B, p.dt_s)
     Cy = np.zeros((NP, NA))
     Cy[:, :NP] = np.eye(NP)

@@ -8,7 +8,7 @@ flies. The same equations in numpy are the reference the tests compare with
 - :func:`rbfnn_step`: eq. 38-40 and eq. 43 (Remark 3's threshold and projection);
 - :func:`law`: one period of the tracking law: reference shaping, the heading-frame tracking
   error, eq. 41/34, the RBFNN term, eq. 51 and the input limits, eq. 37 (32) for the reference
-  model and eq. 30's integral with its anti-wind-up.
+  model and eq. 30's integral of the model-following error with its anti-wind-up.
 
 They read the controller's state and constants from its buffers (afttcs/state.py).
 """
@@ -220,21 +220,29 @@ def tracking_error(xa, e1, r, n, integral):
 
 
 @njit(cache=True)
-def integrate(xa, r, xm, xm_next, e1, ramping, k):
-    """Eq. 30's e1' = r - y with conditional integration: an axis integrates only while its
-    shaped reference is at the set-point and the reference model's output is within the gate
-    of it; |e1| is clamped; the reference model's own integral states get the same gate and
-    clamp (docs/design-choices.md, "Eq. 30")."""
-    lim, gate, dt = k[K.limit], k[K.gate], k[K.dt]
+def integrate(e, xm_w, xa, e1, ramping, saturated, c, s, k):
+    """Eq. 30's integral on the output the reference model does not explain: e1' = y_m - y
+    (world frame; ``e`` = x_m - x is in the heading frame at (c, s)), which is r - y once the
+    model has settled, so a steady offset of any size is removed, while the designed transient
+    (the model's) adds nothing to it. Anti-wind-up: no axis integrates in a period with a motor
+    at its limit (``saturated``); an axis only once its shaped reference has stopped and the
+    reference model (``xm_w``, world frame, relative to the shaped reference) is within
+    K.settle of it and the vehicle (the estimate ``xa``) moves on that axis at less than
+    K.settle_rate: a steady offset, not a plant slower than the model still on its way (which
+    would wind the integral up over a step); |e1| is clamped (docs/design-choices.md,
+    "Eq. 30")."""
+    if saturated:
+        return
+    lim, dt, band, rate = k[K.limit], k[K.dt], k[K.settle], k[K.settle_rate]
+    err = np.empty(4)
+    err[0] = c * e[0] - s * e[2]
+    err[1] = s * e[0] + c * e[2]
+    err[2] = e[4]
+    err[3] = wrap(e[10])
     for i in range(4):
-        err = r[i] - xa[OUT_INDEX[i]]
-        if i == 3:
-            err = wrap(err)
-        if ramping[i] or abs(xm[OUT_INDEX[i]]) > gate or abs(err) > gate:
-            xm_next[16 + i] = xm[16 + i]
-        else:
-            e1[i] = min(max(e1[i] + dt * err, -lim), lim)
-            xm_next[16 + i] = min(max(xm_next[16 + i], -lim), lim)
+        if not ramping[i] and abs(xm_w[OUT_INDEX[i]]) <= band and \
+                abs(xa[OUT_INDEX[i] + 1]) <= rate:
+            e1[i] = min(max(e1[i] + dt * err[i], -lim), lim)
 
 
 @njit(cache=True)
@@ -267,9 +275,13 @@ def law(S, LS, C, LC, xa, r_cmd, gamma_hat, first):
     if k[K.rbfnn] != 0.0:
         term, applied = rbfnn_step(x, e, C, LC, mat(S, LS, ST.W), n, active)
     limited(u, gamma_hat, k)
-    xm_next = Amd @ xm + mat(C, LC, CT.Bmd) @ term
+    xm_next = Amd @ xm + mat(C, LC, CT.Bmd) @ term   # its integral states stay 0 (design.py)
     if integral:
-        integrate(xa, r, xm, xm_next, e1, ramping, k)
+        saturated = False
+        for i in range(4):
+            if u[i] <= 0.0 or u[i] >= k[K.u_max]:
+                saturated = True
+        integrate(e, xm_w, xa, e1, ramping, saturated, c, s, k)
     rotate_pairs(xm_next, c, s, integral)
     xm_w[:] = xm_next
     count = vec(S, LS, ST.count)
