@@ -56,6 +56,5 @@ envelope:                         # set-points outside are rejected (companion)
 reference_rate_limit: [1.0, 1.0, 0.5, 0.5]   # x, y, z (m/s), psi (rad/s)
 integral_limit: 3.0               # |e1| clamp, m s
 integral_model_settled: 0.05      # integrate y_m - y on an axis once the reference model is within 0.05 m (rad) of r
-integral_rate_settled: 0.05       # and the vehicle moves on it at less than 0.05 m/s (rad/s): a steady offset
 detect_threshold: 0.1             # STATUSTEXT "FDD: motor i LOE g" above this
 clear_threshold: 0.05             # and "cleared" below this

@@ -252,18 +252,20 @@ class ReferenceController:
         # the reference model starts where the vehicle is
         xm = to_heading(self.xm, c, s, self.pairs) if self.steps else x.copy()
         e = xm - x                                                   # model tracking error
-        self.gains.update(e, x, self.dt)                             # eq. 41
+        ea = e.copy()
+        ea[IF] = 0.0                         # the thrusts' equilibrium is the vehicle's, not the model's
+        self.gains.update(ea, x, self.dt)                            # eq. 41
         u = self.gains.control(x, self.u0)                           # eq. 34
         term = np.zeros(self.n)
         if self.rbfnn is not None:                                   # eq. 37-40, 43
             term = self.rbfnn.modification(x)
             if self.gains.active:                                    # same dead zone as eq. 41
-                self.rbfnn.update(e, self.d.P, self.dt)
+                self.rbfnn.update(ea, self.d.P, self.dt)
         u = self._limited(u, gamma_hat)                              # eq. 51, limits
         # eq. 37 (32 without the RBFNN) in error coordinates: r is constant over the period
         xm_next = self.d.Amd @ xm + self.d.Bmd_mod @ term            # integral states stay 0
         if self.features.integral:                                   # eq. 30: e1' = y_m - y
-            self._integrate(e, xm, xa, u, c, s)
+            self._integrate(e, xm, u, c, s)
         self.xm = rotate(xm_next, c, s, self.pairs)
         return u, float(np.sqrt(e @ e))
 
@@ -331,14 +333,13 @@ class ReferenceController:
         x[IPSI] = wrap_angle(x[IPSI])
         return to_heading(x, c, s, self.pairs)
 
-    def _integrate(self, e: np.ndarray, xm: np.ndarray, xa: np.ndarray, u: np.ndarray,
-                   c: float, s: float) -> None:
+    def _integrate(self, e: np.ndarray, xm: np.ndarray, u: np.ndarray, c: float,
+                   s: float) -> None:
         """Eq. 30 on the output the reference model does not explain: e1' = y_m - y in the
         world frame (``e`` = x_m - x in the heading frame), r - y once the model has settled.
         Anti-wind-up: nothing integrates in a period with a motor at its limit, an axis only
         once its shaped reference has stopped and the reference model (``xm``, heading frame)
-        is within ``integral_model_settled`` of it and the vehicle (``xa``) moves on that axis
-        at less than ``integral_rate_settled``; |e1| is clamped."""
+        is within ``integral_model_settled`` of it; |e1| is clamped."""
         if np.any(u <= 0.0) or np.any(u >= self.p.pwm_input_max):
             return
         ew = rotate(e, c, s, self.pairs)
@@ -346,8 +347,7 @@ class ReferenceController:
         lim, band = self.cfg.integral_limit, self.cfg.integral_model_settled
         xm_w = rotate(xm, c, s, self.pairs)             # the model relative to the shaped r
         for i, idx in enumerate(self._out):
-            if not self._ramping[i] and abs(xm_w[idx]) <= band and \
-                    abs(xa[idx + 1]) <= self.cfg.integral_rate_settled:
+            if not self._ramping[i] and abs(xm_w[idx]) <= band:
                 self.e1[i] = min(max(self.e1[i] + self.dt * err[i], -lim), lim)
 
     def _unwrap_heading(self, y: np.ndarray) -> np.ndarray:

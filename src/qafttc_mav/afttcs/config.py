@@ -103,7 +103,6 @@ class ControllerConfig:
     reference_rate_limit: tuple[float, float, float, float]  # shaping of r: x, y, z (m/s), psi (rad/s)
     integral_limit: float           # |e1| clamp (anti wind-up), m s
     integral_model_settled: float   # an axis integrates once |y_m - r| is below this (m, rad)
-    integral_rate_settled: float    # and its rate |y'| below this (m/s, rad/s)
     detect_threshold: float         # gamma-hat above this: fault detected (STATUSTEXT)
     clear_threshold: float          # gamma-hat below this: fault cleared
 
@@ -112,9 +111,8 @@ class ControllerConfig:
             raise ValueError("reference_rate_limit", "must be 4 entries > 0")
         if self.integral_limit <= 0:
             raise ValueError("integral_limit", "must be > 0")
-        for name in ("integral_model_settled", "integral_rate_settled"):
-            if getattr(self, name) <= 0:
-                raise ValueError(name, "must be > 0")
+        if self.integral_model_settled <= 0:
+            raise ValueError("integral_model_settled", "must be > 0")
         if not 0 < self.clear_threshold < self.detect_threshold < 1:
             raise ValueError("detect_threshold", "need 0 < clear_threshold < detect_threshold < 1")
 

@@ -87,7 +87,6 @@ def _constants(p: VehicleParams, cfg: ControllerConfig, d: Design, kind: str):
         "inv2b2": 1.0 / (2.0 * nc.width ** 2), "tau": nc.tau, "w_max": nc.w_max,
         "threshold": nc.threshold, "gamma_max": cc.gamma_max, "deadband": cc.deadband,
         "u_max": p.pwm_input_max, "limit": cfg.integral_limit, "settle": cfg.integral_model_settled,
-        "settle_rate": cfg.integral_rate_settled,
         "integral": d.features.integral, "rbfnn": d.features.rbfnn,
         "compensation": d.features.compensation, "F0": p.hover_thrust_n,
         "detect": cfg.detect_threshold, "clear": cfg.clear_threshold, "fdd": kind != "mrac",

@@ -220,28 +220,25 @@ def tracking_error(xa, e1, r, n, integral):
 
 
 @njit(cache=True)
-def integrate(e, xm_w, xa, e1, ramping, saturated, c, s, k):
+def integrate(e, xm_w, e1, ramping, saturated, c, s, k):
     """Eq. 30's integral on the output the reference model does not explain: e1' = y_m - y
     (world frame; ``e`` = x_m - x is in the heading frame at (c, s)), which is r - y once the
     model has settled, so a steady offset of any size is removed, while the designed transient
     (the model's) adds nothing to it. Anti-wind-up: no axis integrates in a period with a motor
     at its limit (``saturated``); an axis only once its shaped reference has stopped and the
     reference model (``xm_w``, world frame, relative to the shaped reference) is within
-    K.settle of it and the vehicle (the estimate ``xa``) moves on that axis at less than
-    K.settle_rate: a steady offset, not a plant slower than the model still on its way (which
-    would wind the integral up over a step); |e1| is clamped (docs/design-choices.md,
-    "Eq. 30")."""
+    K.settle of it (the designed transient is the model's, not an offset); |e1| is clamped
+    (docs/design-choices.md, "Eq. 30")."""
     if saturated:
         return
-    lim, dt, band, rate = k[K.limit], k[K.dt], k[K.settle], k[K.settle_rate]
+    lim, dt, band = k[K.limit], k[K.dt], k[K.settle]
     err = np.empty(4)
     err[0] = c * e[0] - s * e[2]
     err[1] = s * e[0] + c * e[2]
     err[2] = e[4]
     err[3] = wrap(e[10])
     for i in range(4):
-        if not ramping[i] and abs(xm_w[OUT_INDEX[i]]) <= band and \
-                abs(xa[OUT_INDEX[i] + 1]) <= rate:
+        if not ramping[i] and abs(xm_w[OUT_INDEX[i]]) <= band:
             e1[i] = min(max(e1[i] + dt * err[i], -lim), lim)
 
 
@@ -266,14 +263,17 @@ def law(S, LS, C, LC, xa, r_cmd, gamma_hat, first):
         xm = xm_w.copy()
         rotate_pairs(xm, c, -s, integral)
     e = xm - x                                  # the model tracking error
-    u, active, clipped = mrac_step(e, x, mat(C, LC, CT.P), mat(C, LC, CT.BtP),
+    ea = e.copy()                               # what eq. 41 and 43 read: not the thrusts, whose
+    for i in range(12, 16):                     # equilibrium is the vehicle's hover thrust, not
+        ea[i] = 0.0                             # the model's (docs/design-choices.md, "Eq. 41")
+    u, active, clipped = mrac_step(ea, x, mat(C, LC, CT.P), mat(C, LC, CT.BtP),
                                    mat(S, LS, ST.K1), mat(C, LC, CT.lo), mat(C, LC, CT.hi),
                                    k[K.rate], k[K.dead_zone], k[K.dt], k[K.u0],
                                    int(k[K.n_adapt]))
     applied = False
     term = np.zeros(n)
     if k[K.rbfnn] != 0.0:
-        term, applied = rbfnn_step(x, e, C, LC, mat(S, LS, ST.W), n, active)
+        term, applied = rbfnn_step(x, ea, C, LC, mat(S, LS, ST.W), n, active)
     limited(u, gamma_hat, k)
     xm_next = Amd @ xm + mat(C, LC, CT.Bmd) @ term   # its integral states stay 0 (design.py)
     if integral:
@@ -281,7 +281,7 @@ def law(S, LS, C, LC, xa, r_cmd, gamma_hat, first):
         for i in range(4):
             if u[i] <= 0.0 or u[i] >= k[K.u_max]:
                 saturated = True
-        integrate(e, xm_w, xa, e1, ramping, saturated, c, s, k)
+        integrate(e, xm_w, e1, ramping, saturated, c, s, k)
     rotate_pairs(xm_next, c, s, integral)
     xm_w[:] = xm_next
     count = vec(S, LS, ST.count)

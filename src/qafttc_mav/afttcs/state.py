@@ -31,7 +31,7 @@ CT = CONSTANTS.ids
 
 # the scalars slot (CT.scal), entry by entry
 K = fields("K", "q_gamma adaptive alpha_min alpha_max u0 rate dead_zone dt n_adapt inv2b2 tau "
-                "w_max threshold gamma_max deadband u_max limit settle settle_rate integral rbfnn "
+                "w_max threshold gamma_max deadband u_max limit settle integral rbfnn "
                 "compensation F0 detect clear fdd ground")
 
 # the nominal parameters of the FDD's model terms (CT.fdd; kernels.model_terms): eq. 1's body
