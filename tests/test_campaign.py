@@ -173,6 +173,26 @@ def test_resume_continues_without_duplicates(tmp_path):
     assert _table(out).num_rows == 8
 
 
+def test_a_fault_free_case_is_its_own_twin(tmp_path):
+    """loe 0: no twin is flown for the case (it would be the same flight), its peak deviation
+    is 0 against itself; a faulted case of the same key still gets its twin."""
+    camp = write(tmp_path, BASE.replace("motor: [1, [2, 4]]", "motor: [1]")
+                 .replace("loe: [0.3]", "loe: [0.0, 0.3]").replace("seed: [0, 1]", "seed: [0]")
+                 .replace("duration_s: 10.0", "duration_s: 5.0"))
+    out = tmp_path / "o"
+    s = run_campaign(camp, out, workers=1)
+    assert s["run"]["flights_flown"] == 4 + 2          # 2 cases x 2 controllers, 2 twins
+    t = _table(out).to_pandas()
+    free = t[t.loe == 0.0]
+    assert len(free) == 2 and (free.peak_deviation_m == 0.0).all()
+    assert (t[t.loe == 0.3].peak_deviation_m > 0.0).all()
+    assert len(list((out / "twins").glob("*.npz"))) == 2
+    only_free = write(tmp_path, camp.read_text().replace("loe: [0.0, 0.3]", "loe: [0.0]"),
+                      "free.yaml")
+    s = run_campaign(only_free, tmp_path / "f", workers=1)
+    assert s["run"]["flights_flown"] == 2 and not list((tmp_path / "f" / "twins").glob("*"))
+
+
 def test_a_changed_campaign_in_the_same_out_is_an_error(tmp_path):
     out = tmp_path / "r"
     path = write(tmp_path, BASE)

@@ -253,7 +253,7 @@ class ReferenceController:
         xm = to_heading(self.xm, c, s, self.pairs) if self.steps else x.copy()
         e = xm - x                                                   # model tracking error
         ea = e.copy()
-        ea[IF] = 0.0                         # the thrusts' equilibrium is the vehicle's, not the model's
+        ea[IF] = e[IF] - e[IF].mean()        # the thrusts' common equilibrium is the vehicle's
         self.gains.update(ea, x, self.dt)                            # eq. 41
         u = self.gains.control(x, self.u0)                           # eq. 34
         term = np.zeros(self.n)

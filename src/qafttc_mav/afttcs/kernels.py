@@ -263,9 +263,10 @@ def law(S, LS, C, LC, xa, r_cmd, gamma_hat, first):
         xm = xm_w.copy()
         rotate_pairs(xm, c, -s, integral)
     e = xm - x                                  # the model tracking error
-    ea = e.copy()                               # what eq. 41 and 43 read: not the thrusts, whose
-    for i in range(12, 16):                     # equilibrium is the vehicle's hover thrust, not
-        ea[i] = 0.0                             # the model's (docs/design-choices.md, "Eq. 41")
+    ea = e.copy()                               # what eq. 41 and 43 read: not the thrusts' common
+    mean_f = 0.25 * (e[12] + e[13] + e[14] + e[15])   # part, whose equilibrium is the vehicle's
+    for i in range(12, 16):                     # hover thrust, not the model's
+        ea[i] = e[i] - mean_f                   # (docs/design-choices.md, "Eq. 41 and 43")
     u, active, clipped = mrac_step(ea, x, mat(C, LC, CT.P), mat(C, LC, CT.BtP),
                                    mat(S, LS, ST.K1), mat(C, LC, CT.lo), mat(C, LC, CT.hi),
                                    k[K.rate], k[K.dead_zone], k[K.dt], k[K.u0],

@@ -15,6 +15,7 @@ Work in ``--out DIR``:
 Engines: ``local`` (a process pool, ``--workers`` default the number of cores) and ``ray``
 (a local ``ray.init()`` or ``--ray-address`` for a cluster; ``pip install -e '.[ray]'``).
 Twins go first (their tasks do not depend on anything), then the cases, each given its twin.
+A fault-free case (loe 0) is its own twin: no twin is flown for it.
 """
 
 from __future__ import annotations
@@ -267,7 +268,7 @@ def run_campaign(campaign_path: str | Path, out: str | Path, workers: int | None
     tasks = [Task(campaign_path, c, k, c.twin_key(), transport) for c in cases
              for k in campaign.controllers]
     todo = [t for t in tasks if t.key not in journal.rows]
-    twin_keys = sorted({(t.controller, t.twin_key) for t in todo})
+    twin_keys = sorted({(t.controller, t.twin_key) for t in todo if t.case.faulted})
     twin_tasks = [Task(campaign_path, None, k, tk, transport) for k, tk in twin_keys]
     twin_todo = [t for t in twin_tasks if not journal.has_twin(t.key)]
     total = len(tasks) + len(twin_tasks)
@@ -289,6 +290,9 @@ def run_campaign(campaign_path: str | Path, out: str | Path, workers: int | None
             prog.step()
         items, twins = [], {}           # each twin read once (cases share a few twins)
         for t in todo:
+            if not t.case.faulted:
+                items.append((t, None))         # its own twin (flights.run_task)
+                continue
             tkey = Task(campaign_path, None, t.controller, t.twin_key, transport).key
             if tkey not in twins:
                 twins[tkey] = journal.load_twin(tkey) if journal.has_twin(tkey) else None

@@ -59,6 +59,11 @@ class Case:
     seed: int
     variant: tuple[tuple[str, float | str], ...] = ()    # the optional axes given, by name
 
+    @property
+    def faulted(self) -> bool:
+        """The case injects a fault (loe 0: a fault-free flight, its own twin)."""
+        return self.loe > 0.0
+
     def twin_key(self) -> tuple:
         """Cases with the same key share their fault-free twin (per controller)."""
         return (self.delta_a, self.seed) + ((self.variant,) if self.variant else ())
