@@ -230,3 +230,23 @@ def test_cli_malformed_yaml_is_one_line(tmp_path, capsys):
     assert rc == 2
     assert "Traceback" not in err
     assert len(err.strip().splitlines()) == 1, err
+
+
+def test_scenarios_and_campaigns_by_name_or_path_from_any_directory(tmp_path, monkeypatch):
+    """A bare name is looked up in configs/scenarios or configs/campaigns, a relative path
+    also under the repository, whatever the working directory; an unknown name is a
+    ConfigError that lists the names there are."""
+    from qafttc_mav.campaign.spec import load_campaign, resolve_campaign_path
+    from qafttc_mav.scenario import load_scenario, resolve_scenario_path
+    monkeypatch.chdir(tmp_path)                          # not the repository
+    assert load_scenario("scenario2").name == "scenario2"
+    assert load_campaign("smoke").name == "smoke"
+    assert load_campaign("configs/campaigns/smoke.yaml").name == "smoke"
+    assert resolve_scenario_path("configs/scenarios/hover.yaml").exists()
+    with pytest.raises(ConfigError, match=r"no scenario named 'scenario4'.*scenario1, "
+                                          r"scenario1_payload, scenario2, scenario3"):
+        resolve_scenario_path("scenario4")
+    with pytest.raises(ConfigError, match=r"no campaign named 'smok'.*envelope, smoke"):
+        resolve_campaign_path("smok")
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_scenario("nowhere/else.yaml")

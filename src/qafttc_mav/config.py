@@ -60,6 +60,26 @@ ConfigLoader.add_implicit_resolver(
     list("-+0123456789."))
 
 
+def resolve_named(name_or_path: str | Path, directory: Path, what: str) -> Path:
+    """A config file by path or by name, from any working directory: a path that exists as
+    given; a relative path that exists under the repository ("configs/campaigns/smoke.yaml");
+    a bare name in ``directory`` ("scenario2"). A name that is not there is a ConfigError that
+    lists the ones there are; a path that is nowhere is returned as given (load_yaml says it
+    cannot be read)."""
+    p = Path(name_or_path)
+    if p.exists():
+        return p
+    if p.suffix in (".yaml", ".yml") or len(p.parts) > 1:
+        in_repo = REPO_CONFIGS.parent / p
+        return in_repo if not p.is_absolute() and in_repo.exists() else p
+    q = directory / f"{p.name}.yaml"
+    if not q.exists():
+        names = sorted(f.stem for f in directory.glob("*.yaml"))
+        raise ConfigError(q, "<file>", f"no {what} named {p.name!r} in {directory}; there are: "
+                                       f"{', '.join(names)}")
+    return q
+
+
 def load_yaml(path: str | Path) -> dict:
     """Read a YAML mapping; a missing file or a non-mapping top level is a ConfigError."""
     path = Path(path)

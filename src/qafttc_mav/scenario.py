@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import REPO_CONFIGS, from_mapping, load_yaml
+from .config import REPO_CONFIGS, from_mapping, load_yaml, resolve_named
 from .errors import ConfigError
 from .faults import Fault, gamma_at
 from .uncertainty import Uncertainty
@@ -131,11 +131,9 @@ def check_run_size(scenario: Scenario, dt_s: float, path: str | Path) -> None:
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
-    """A path as given, or a bare name looked up in configs/scenarios/ ('scenario2')."""
-    p = Path(name_or_path)
-    if p.exists() or p.suffix in (".yaml", ".yml") or len(p.parts) > 1:
-        return p
-    return SCENARIO_DIR / f"{p.name}.yaml"
+    """A scenario by path or by name in configs/scenarios/ ('scenario2'), from any working
+    directory (config.resolve_named)."""
+    return resolve_named(name_or_path, SCENARIO_DIR, "scenario")
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..errors import ConfigError, QafttcError
 from .flights import COLUMNS, ResultKind, Task, TaskResult, error_row, run_task
-from .spec import UNCERTAINTY_AXES, Campaign, load_campaign, spec_changes
+from .spec import UNCERTAINTY_AXES, Campaign, load_campaign, resolve_campaign_path, spec_changes
 
 log = logging.getLogger(__name__)
 
@@ -251,7 +251,7 @@ def run_campaign(campaign_path: str | Path, out: str | Path, workers: int | None
                  campaign: Campaign | None = None) -> dict:
     """Fly the campaign of ``campaign_path`` (``campaign``: the same file, already loaded) into
     ``out``; returns the summary."""
-    campaign_path = str(Path(campaign_path).resolve())
+    campaign_path = str(resolve_campaign_path(campaign_path).resolve())
     if campaign is None:
         campaign = load_campaign(campaign_path)
     if transport not in ("inprocess", "mavlink"):

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from ..afttcs.controller import CONTROLLER_KINDS
-from ..config import from_mapping, load_yaml, short
+from ..config import REPO_CONFIGS, from_mapping, load_yaml, resolve_named, short
 from ..errors import ConfigError
 from ..faults import Fault
 from ..scenario import PLANTS, Scenario, load_scenario, resolve_scenario_path
@@ -214,8 +214,17 @@ class CampaignFile:
         return out
 
 
+CAMPAIGN_DIR = REPO_CONFIGS / "campaigns"
+
+
+def resolve_campaign_path(name_or_path: str | Path) -> Path:
+    """A campaign by path or by name in configs/campaigns/ ('smoke'), from any working
+    directory (config.resolve_named)."""
+    return resolve_named(name_or_path, CAMPAIGN_DIR, "campaign")
+
+
 def load_campaign(path: str | Path) -> Campaign:
-    path = Path(path)
+    path = resolve_campaign_path(path)
     f = from_mapping(CampaignFile, load_yaml(path), path)
     try:
         sc_path = resolve_scenario_path(f.scenario)

@@ -43,7 +43,7 @@ def cmd_campaign(args) -> int:
 def add_parser(sub) -> None:
     c = sub.add_parser("campaign", help="fly a fault-injection campaign (many flights) and "
                        "report the fault-tolerance envelope")
-    c.add_argument("campaign", help="campaign YAML (configs/campaigns/smoke.yaml)")
+    c.add_argument("campaign", help="campaign YAML, or a name in configs/campaigns (smoke)")
     c.add_argument("--out", help="output directory (default runs/campaign-<name>-<timestamp>); "
                    "an existing one is continued")
     c.add_argument("--workers", type=_positive_int(1, 256, "worker processes"),
