@@ -384,6 +384,29 @@ def test_lockstep_run_gives_the_same_detections_as_simulate(tmp_path, vcfg, ccfg
     assert got["faults"][0]["detection_delay_s"] == want["faults"][0]["detection_delay_s"]
 
 
+def test_a_payload_is_announced_once_as_a_thrust_deficit_over_mavlink_as_in_simulate(tmp_path,
+                                                                                   vcfg, ccfg):
+    """A 30 % heavier vehicle: no motor detected, one "thrust" event (the NOTICE "FDD: thrust
+    low, hover at N% of max"), rebuilt from the wire at simulate's step; the companion's
+    THR_MARGIN gives the record's thrust margin, the truth's within 2 %."""
+    from qafttc_mav.orchestration.driver import fly
+    from qafttc_mav.scenario import load_scenario
+    from qafttc_mav.sim.simulate import simulate_run
+    data = scenario_dict(duration_s=5.0, name="payload", steps=[{"t_s": 0.5, "z": 1.2}])
+    data["uncertainty"] = {"mass_scale": 1.3}
+    path = write_yaml(tmp_path / "payload.yaml", data)
+    sc = load_scenario(path)
+    ref = simulate_run(sc, vcfg, ccfg, "afttcs")
+    run = fly(sc, path, "afttcs")
+    assert [d[1:3] for d in ref.detections] == [(0, "thrust")], ref.detections
+    assert [d[:3] for d in run.detections] == [d[:3] for d in ref.detections]
+    assert abs(run.detections[0].gamma_hat - ref.detections[0].gamma_hat) <= 0.005
+    truth = 1.3 * vcfg.vehicle.hover_input / vcfg.vehicle.pwm_input_max
+    for r in (ref, run):
+        assert controller_metrics(r, None)["thrust_margin"] == pytest.approx(truth, rel=0.02)
+        assert controller_metrics(r, None)["false_detections"] == 0
+
+
 def test_final_error_is_the_mean_distance_over_the_last_two_seconds():
     run = make_run(10.0)
     run.x[:, IZ] = 5.0                               # before the last 2 s: does not count
