@@ -12,7 +12,7 @@ from qafttc_mav.afttcs.controller import TrackingController, design
 from qafttc_mav.afttcs.heading import wrap_angle
 from qafttc_mav.uncertainty import Uncertainty
 from qafttc_mav.vehicle.plant import Plant
-from reference.atskf import project_unit_box as reference_projection
+from reference.atskf import project_box as reference_projection
 from reference.controller import ReferenceController, relative_loss
 
 
@@ -92,23 +92,24 @@ def test_the_compiled_period_is_the_reference_through_losses_faults_and_a_turn(v
         assert thrust == []
 
 
-def test_the_fault_estimate_is_projected_onto_the_unit_box_in_its_covariance_metric():
-    """atskf_kernel.project_unit_box (coordinate descent) against a bounded least-squares
-    solver (scipy's BVLS) on correlated covariances: the same constrained optimum, the estimate
-    kept where it is inside, and not a clip (a motor held at 0 moves a correlated one)."""
-    from qafttc_mav.afttcs.atskf_kernel import project_unit_box
+def test_the_fault_estimate_is_projected_onto_its_range_in_its_covariance_metric():
+    """atskf_kernel.project_box (the active set that meets the KKT conditions) against a
+    bounded least-squares solver (scipy's BVLS) on correlated covariances: the same constrained
+    optimum, the estimate kept where it is inside, and not a clip (a motor held at a bound
+    moves a correlated one)."""
+    from qafttc_mav.afttcs.atskf_kernel import GAMMA_HI, GAMMA_LO, project_box
     rng = np.random.default_rng(20)
     moved = 0
     for _ in range(300):
         M = rng.standard_normal((4, 4))
         Pg = M @ M.T * 10.0 ** rng.uniform(-5, -2) + 1e-6 * np.eye(4)
-        g = rng.uniform(-0.6, 1.6, 4)
-        got, want = project_unit_box(g.copy(), Pg), reference_projection(g.copy(), Pg)
-        assert np.all((got >= 0.0) & (got <= 1.0))
+        g = rng.uniform(GAMMA_LO - 0.6, GAMMA_HI + 0.6, 4)
+        got, want = project_box(g.copy(), Pg), reference_projection(g.copy(), Pg)
+        assert np.all((got >= GAMMA_LO) & (got <= GAMMA_HI))
         np.testing.assert_allclose(got, want, atol=1e-7)
-        moved += int(np.any(np.abs(got - np.clip(g, 0.0, 1.0)) > 1e-3))
-        inside = rng.uniform(0.0, 1.0, 4)
-        assert np.array_equal(project_unit_box(inside.copy(), Pg), inside)
+        moved += int(np.any(np.abs(got - np.clip(g, GAMMA_LO, GAMMA_HI)) > 1e-3))
+        inside = rng.uniform(GAMMA_LO, GAMMA_HI, 4)
+        assert np.array_equal(project_box(inside.copy(), Pg), inside)
     assert moved > 100                  # the metric matters: most cases are not the clip
 
 

@@ -158,10 +158,10 @@ def _lossy_hover(vcfg, ccfg, drops_seed: int, loss: float, predict: bool, flight
 
 def test_over_40pct_loss_each_way_predictions_fly_the_drop_patterns_that_holding_crashes(
         vcfg, ccfg):
-    """Two of the 7 drop patterns (of 200, 30 s each) that crashed the hover while the vehicle
+    """Two of the 6 drop patterns (of 200, 30 s each) that crashed the hover while the vehicle
     held its last command: each crashes again that way, and stays within 0.1 m on the
-    companion's predictions (measured: 0 of the 200 crashed, deviation p95 0.07 m)."""
-    for seed, flight_s in ((113, 16.0), (70, 21.0)):
+    companion's predictions (measured: 0 of the 200 crashed, deviation p95 0.07 m, max 0.11)."""
+    for seed, flight_s in ((113, 30.0), (70, 30.0)):
         assert _lossy_hover(vcfg, ccfg, seed, 0.4, predict=False, flight_s=flight_s)[0], seed
         crashed, dev = _lossy_hover(vcfg, ccfg, seed, 0.4, predict=True, flight_s=flight_s)
         assert not crashed and dev < 0.1, (seed, dev)

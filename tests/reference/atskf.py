@@ -10,15 +10,17 @@ from scipy.linalg import cholesky, solve_triangular
 from scipy.optimize import lsq_linear
 
 from qafttc_mav.afttcs.atskf import ATSKFConfig
+from qafttc_mav.afttcs.atskf_kernel import GAMMA_HI, GAMMA_LO
 
 
-def project_unit_box(g: np.ndarray, Pg: np.ndarray) -> np.ndarray:
-    """argmin (gamma - g)^T Pg^-1 (gamma - g) over [0, 1]^p (estimate projection), as a
-    bounded least-squares problem: with Pg = L L^T it is min |L^-1 gamma - L^-1 g|^2."""
-    if np.all((g >= 0.0) & (g <= 1.0)):
+def project_box(g: np.ndarray, Pg: np.ndarray) -> np.ndarray:
+    """argmin (gamma - g)^T Pg^-1 (gamma - g) over [GAMMA_LO, GAMMA_HI]^p (estimate
+    projection), as a bounded least-squares problem: with Pg = L L^T it is
+    min |L^-1 gamma - L^-1 g|^2."""
+    if np.all((g >= GAMMA_LO) & (g <= GAMMA_HI)):
         return g
     Linv = solve_triangular(cholesky(Pg, lower=True), np.eye(len(g)), lower=True)
-    return lsq_linear(Linv, Linv @ g, bounds=(0.0, 1.0), method="bvls", tol=1e-14).x
+    return lsq_linear(Linv, Linv @ g, bounds=(GAMMA_LO, GAMMA_HI), method="bvls", tol=1e-14).x
 
 
 def adapted_eigen(P_gamma: np.ndarray, alpha_min: float, alpha_max: float):
@@ -41,7 +43,7 @@ class ATSKF:
     covariance H P H^T + S-bar) and the gains ``K_x``, ``K_gamma``."""
 
     def __init__(self, A, B, C, cfg: ATSKFConfig, x0=None, gamma0=None):
-        self.bounded = True             # eq. 17's estimate projected onto [0, 1] (the product's)
+        self.bounded = True             # eq. 17's estimate projected onto its range (the product's)
         self.A, self.B, self.C = (np.ascontiguousarray(m, dtype=float) for m in (A, B, C))
         n, p = self.B.shape
         self.n, self.p = n, p
@@ -202,7 +204,7 @@ class ATSKF:
             self.gamma = self.gamma + K_g @ (r - H @ self.gamma)            # eq. 17
             Pg = Pg_pred - K_g @ HPg                                        # eq. 18
             if self.bounded:
-                self.gamma = project_unit_box(self.gamma, 0.5 * (Pg + Pg.T))
+                self.gamma = project_box(self.gamma, 0.5 * (Pg + Pg.T))
         else:
             S, K_g, Pg = S_bar, np.zeros((self.p, len(r))), Pg_pred
         self.Pg = 0.5 * (Pg + Pg.T)

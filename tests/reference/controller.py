@@ -15,6 +15,7 @@ from qafttc_mav.afttcs.compensation import CompensationConfig
 from qafttc_mav.afttcs.design import design
 from qafttc_mav.afttcs.heading import PAIRS_X, rotate, scheduled, to_heading, wrap_angle
 from qafttc_mav.afttcs.mrac import AdaptationConfig
+from qafttc_mav.afttcs.atskf_kernel import GAMMA_HI, GAMMA_LO
 from qafttc_mav.afttcs.period import THRUST_SETTLE_S
 from qafttc_mav.afttcs.rbfnn import RBFNNConfig
 from qafttc_mav.events import Detection
@@ -35,7 +36,7 @@ def common_mode(g: np.ndarray, held: float, th: float) -> float:
     all lie within ``th`` of each other, else ``held`` (period.common_mode)."""
     if g.max() - g.min() > th:
         return held
-    return float(min(max(np.sort(g)[:2].mean(), 0.0), 1.0))
+    return float(min(max(np.sort(g)[:2].mean(), GAMMA_LO), GAMMA_HI))
 
 
 def relative_loss(g: np.ndarray, c: float) -> np.ndarray:

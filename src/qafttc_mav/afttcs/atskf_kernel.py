@@ -28,6 +28,11 @@ from .state import CT, K, ST
 # worker count); it was 1 us a cycle faster
 FMA = {"contract"}
 JACOBI_SWEEPS = 30           # 4 x 4: converges in 4-6 sweeps
+# the fault filter's range: gamma = 1 - (effectiveness / the model's) of a motor. Above 0 a loss,
+# below 0 a motor stronger than the model (a lighter vehicle, a higher thrust gain: at most
+# twice the model's, uncertainty.SCALE_RANGE); the FDD reads a fault relative to the common part
+# (period.monitor), so a fault on a stronger-than-modelled vehicle is still a loss in [0, 1]
+GAMMA_LO, GAMMA_HI = -1.0, 1.0
 
 
 @njit(cache=True, fastmath=FMA)
@@ -150,9 +155,9 @@ def add_sparse_product(out, A, nz, cnt, X):
 
 
 @njit(cache=True, fastmath=FMA)
-def project_unit_box(g, Pg):
-    """The constrained estimate of eq. 17: the gamma in [0, 1]^p nearest to ``g`` in the metric
-    of its covariance, argmin (gamma - g)^T Pg^-1 (gamma - g) (estimate projection, Simon,
+def project_box(g, Pg):
+    """The constrained estimate of eq. 17: the gamma in [GAMMA_LO, GAMMA_HI]^p nearest to ``g``
+    in the metric of its covariance, argmin (gamma - g)^T Pg^-1 (gamma - g) (estimate projection, Simon,
     "Kalman filtering with state constraints: a survey of linear and nonlinear algorithms",
     IET Control Theory Appl. 4(8), 2010, section 2.3). ``g`` itself when it is inside; else the
     one active set (each motor free, at 0 or at 1: 3^p of them, 81 for 4 motors) whose
@@ -161,17 +166,17 @@ def project_unit_box(g, Pg):
     p = g.shape[0]
     inside = True
     for i in range(p):
-        if g[i] < 0.0 or g[i] > 1.0:
+        if g[i] < GAMMA_LO or g[i] > GAMMA_HI:
             inside = False
     if inside:
         return g
     W = cholesky_solve(Pg, np.eye(p))
     best = np.empty(p)
     for i in range(p):
-        best[i] = min(max(g[i], 0.0), 1.0)
+        best[i] = min(max(g[i], GAMMA_LO), GAMMA_HI)
     best_cost = np.inf
     x = np.empty(p)
-    state = np.empty(p, dtype=np.int64)            # 0 free, 1 at 0, 2 at 1
+    state = np.empty(p, dtype=np.int64)            # 0 free, 1 at the lower bound, 2 at the upper
     for code in range(3 ** p):
         c = code
         n_free = 0
@@ -181,7 +186,7 @@ def project_unit_box(g, Pg):
             if state[i] == 0:
                 n_free += 1
         for i in range(p):
-            x[i] = 0.0 if state[i] == 1 else 1.0 if state[i] == 2 else g[i]
+            x[i] = GAMMA_LO if state[i] == 1 else GAMMA_HI if state[i] == 2 else g[i]
         if n_free:                                  # W_FF (x_F - g_F) = -W_FB (x_B - g_B)
             free = np.empty(n_free, dtype=np.int64)
             t = 0
@@ -208,7 +213,7 @@ def project_unit_box(g, Pg):
             grad = 0.0
             for j in range(p):
                 grad += W[i, j] * (x[j] - g[j])
-            if state[i] == 0 and (x[i] < -1e-12 or x[i] > 1.0 + 1e-12):
+            if state[i] == 0 and (x[i] < GAMMA_LO - 1e-12 or x[i] > GAMMA_HI + 1e-12):
                 ok = False
             elif (state[i] == 1 and grad < -1e-12 * W[i, i]) or \
                     (state[i] == 2 and grad > 1e-12 * W[i, i]):
@@ -221,7 +226,7 @@ def project_unit_box(g, Pg):
             if cost < best_cost:
                 best_cost = cost
                 for i in range(p):
-                    best[i] = min(max(x[i], 0.0), 1.0)
+                    best[i] = min(max(x[i], GAMMA_LO), GAMMA_HI)
     return best
 
 
@@ -312,7 +317,7 @@ def atskf_step(S, LS, C, LC, A, Q, f, u, y, E, learn):
     added to eq. 19's prediction, then correct with the measurement ``y`` (C = [I 0]: the
     leading entries of the state). Updates the filter's slots of the state buffer, with the
     residual, its covariance and the gains (res, res_cov, K_x, K_gamma). Eq. 17's estimate is
-    kept in the physical range [0, 1] by :func:`project_unit_box`. Unless ``learn``, the
+    kept in its range [GAMMA_LO, GAMMA_HI] by :func:`project_box`. Unless ``learn``, the
     fault filter is not corrected (gamma kept, its covariance predicted only, K_gamma 0): a
     period the model does not hold for (FDDConfig)."""
     x_bar, gamma = vec(S, LS, ST.x_bar), vec(S, LS, ST.gamma)
@@ -369,7 +374,7 @@ def atskf_step(S, LS, C, LC, A, Q, f, u, y, E, learn):
                     a_ -= K_g[i, c] * HPg[c, j]
                     b_ -= K_g[j, c] * HPg[c, i]
                 Pg_new[i, j] = Pg_new[j, i] = 0.5 * (a_ + b_)
-        g_new = project_unit_box(g_new, Pg_new)
+        g_new = project_box(g_new, Pg_new)
     else:
         Sc = S_bar.copy()
         K_g = np.zeros((p, m))

@@ -12,7 +12,7 @@ where its input is not known), and makes, in this order:
    (eq. 10) of the input applied in it; an unknown input is taken as the last one known (the
    vehicle holds its last command). The fault filter is corrected only where its model holds:
    not in ground contact, not with a motor commanded to zero (FDDConfig); its estimate stays
-   in [0, 1] (atskf_kernel.project_unit_box);
+   in its range (atskf_kernel.project_box);
 3. eq. 28's estimate;
 4. the tracking law (kernels.law: shaping, eq. 30-44, 37-40, 51);
 5. the fault monitor (:func:`monitor`): gamma-hat split into the thrust deficit common to all
@@ -35,7 +35,7 @@ from numba import njit
 
 from ..layout import mat, vec
 from ..statevec import IPSI, IZ
-from .atskf_kernel import atskf_predict, atskf_step
+from .atskf_kernel import GAMMA_HI, GAMMA_LO, atskf_predict, atskf_step
 from .kernels import heading_model, law, limited, model_terms, tracking_error, wrap
 from .state import CT, K, O, ST, N_PERIODS
 
@@ -88,7 +88,7 @@ def common_mode(gamma_hat, held, th):
             b = g
     if hi - a > th:
         return held
-    return min(max(0.5 * (a + b), 0.0), 1.0)
+    return min(max(0.5 * (a + b), GAMMA_LO), GAMMA_HI)
 
 
 @njit(cache=True)
