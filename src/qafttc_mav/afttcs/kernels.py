@@ -232,14 +232,12 @@ def integrate(e, xm_w, e1, ramping, saturated, c, s, k):
     if saturated:
         return
     lim, dt, band = k[K.limit], k[K.dt], k[K.settle]
-    err = np.empty(4)
-    err[0] = c * e[0] - s * e[2]
-    err[1] = s * e[0] + c * e[2]
-    err[2] = e[4]
-    err[3] = wrap(e[10])
+    ew = e.copy()
+    rotate_pairs(ew, c, s, False)               # to the world frame
+    ew[10] = wrap(ew[10])
     for i in range(4):
         if not ramping[i] and abs(xm_w[OUT_INDEX[i]]) <= band:
-            e1[i] = min(max(e1[i] + dt * err[i], -lim), lim)
+            e1[i] = min(max(e1[i] + dt * ew[OUT_INDEX[i]], -lim), lim)
 
 
 @njit(cache=True)

@@ -17,8 +17,8 @@ where its input is not known), and makes, in this order:
 4. the tracking law (kernels.law: shaping, eq. 30-44, 37-40, 51);
 5. the fault monitor (:func:`monitor`): gamma-hat split into the thrust deficit common to all
    motors and each motor's loss relative to it; a detection when a motor's relative loss crosses
-   the threshold, again when a detected
-   fault's estimate moves by more than it, a clearing below the clear threshold.
+   the threshold, again when a detected fault's loss moves by more than it, a clearing below
+   the clear threshold.
 
 The first period of a controller initialises (its state is the filter's initial estimate: no
 ATSKF cycle; the reference model starts at the vehicle). :func:`plan` is the inputs the law
@@ -95,8 +95,8 @@ def common_mode(gamma_hat, held, th):
 def monitor(S, LS, k, out, LO):
     """The fault monitor of this period. The filter's gamma-hat (in ``out``'s gamma_hat on entry)
     is read as a thrust deficit common to every motor, c (:func:`common_mode`, held in the
-    state's common[0]: payload, thrust gain, battery sag) and each motor's loss relative to it, max(0, 1 - (1 - gamma-hat_i) /
-    (1 - c)): a fault is a motor weaker than the others. The losses replace gamma_hat in
+    state's common[0]: payload, thrust gain, battery sag) and each motor's loss relative to it,
+    max(0, 1 - (1 - gamma-hat_i) / (1 - c)): a fault is a motor weaker than the others. The losses replace gamma_hat in
     ``out`` (the FDD's per-motor estimate: telemetry, record), the hover thrust it leaves as a
     fraction of the maximum, u0 / (u_max (1 - c)), goes to its thrust_margin. ``out``'s events
     entry per motor is 1 (detected, or detected again), -1 (cleared) or 0; its fifth entry is 1

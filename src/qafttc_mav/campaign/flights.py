@@ -231,9 +231,9 @@ def run_task(task: Task, twin: dict | None = None):
             return TaskResult(ResultKind.TWIN, task.key, twin_arrays(run))
         run = fly(campaign, task.case, task.controller, task.twin_key, vcfg, ccfg, d,
                   task.transport)
-        if not task.case.faulted:               # a fault-free flight is its own twin
-            twin = twin_arrays(run)
         tw = twin_from_arrays(twin, task.controller) if twin is not None else None
+        if not task.case.faulted:               # a fault-free flight is its own twin
+            tw = run
         return TaskResult(ResultKind.ROW, task.key, row_of(task.case, task.controller, run, tw,
                                                            campaign.case_axes(task.case)))
     except Exception as exc:  # noqa: BLE001 - recorded in the table, the campaign goes on
