@@ -266,15 +266,23 @@ def _loe(ms, i, v):
     return mavlink2.MAVLink_named_value_float_message(ms, f"LOE{i}".encode(), v)
 
 
+def _named(ms, name, v):
+    return mavlink2.MAVLink_named_value_float_message(ms, name.encode(), v)
+
+
 def test_recorder_rebuilds_fdd_events_and_estimates():
     dt = 0.02
     rec = Recorder(100, dt, 0.05)
-    for text in ("FAULT m1 LOE 0.250 t=0.500",
-                 "FDD: motor 1 LOE 0.25 t=0.560",
-                 "FDD: motor 1 LOE 0.25 t=0.560",         # a repeated frame: kept once
-                 "FDD: motor 3 LOE 0.12 t=1.200",
-                 "FDD: motor 3 fault cleared t=1.500",
-                 "FDD: motor 2 LOE 0.30",                 # no step time: cannot be placed
+    rec.add(_statustext("FAULT m1 LOE 0.250 t=0.500"))
+    for ms, name, v in ((560, "FDD_M1", 0.25),
+                        (560, "FDD_M1", 0.25),          # a repeated frame: kept once
+                        (1200, "FDD_M3", 0.12),
+                        (1500, "FDD_M3", -1.0),         # cleared
+                        (1600, "FDD_M2", float("nan")),  # not an event: dropped
+                        (1700, "FDD_M2", 7.0),          # no loss: dropped
+                        (1800, "FDD_M9", 0.3)):         # no such motor: not an event
+        rec.add(_named(ms, name, v))
+    for text in ("FDD: motor 2 LOE 0.30",               # the texts are for people, not data
                  "something else t=1.000"):
         rec.add(_statustext(text))
     rec.add(_loe(40, 1, 0.2))
@@ -282,6 +290,7 @@ def test_recorder_rebuilds_fdd_events_and_estimates():
     run = rec.runlog(sc, "mrac")                          # any kind: estimates when sent
     assert [d[:3] for d in run.detections] == [(28 * dt, 1, "detect"), (60 * dt, 3, "detect"),
                               (75 * dt, 3, "clear")]
+    assert run.detections[0].gamma_hat == pytest.approx(0.25)
     assert run.gamma_hat[40, 0] == pytest.approx(0.2) and run.gamma_hat[99, 0] == pytest.approx(0.2)
     empty = Recorder(100, dt, 0.05).runlog(sc, "afttcs")  # no LOEi received: no estimate
     assert np.all(np.isnan(empty.gamma_hat)) and empty.detections == []
@@ -363,8 +372,9 @@ def test_simulate_jobs_equal_serial(tmp_path):
 
 
 def test_lockstep_run_gives_the_same_detections_as_simulate(tmp_path, vcfg, ccfg):
-    """Over MAVLink the companion's FDD STATUSTEXTs carry the step time: the Recorder rebuilds
-    exactly simulate's detection events, and so the same detection metrics."""
+    """Over MAVLink the companion sends every FDD event as a NAMED_VALUE_FLOAT at its step's
+    time: the Recorder rebuilds exactly simulate's detection events (the loss as float32), and
+    so the same detection metrics."""
     from qafttc_mav.orchestration.driver import fly
     from qafttc_mav.scenario import load_scenario
     from qafttc_mav.sim.simulate import simulate_run
@@ -376,9 +386,9 @@ def test_lockstep_run_gives_the_same_detections_as_simulate(tmp_path, vcfg, ccfg
     run = fly(sc, path, "afttcs")
     assert any(d[1:3] == (1, "detect") for d in ref.detections), ref.detections
     assert [d[:3] for d in run.detections] == [d[:3] for d in ref.detections]
-    for a, b in zip(run.detections, ref.detections):     # the wire's text has two decimals
+    for a, b in zip(run.detections, ref.detections):     # the wire's value is a float32
         assert (a.gamma_hat is None) == (b.gamma_hat is None)
-        assert a.gamma_hat is None or abs(a.gamma_hat - b.gamma_hat) <= 0.005
+        assert a.gamma_hat is None or abs(a.gamma_hat - b.gamma_hat) <= 1e-6
     got, want = controller_metrics(run, None), controller_metrics(ref, None)
     assert got["false_detections"] == want["false_detections"]
     assert got["faults"][0]["detection_delay_s"] == want["faults"][0]["detection_delay_s"]
@@ -400,7 +410,7 @@ def test_a_payload_is_announced_once_as_a_thrust_deficit_over_mavlink_as_in_simu
     run = fly(sc, path, "afttcs")
     assert [d[1:3] for d in ref.detections] == [(0, "thrust")], ref.detections
     assert [d[:3] for d in run.detections] == [d[:3] for d in ref.detections]
-    assert abs(run.detections[0].gamma_hat - ref.detections[0].gamma_hat) <= 0.005
+    assert abs(run.detections[0].gamma_hat - ref.detections[0].gamma_hat) <= 1e-6
     truth = 1.3 * vcfg.vehicle.hover_input / vcfg.vehicle.pwm_input_max
     for r in (ref, run):
         assert controller_metrics(r, None)["thrust_margin"] == pytest.approx(truth, rel=0.02)

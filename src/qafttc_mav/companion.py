@@ -6,7 +6,9 @@ HIL_ACTUATOR_CONTROLS echoing ``time_usec``; a repeated state gets the same answ
 controller is not stepped twice). References come as SET_POSITION_TARGET_LOCAL_NED (position and
 yaw, NED); the vehicle's navigator sends them, so every flight mode only sets this reference.
 It publishes gamma-hat as NAMED_VALUE_FLOAT LOE1..LOE4 (10 Hz by default, ``--loe-interval``;
-scripted runs ask for every step), a STATUSTEXT on each detection and clearing, NAMED_VALUE_INT
+scripted runs ask for every step), every event of the fault monitor as NAMED_VALUE_FLOAT FDD_M1..
+FDD_M4 / FDD_THR (the data runs rebuild), a STATUSTEXT for people per fault (once its estimate
+settled, when it grows, when it clears: announcer.py), NAMED_VALUE_INT
 ``FDD`` (bit i-1 set while motor i is diagnosed faulty; on change and at 1 Hz) and a 1 Hz
 HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER (compid 191).
 
@@ -33,9 +35,11 @@ from pymavlink.dialects.v20 import common as mavlink2
 from .afttcs.controller import ControllerConfig, TrackingController, design
 from .params import VehicleConfig
 from .afttcs.heading import wrap_angle
+from .announcer import FddAnnouncer
 from .mavlink.ids import COMPANION_COMPID as COMPID
 from .mavlink.frames import (POS_IGNORE, PREDICTED_BLOCKS, THRUST_MARGIN_NAME, YAW_IGNORE,
-                             encode_plan, fdd_text, ned_to_model, reference_from_ned)
+                             encode_plan, fdd_event_value, fdd_text, ned_to_model,
+                             reference_from_ned)
 from .mavlink.link import UdpLink, write_counters, write_stats
 from .mavlink.ports import instance_ports
 from .mavlink.signing import Signer
@@ -349,6 +353,7 @@ class Companion:
         t0 = time.perf_counter()
         if self.ctrl is None:
             self.ctrl = TrackingController(self.p, self.ccfg, self.opts.controller, y, d=self.design)
+            self.announcer = FddAnnouncer(self.ccfg.detect_threshold)
             if self.opts.stats_path:
                 self._timing = self.ctrl.time_steps()
             if self.reference is None:
@@ -381,11 +386,14 @@ class Companion:
             for ev in info.events:
                 log.info("not announced (touch-down): %s", fdd_text(ev, t_s))
             return
-        for ev in info.events:
-            text = fdd_text(ev, t_s)               # the step's time: runs rebuild events from it
-            log.info("%s", text)
-            severity = M.MAV_SEVERITY_NOTICE if ev.kind == "thrust" else M.MAV_SEVERITY_WARNING
-            self.link.queue(self.link.tx.statustext_encode(severity, text[:50].encode()))
+        for ev in info.events:                     # every event, as data (runs rebuild them)
+            log.info("%s", fdd_text(ev, t_s))
+            name, value = fdd_event_value(ev)
+            self.link.queue(self.link.tx.named_value_float_encode(tb, name.encode(), value))
+        if info.gamma_hat is not None:             # the texts a person reads (announcer.py)
+            for ev in self.announcer.step(t_s, info.gamma_hat, info.events):
+                severity = M.MAV_SEVERITY_NOTICE if ev.kind == "thrust" else M.MAV_SEVERITY_WARNING
+                self.link.queue(self.link.tx.statustext_encode(severity, fdd_text(ev)[:50].encode()))
         self._publish_fdd()
         # LOE and STATUSTEXT leave with the next answer (one datagram, one wake-up of the SITL),
         # or when the link goes idle

@@ -160,10 +160,9 @@ def reference_from_ned(x, y, z, yaw):
 
 
 # ---------------------------------------------------------------------------------------------
-# The fault monitor's events as STATUSTEXT: the only place they become text, and are read back.
-FDD_RE = re.compile(r"FDD: motor (\d) (?:LOE (-?[0-9.]+)|fault cleared)(?: t=([0-9.]+))?\s*$")
+# The fault monitor's events: the only place they become text (for people and logs) and frames
+# (the data), and are read back.
 THRUST_MARGIN_NAME = "THR_MARGIN"   # NAMED_VALUE_FLOAT: hover thrust over the maximum (FDD)
-THRUST_RE = re.compile(r"FDD: thrust low, hover at (\d+)% of max(?: t=([0-9.]+))?\s*$")
 
 
 def fdd_text(ev, t_s: float | None = None) -> str:
@@ -180,18 +179,31 @@ def fdd_text(ev, t_s: float | None = None) -> str:
     return text if t_s is None else f"{text} t={t_s:.3f}"
 
 
-def parse_fdd_text(text: str):
-    """The events.FddEvent of an FDD text with its time (:func:`fdd_text`), else None."""
-    m = THRUST_RE.match(text)
-    if m is not None:
-        return None if m.group(2) is None else FddEvent(float(m.group(2)), 0, "thrust",
-                                                        int(m.group(1)) / 100.0)
-    m = FDD_RE.match(text)
-    if m is None or m.group(3) is None:
+# Every event of the fault monitor goes to the wire as data (the texts are for people:
+# announcer.py): NAMED_VALUE_FLOAT FDD_M1..FDD_M4 (a detection: its loss; a clearing: -1) and
+# FDD_THR (the common thrust deficit: the margin), time_boot_ms the control period's time.
+FDD_EVENT_NAMES = ("FDD_THR", "FDD_M1", "FDD_M2", "FDD_M3", "FDD_M4")
+FDD_CLEAR_VALUE = -1.0
+
+
+def fdd_event_value(ev) -> tuple[str, float]:
+    """The NAMED_VALUE_FLOAT (name, value) of a monitor event (events.Detection or FddEvent)."""
+    if ev.kind == "thrust":
+        return FDD_EVENT_NAMES[0], float(ev.gamma_hat)
+    return FDD_EVENT_NAMES[ev.motor], FDD_CLEAR_VALUE if ev.kind == "clear" else float(ev.gamma_hat)
+
+
+def parse_fdd_value(name: str, value: float, time_boot_ms: int):
+    """The events.FddEvent of an FDD_* NAMED_VALUE_FLOAT (:func:`fdd_event_value`), else None."""
+    if name not in FDD_EVENT_NAMES or not math.isfinite(value):
         return None
-    g = m.group(2)
-    return FddEvent(float(m.group(3)), int(m.group(1)), "clear" if g is None else "detect",
-                    None if g is None else float(g))
+    t = time_boot_ms * 1e-3
+    if name == FDD_EVENT_NAMES[0]:
+        return FddEvent(t, 0, "thrust", float(value))
+    motor = FDD_EVENT_NAMES.index(name)
+    if value == FDD_CLEAR_VALUE:
+        return FddEvent(t, motor, "clear")
+    return FddEvent(t, motor, "detect", float(value)) if 0.0 <= value <= 1.0 else None
 
 
 VEHICLE_EVENT_RE = re.compile(r"(?:FAULT m(\d) LOE ([0-9.]+)|CRASH (.*)) t=([0-9.]+)$")

@@ -1,6 +1,7 @@
 """The run rebuilt from the telemetry: which frames belong in a flight's record, and the
-per-step arrays (state, inputs, estimates), the fault onsets, the crash and the FDD events read
-from them (the vehicle's and the companion's STATUSTEXT, read back at the MAVLink edge).
+per-step arrays (state, inputs, estimates), the fault onsets and the crash (the vehicle's
+STATUSTEXT) and the FDD events (the companion's FDD_* NAMED_VALUE_FLOAT), read back at the
+MAVLink edge.
 """
 
 from __future__ import annotations
@@ -8,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..events import CrashEvent, FaultEvent, FddEvent
-from ..mavlink.frames import (THRUST_MARGIN_NAME, attitude_to_model, mav_string, parse_fdd_text,
-                              parse_vehicle_event)
+from ..mavlink.frames import (FDD_EVENT_NAMES, THRUST_MARGIN_NAME, attitude_to_model,
+                              mav_string, parse_fdd_value, parse_vehicle_event)
 from ..mavlink.ids import DRIVER_COMPID, DRIVER_SYSID
 from ..scenario import Scenario
 from ..sim.runlog import RunLog
@@ -59,7 +60,7 @@ class Recorder:
         self.onsets: list[FaultEvent] = []
         self.crash: CrashEvent | None = None
         self.statustexts: list[str] = []
-        # FDD events of the companion ("FDD: motor 1 LOE 0.25 t=25.060")
+        # FDD events of the companion (NAMED_VALUE_FLOAT FDD_M1..FDD_M4, FDD_THR)
         self.detections: list[FddEvent] = []
         self.actuator_msgs = 0
         self.last_boot_ms = -1
@@ -92,6 +93,8 @@ class Recorder:
                 k = self._k(msg.time_boot_ms)
                 if k is not None:
                     self.gh[k, int(name[3]) - 1] = msg.value
+            elif name in FDD_EVENT_NAMES:
+                self._add_detection(parse_fdd_value(name, msg.value, msg.time_boot_ms))
             elif name == THRUST_MARGIN_NAME:
                 k = self._k(msg.time_boot_ms)
                 if k is not None:
@@ -104,12 +107,10 @@ class Recorder:
                 self.onsets.append(ev)
             elif isinstance(ev, CrashEvent) and self.crash is None:
                 self.crash = ev
-            self._add_detection(text)
 
-    def _add_detection(self, text: str) -> None:
-        """An FDD event with the step time the companion appended; its time is put on the step
+    def _add_detection(self, ev: FddEvent | None) -> None:
+        """An FDD event (frames.parse_fdd_value) at its control period's time, put on the step
         grid (k dt, the same float as ``simulate``'s t). A repeated frame is kept once."""
-        ev = parse_fdd_text(text)
         if ev is None:
             return
         det = ev._replace(t_s=int(round(ev.t_s / self.dt)) * self.dt)
