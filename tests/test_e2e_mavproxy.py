@@ -423,9 +423,19 @@ def _land(f: Flight) -> dict:
             "texts": ob.texts(t0), "mp_disarmed": disarmed_line}
 
 
+def _arm_injected(f: Flight) -> dict:
+    """On the ground again with SIM_MOT2_LOE still 0.45: arming is refused with the reason."""
+    mp = f.mavproxy
+    off = mp.send("arm throttle")
+    ack = mp.wait(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: \w+", 8.0, off, "arm ACK")
+    reason = mp.wait(r"Arming denied: .*", 5.0, off, "the refusal's reason")
+    return {"ack": ack, "reason": reason}
+
+
 STEPS = [("arm", _arm), ("takeoff", _takeoff), ("wp_load", _wp_load), ("wp_list", _wp_list),
          ("guided", _guided), ("loiter", _loiter), ("auto", _auto),
-         ("rearm_takeoff", _rearm_takeoff), ("fdd", _fdd), ("land", _land)]
+         ("rearm_takeoff", _rearm_takeoff), ("fdd", _fdd), ("land", _land),
+         ("arm_injected", _arm_injected)]
 
 
 def run_steps(session, steps, mavproxy, observer, procs, sitl_log) -> None:
@@ -554,6 +564,20 @@ def test_mode_land_lands_and_disarms(flight):
     assert "DO_SET_MODE: ACCEPTED" in r["ack"]
     assert "Landed" in r["texts"], r["texts"]
     assert r["ground_s"] <= 20.0 and r["disarm_s"] <= 30.0, r
+
+
+def test_arming_with_a_fault_injected_on_the_ground_is_refused_with_the_reason(flight):
+    r = flight.step("arm_injected")
+    assert "DENIED" in r["ack"] or "FAILED" in r["ack"], r
+    assert "motor 2 LOE 0.45 injected" in r["reason"], r
+
+
+def test_one_detected_fault_makes_at_most_two_fdd_texts(flight):
+    """The 0.45 fault: one text once its estimate settled (the monitor's re-announcements
+    while it converged are data, not text), none cleared while it is injected."""
+    flight.step("land")
+    lines = [ln for ln in flight.mavproxy.output().splitlines() if "FDD: motor 2" in ln]
+    assert 1 <= len(lines) <= 2, lines
 
 
 def test_the_whole_flight_takes_under_90_s(flight):

@@ -216,6 +216,10 @@ class Sitl:
                                        self.battery.remaining(bp) >= bp.low_remaining)
         if self.fdd_mask:
             out.append("motor fault diagnosed")
+        # a fault injected on the ground: a real FDD's motor test would find it, and the
+        # companion (held at its start on the ground) cannot diagnose it before take-off
+        out.extend(f"motor {i + 1} LOE {g:.2f} injected" for i, g in enumerate(self.plant.gamma)
+                   if g > 0.0)
         if self.failsafe.active:
             out.append("failsafe active")
         return out
