@@ -7,37 +7,46 @@ missions and failsafes can be checked in closed form without the plant or the co
 from __future__ import annotations
 
 import math
+import statistics
 
 import pytest
 
 from qafttc_mav.autopilot.modes import (Mode, decode_custom_mode, decode_do_set_mode,
                                         px4_custom_mode)
+from qafttc_mav.autopilot.mission import BadMission, check_items
 from qafttc_mav.autopilot.navigator import (ItemKind, Landed, NavItem, Navigator, Refused,
-                                            VehicleView)
+                                            VehicleView, wrap_yaw)
+from qafttc_mav.afttcs.config import load_controller_config
 
 DT = 0.02
 
 
 class PointMass:
-    """Moves towards the target at 1 m/s per axis; rests on the ground (down >= 0)."""
+    """Moves towards the target at 1 m/s per axis and turns at 0.5 rad/s (the companion's
+    reference shaping); rests on the ground (down >= 0). ``speed`` is the last step's
+    horizontal speed."""
 
     def __init__(self, nav: Navigator):
         self.nav = nav
         self.t, self.n, self.e, self.d, self.vz = 0.0, 0.0, 0.0, 0.0, 0.0
+        self.yaw, self.speed = 0.0, 0.0
 
     def view(self) -> VehicleView:
-        return VehicleView(self.t, self.n, self.e, self.d, self.vz, 0.0, self.d >= 0.0)
+        return VehicleView(self.t, self.n, self.e, self.d, self.vz, self.yaw, self.d >= 0.0)
 
     def run(self, seconds: float, motors=True) -> None:
         for _ in range(int(round(seconds / DT))):
             tg = self.nav.target
             if self.nav.flying and tg is not None and motors:
-                step = lambda a, b: a + max(-DT, min(DT, b - a))  # noqa: E731
-                self.n, self.e = step(self.n, tg[0]), step(self.e, tg[1])
+                step = lambda a, b, r=1.0: a + max(-r * DT, min(r * DT, b - a))  # noqa: E731
+                n, e = step(self.n, tg[0]), step(self.e, tg[1])
+                self.speed = math.hypot(n - self.n, e - self.e) / DT
+                self.n, self.e = n, e
                 d = min(step(self.d, tg[2]), 0.0)
                 self.vz, self.d = (d - self.d) / DT, d
+                self.yaw = wrap_yaw(self.yaw + step(0.0, wrap_yaw(tg[3] - self.yaw), 0.5))
             else:
-                self.vz = 0.0
+                self.vz = self.speed = 0.0
             self.t += DT
             self.nav.step(self.view())
 
@@ -181,6 +190,177 @@ def test_rtl_climbs_returns_and_lands(sim):
             break
     assert top == pytest.approx(nav.settings.rtl_alt_m, abs=0.11)
     assert nav.landed == Landed.ON_GROUND and math.hypot(sim.n, sim.e) < 0.21
+
+
+# ------------------------------------------------------------------ mission items
+def fly(sim, items, seconds, until=None):
+    """Load ``items``, arm, fly the mission from the ground for at most ``seconds``; returns
+    [(t, seq)] as the items were reported reached and the median horizontal speed by current
+    item (the median: a leg begins with the vehicle finishing the last one)."""
+    nav = sim.nav
+    nav.mission.load(nav, items)
+    nav.arm([])
+    nav.set_mode(Mode.MISSION)
+    seen, speed = [], {}
+    for _ in range(int(round(seconds / DT))):
+        cur = nav.mission.current                 # the item this step flies towards
+        sim.run(DT)
+        seen += [(round(sim.t, 2), s) for s in nav.mission.reached]
+        nav.mission.reached.clear()
+        speed.setdefault(cur, []).append(sim.speed)
+        if nav.mission.complete or (until is not None and until()):
+            break
+    return seen, {cur: statistics.median(v) for cur, v in speed.items()}
+
+
+def up(seq=0, alt=1.0):
+    return NavItem(seq, ItemKind.TAKEOFF, alt=alt)
+
+
+def wp(seq, n, e, alt=1.0, **kw):
+    return NavItem(seq, ItemKind.WAYPOINT, n, e, alt, **kw)
+
+
+def test_shaping_limits_are_the_companion_s():
+    """The navigator's clamp is the companion's reference shaping (configs/afttcs.yaml)."""
+    s = Navigator().settings
+    limits = load_controller_config().reference_rate_limit
+    assert (s.max_speed_xy_mps, s.max_speed_xy_mps, s.max_speed_z_mps, s.max_yaw_rate) == \
+        tuple(limits)
+
+
+def test_change_speed_sets_the_speed_of_the_legs_after_it(sim):
+    items = [up(), wp(1, 2.0, 0.0, radius_m=0.05),
+             NavItem(2, ItemKind.CHANGE_SPEED, speed_mps=0.4),
+             wp(3, 2.0, 2.0, radius_m=0.05),
+             NavItem(4, ItemKind.CHANGE_SPEED, speed_mps=None),      # back to the default
+             wp(5, 0.0, 2.0, radius_m=0.05)]
+    seen, speed = fly(sim, items, 30.0)
+    assert [s for _, s in seen] == [0, 1, 2, 3, 4, 5]
+    assert speed[1] == pytest.approx(1.0, abs=1e-6)       # the shaping's 1 m/s
+    assert speed[3] == pytest.approx(0.4, abs=0.01)
+    assert speed[5] == pytest.approx(1.0, abs=1e-6)
+    t = dict((s, t) for t, s in seen)
+    assert t[3] - t[2] == pytest.approx(2.0 / 0.4, abs=0.2)   # the leg took 5 s
+    assert t[5] - t[4] == pytest.approx(2.0, abs=0.2)
+
+
+def test_change_speed_is_clamped_to_the_shaping_and_said(sim):
+    items = [up(), NavItem(1, ItemKind.CHANGE_SPEED, speed_mps=3.0),
+             wp(2, 0.0, 2.0, radius_m=0.05)]
+    seen, speed = fly(sim, items, 10.0)
+    assert [s for _, s in seen] == [0, 1, 2]
+    assert speed[2] == pytest.approx(1.0, abs=1e-6)
+    assert any("clamped to 1 m/s" in e for e in sim.nav.events), sim.nav.events
+    assert sim.nav.mission.cruise_mps == 1.0
+
+
+def test_vertical_speed_limits_a_climbing_leg(sim):
+    items = [up(alt=0.5), NavItem(1, ItemKind.CHANGE_SPEED, speed_mps=0.2, vertical=True),
+             wp(2, 0.0, 0.0, alt=1.5, radius_m=0.05)]
+    seen, _ = fly(sim, items, 15.0)
+    t = dict((s, t) for t, s in seen)
+    assert t[2] - t[1] == pytest.approx(1.0 / 0.2, abs=0.3)
+
+
+def test_loiter_time_and_delay_hold_for_their_time(sim):
+    items = [up(), wp(1, 1.0, 0.0, radius_m=0.05),
+             NavItem(2, ItemKind.LOITER_TIME, 1.0, 1.0, 1.0, hold_s=1.5),
+             NavItem(3, ItemKind.DELAY, hold_s=2.0), wp(4, 0.0, 1.0, radius_m=0.05)]
+    positions = []
+    nav = sim.nav
+    seen, _ = fly(sim, items, 20.0, until=lambda: positions.append(
+        (nav.mission.current, sim.n, sim.e)) and False)
+    t = dict((s, t) for t, s in seen)
+    assert [s for _, s in seen] == [0, 1, 2, 3, 4]
+    # 1 m to the loiter point (at 1 m/s, reached within NAV_ACC_RAD), 1.5 s there; then 2 s
+    # where it is
+    assert t[2] - t[1] == pytest.approx(1.0 - nav.settings.acceptance_radius_m + 1.5, abs=0.05)
+    assert t[3] - t[2] == pytest.approx(2.0, abs=0.05)
+    held = [(n, e) for cur, n, e in positions if cur == 3]
+    assert held and all(math.hypot(n - 1.0, e - 1.0) < 1e-6 for n, e in held)
+
+
+def test_loiter_unlimited_holds_until_the_operator_moves_on(sim):
+    items = [up(), NavItem(1, ItemKind.LOITER_UNLIM, 1.0, 0.0, 1.0), wp(2, 0.0, 0.0)]
+    seen, _ = fly(sim, items, 10.0)
+    assert [s for _, s in seen] == [0] and sim.nav.mission.current == 1
+    assert math.hypot(sim.n - 1.0, sim.e) < 1e-6 and not sim.nav.mission.complete
+    sim.nav.mission.select(sim.nav, 2)
+    sim.run(2.0)
+    assert sim.nav.mission.complete and math.hypot(sim.n, sim.e) < 0.21
+
+
+def test_do_jump_repeats_exactly_n_times(sim):
+    items = [up(), wp(1, 1.0, 0.0, radius_m=0.05), wp(2, 1.0, 1.0, radius_m=0.05),
+             NavItem(3, ItemKind.JUMP, jump_to=1, repeat=2), wp(4, 0.0, 0.0, radius_m=0.05)]
+    seen, _ = fly(sim, items, 30.0)
+    order = [s for _, s in seen]
+    assert order == [0, 1, 2, 1, 2, 1, 2, 4], order      # the jump itself is never reported
+    assert sim.nav.mission.complete
+    # flown again from the start: the counters start again
+    sim.nav.set_mode(Mode.MISSION)
+    seen, _ = fly(sim, items, 30.0)
+    assert [s for _, s in seen].count(2) == 3
+
+
+def test_jumps_to_nowhere_or_over_no_navigation_are_refused():
+    with pytest.raises(BadMission, match="DO_JUMP to 7, no such item") as exc:
+        check_items([up(), NavItem(1, ItemKind.JUMP, jump_to=7, repeat=1)])
+    assert (exc.value.seq, exc.value.param) == (1, 1)
+    with pytest.raises(BadMission, match="no nav item in loop"):
+        check_items([up(), NavItem(1, ItemKind.SKIP), NavItem(2, ItemKind.JUMP, jump_to=1,
+                                                                repeat=3)])
+    check_items([up(), wp(1, 1.0, 0.0), NavItem(2, ItemKind.JUMP, jump_to=1, repeat=3)])
+
+
+def test_camera_and_gimbal_items_are_skipped_at_once(sim):
+    items = [up(), wp(1, 1.0, 0.0, radius_m=0.05),
+             NavItem(2, ItemKind.SKIP, label="IMAGE_START_CAPTURE"),
+             NavItem(3, ItemKind.SKIP, label="DO_GIMBAL_MANAGER_PITCHYAW"),
+             wp(4, 1.0, 1.0, radius_m=0.05)]
+    seen, _ = fly(sim, items, 10.0)
+    t = dict((s, t) for t, s in seen)
+    assert [s for _, s in seen] == [0, 1, 2, 3, 4]
+    assert t[1] == t[2] == t[3]                           # in the same step, no hold
+
+
+def test_condition_yaw_turns_on_the_spot(sim):
+    items = [up(), NavItem(1, ItemKind.CONDITION_YAW, yaw=math.pi / 2),
+             NavItem(2, ItemKind.CONDITION_YAW, yaw=-math.pi / 4, yaw_relative=True,
+                     yaw_rate=math.radians(10.0)),
+             wp(3, 1.0, 0.0, radius_m=0.05)]
+    nav = sim.nav
+    yaws = []
+    seen, _ = fly(sim, items, 20.0, until=lambda: yaws.append((nav.mission.current, sim.yaw,
+                                                                sim.n)) and False)
+    t = dict((s, t) for t, s in seen)
+    assert [s for _, s in seen] == [0, 1, 2, 3]
+    at1 = [y for cur, y, _ in yaws if cur == 2][0]       # the first turn done
+    assert abs(wrap_yaw(at1 - math.pi / 2)) <= nav.settings.yaw_reached_rad
+    assert t[1] - t[0] == pytest.approx((math.pi / 2) / 0.5, abs=0.1)   # the shaping's 0.5 rad/s
+    assert t[2] - t[1] == pytest.approx(math.radians(45.0) / math.radians(10.0), abs=0.2)
+    assert sim.yaw == pytest.approx(math.pi / 4, abs=0.01)   # kept by the waypoint after
+    assert all(n == 0.0 for cur, _, n in yaws if cur in (1, 2))  # on the spot
+
+
+def test_waypoint_yaw_is_reached_before_its_hold(sim):
+    items = [up(), wp(1, 0.0, 0.0, yaw=math.pi, hold_s=0.5, radius_m=0.05)]
+    seen, _ = fly(sim, items, 15.0)
+    assert [s for _, s in seen] == [0, 1]
+    assert abs(wrap_yaw(sim.yaw - math.pi)) <= sim.nav.settings.yaw_reached_rad
+    t = dict((s, t) for t, s in seen)
+    assert t[1] - t[0] >= (math.pi - 0.21) / 0.5 + 0.5 - 0.05
+
+
+def test_set_home_moves_where_rtl_lands(sim):
+    items = [up(), wp(1, 1.0, 1.0, radius_m=0.05), NavItem(2, ItemKind.SET_HOME),
+             wp(3, 2.0, 0.0, radius_m=0.05), NavItem(4, ItemKind.RTL)]
+    seen, _ = fly(sim, items, 30.0)
+    assert [s for _, s in seen] == [0, 1, 2, 3, 4]
+    assert sim.nav.mission.home == (1.0, 1.0)
+    assert math.hypot(sim.n - 1.0, sim.e - 1.0) < sim.nav.settings.acceptance_radius_m + 1e-9
+    assert sim.d == 0.0
 
 
 def test_px4_custom_mode_round_trip():

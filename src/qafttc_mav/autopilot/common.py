@@ -41,6 +41,13 @@ class NavSettings:
     alt_reached_m: float = 0.1           # a take-off's or RTL climb's altitude reached within
     descend_target_down_m: float = -0.05  # in the air with a target this low: descending
     setpoint_takeoff_m: float = 0.2      # an OFFBOARD/GUIDED set-point this high lifts off
+    # The companion's reference shaping (configs/afttcs.yaml reference_rate_limit): a mission's
+    # DO_CHANGE_SPEED is clamped to these (faster would only be shaped back by the companion)
+    max_speed_xy_mps: float = 1.0        # x and y (each axis; a leg's horizontal speed)
+    max_speed_z_mps: float = 0.5
+    max_yaw_rate: float = 0.5            # rad/s
+    yaw_reached_rad: float = 0.21        # a mission heading reached within (PX4 MIS_YAW_ERR 12 deg)
+    yaw_timeout_s: float = 10.0          # and given up after (said; PX4 MIS_YAW_TMT)
 
 
 @dataclass
