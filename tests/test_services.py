@@ -169,8 +169,122 @@ def test_bad_mission_item_is_refused_and_the_old_mission_kept():
     assert v.said and "altitude" in v.said[-1] and v.nav.mission.items == []
     ms.handle(link, ground_msg("MISSION_COUNT", target_system=1, target_component=1, count=1,
                                mission_type=0))
-    ms.handle(link, item_int(0, M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_FRAME_MISSION))
+    ms.handle(link, item_int(0, M.MAV_CMD_DO_VTOL_TRANSITION, M.MAV_FRAME_MISSION))
     assert link.of("MISSION_ACK")[-1].type == M.MAV_MISSION_UNSUPPORTED
+    assert "command 3000 not supported" in v.said[-1]
+
+
+def upload(v, items):
+    """Upload ``items`` (MISSION_ITEM_INT messages) as a GCS would; the last MISSION_ACK."""
+    link, ms = v.gcs, v.missions
+    ms.handle(link, ground_msg("MISSION_COUNT", target_system=1, target_component=1,
+                               count=len(items), mission_type=0))
+    for it in items:
+        ms.handle(link, it)
+    return link.of("MISSION_ACK")[-1]
+
+
+REL = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+LAT, LON = int(HOME.lat_deg * 1e7), int(HOME.lon_deg * 1e7)
+
+
+def mavsdk_items():
+    """What MAVSDK 4 sends for MissionItem(1 m north, 1.5 m, speed_m_s=0.5, yaw_deg=90,
+    loiter_time_s=2, camera_action=TAKE_PHOTO, gimbal pitch -45), as its mission_impl builds it."""
+    nan, mis = math.nan, M.MAV_FRAME_MISSION
+    return [item_int(0, M.MAV_CMD_NAV_WAYPOINT, REL, LAT + 90, LON, 1.5, (0.5, 0.3, 0.0, 90.0)),
+            item_int(1, M.MAV_CMD_DO_CHANGE_SPEED, mis, 0, 0, nan, (1.0, 0.5, -1.0, 0.0)),
+            item_int(2, M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, mis, 0, 0, 0, (-2, -2, -1, -1)),
+            item_int(3, M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, mis, 3, 0, 0, (-45, 0, nan, nan)),
+            item_int(4, M.MAV_CMD_NAV_DELAY, mis, 0, 0, 0, (2.0, -1, -1, -1)),
+            item_int(5, M.MAV_CMD_IMAGE_START_CAPTURE, mis, 0, 0, nan, (0, 0, 1, 0)),
+            item_int(6, M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, mis, 0, 0, 0, (-3, -3, -1, -1))]
+
+
+def test_mavsdk_mission_items_are_accepted_as_px4_reads_them():
+    v = fake_vehicle()
+    assert upload(v, mavsdk_items()).type == M.MAV_MISSION_ACCEPTED
+    nav = v.nav.mission.items
+    assert [i.kind for i in nav] == [ItemKind.WAYPOINT, ItemKind.CHANGE_SPEED, ItemKind.SKIP,
+                                     ItemKind.SKIP, ItemKind.DELAY, ItemKind.SKIP, ItemKind.SKIP]
+    assert nav[0].yaw == pytest.approx(math.pi / 2) and nav[0].hold_s == 0.5
+    assert nav[1].speed_mps == 0.5 and not nav[1].vertical
+    assert nav[4].hold_s == 2.0
+    assert nav[5].label == "IMAGE_START_CAPTURE"
+
+
+def test_qgc_items_loiter_yaw_jump_and_home():
+    v = fake_vehicle()
+    nan = math.nan
+    items = [item_int(0, M.MAV_CMD_NAV_TAKEOFF, REL, 0, 0, 1.5),
+             item_int(1, M.MAV_CMD_NAV_WAYPOINT, REL, LAT + 90, LON, 1.5),
+             item_int(2, M.MAV_CMD_CONDITION_YAW, REL, 0, 0, 0, (30.0, 15.0, -1.0, 1.0)),
+             item_int(3, M.MAV_CMD_NAV_LOITER_TIME, REL, LAT, LON + 128, 1.5, (2.0, 0, 0, nan)),
+             item_int(4, M.MAV_CMD_DO_JUMP, REL, 0, 0, 0, (1.0, 2.0, 0, 0)),
+             item_int(5, M.MAV_CMD_DO_SET_HOME, REL, 0, 0, 0, (1.0, 0, 0, 0)),
+             item_int(6, M.MAV_CMD_DO_CHANGE_SPEED, REL, 0, 0, 0, (1.0, -2.0, -1, 0)),
+             item_int(7, M.MAV_CMD_NAV_LOITER_UNLIM, REL, 0, 0, 1.0, (0, 0, 0, 45.0)),
+             item_int(8, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, REL, 0, 0, 0)]
+    assert upload(v, items).type == M.MAV_MISSION_ACCEPTED
+    nav = v.nav.mission.items
+    yaw, loiter, jump, home, speed, unlim = nav[2], nav[3], nav[4], nav[5], nav[6], nav[7]
+    assert yaw.yaw == pytest.approx(-math.radians(30)) and yaw.yaw_relative
+    assert yaw.yaw_rate == pytest.approx(math.radians(15))
+    assert loiter.hold_s == 2.0 and loiter.east == pytest.approx(1.0, abs=0.01)
+    assert (jump.jump_to, jump.repeat) == (1, 2)
+    assert home.kind == ItemKind.SET_HOME and home.north is None
+    assert speed.kind == ItemKind.CHANGE_SPEED and speed.speed_mps is None
+    assert unlim.north is None and unlim.alt == 1.0 and unlim.yaw == pytest.approx(math.pi / 4)
+
+
+@pytest.mark.parametrize("item, code, text", [
+    (item_int(1, M.MAV_CMD_DO_CHANGE_SPEED, 2, 0, 0, 0, (1.0, math.nan, -1, 0)),
+     M.MAV_MISSION_INVALID_PARAM2, "speed nan m/s"),
+    (item_int(1, M.MAV_CMD_DO_CHANGE_SPEED, 2, 0, 0, 0, (7.0, 1.0, -1, 0)),
+     M.MAV_MISSION_INVALID_PARAM1, "speed type 7"),
+    (item_int(1, M.MAV_CMD_NAV_DELAY, 2, 0, 0, 0, (math.nan, -1, -1, -1)),
+     M.MAV_MISSION_INVALID_PARAM1, "NAV_DELAY time not finite"),
+    (item_int(1, M.MAV_CMD_NAV_DELAY, 2, 0, 0, 0, (-1, 12, 0, 0)),
+     M.MAV_MISSION_UNSUPPORTED, "time of day unsupported"),
+    (item_int(1, M.MAV_CMD_NAV_LOITER_TIME, REL, LAT, LON, 1.5, (math.nan, 0, 0, 0)),
+     M.MAV_MISSION_INVALID_PARAM1, "LOITER_TIME time not finite"),
+    (item_int(1, M.MAV_CMD_CONDITION_YAW, 2, 0, 0, 0, (math.inf, 0, 0, 0)),
+     M.MAV_MISSION_INVALID_PARAM1, "angle not finite"),
+    (item_int(1, M.MAV_CMD_CONDITION_YAW, 2, 0, 0, 0, (10, 0, 0, 3)),
+     M.MAV_MISSION_INVALID_PARAM4, "param4 3 not 0 or 1"),
+    (item_int(1, M.MAV_CMD_DO_JUMP, 2, 0, 0, 0, (0.5, 1, 0, 0)),
+     M.MAV_MISSION_INVALID_PARAM1, "DO_JUMP target 0.5"),
+    (item_int(1, M.MAV_CMD_DO_JUMP, 2, 0, 0, 0, (0, -1, 0, 0)),
+     M.MAV_MISSION_INVALID_PARAM2, "repeats -1"),
+    (item_int(1, M.MAV_CMD_DO_JUMP, 2, 0, 0, 0, (1, 1, 0, 0)),
+     M.MAV_MISSION_INVALID_PARAM1, "DO_JUMP to itself"),
+    (item_int(1, M.MAV_CMD_DO_JUMP, 2, 0, 0, 0, (9, 1, 0, 0)),
+     M.MAV_MISSION_INVALID_PARAM1, "DO_JUMP to 9, no such item"),
+    (item_int(1, M.MAV_CMD_DO_SET_HOME, REL, LAT + 9000, LON, 0, (0, 0, 0, 0)),
+     M.MAV_MISSION_INVALID_PARAM5_X, "geofence"),
+    (item_int(1, 31337, 2, 0, 0, 0, (0, 0, 0, 0)),
+     M.MAV_MISSION_UNSUPPORTED, "command 31337 not supported"),
+])
+def test_bad_items_get_a_mission_ack_naming_them_and_the_old_mission_stays(item, code, text):
+    v = fake_vehicle()
+    assert upload(v, [item_int(0, M.MAV_CMD_NAV_TAKEOFF, REL, 0, 0, 1.5)]).type == \
+        M.MAV_MISSION_ACCEPTED
+    before = list(v.nav.mission.items)
+    ack = upload(v, [item_int(0, M.MAV_CMD_NAV_TAKEOFF, REL, 0, 0, 1.5), item])
+    assert ack.type == code, (ack, v.said)
+    assert text in v.said[-1] and len(v.said[-1]) <= 50, v.said      # STATUSTEXT, read whole
+    assert v.nav.mission.items == before
+
+
+def test_mission_current_and_reached_as_px4_sends_them():
+    v = fake_vehicle()
+    upload(v, mavsdk_items())
+    cur = v.missions.current_message(v.gcs.tx)
+    assert (cur.seq, cur.total, cur.mission_state, cur.mission_mode) == \
+        (0, 7, M.MISSION_STATE_NOT_STARTED, 2)
+    v.nav.mission.reached += [1, 2]
+    v.missions.step()
+    assert [m.seq for m in v.gcs.of("MISSION_ITEM_REACHED")] == [1, 2]
 
 
 def test_ardupilot_home_item_is_kept_but_not_flown():

@@ -252,9 +252,10 @@ class Streams:
             return tx.autopilot_version_encode(CAPABILITIES, 0x00020000, 0, 0, 0, [0] * 8, [0] * 8,
                                                [0] * 8, 0, 0, 0x51BA11 + st.instance)
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
-            h = st.home
-            return tx.home_position_encode(int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)),
-                                           int(round(h.alt_m * 1000)), 0.0, 0.0, 0.0,
+            n, e = self.v.nav.mission.home            # moved by a mission's DO_SET_HOME
+            lat, lon, alt = ned_to_global(st.home, n, e, 0.0)
+            return tx.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                           int(round(alt * 1000)), n, e, 0.0,
                                            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, st.time_us)
         return None
 
