@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import Mode, decode_do_set_mode
 from ..autopilot.navigator import Refused
-from .missions import ABS, REL
+from .mission_items import ABS, REL
 from .streams import global_to_ned
 
 log = logging.getLogger(__name__)
