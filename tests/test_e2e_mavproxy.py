@@ -4,7 +4,8 @@
 One flight (module fixture) does every step in order, the way an operator types them:
 
     arm throttle / takeoff 1.5 / wp load FILE / wp list / mode GUIDED / mode LOITER /
-    mode AUTO (the mission ends with RTL: lands, disarms) / arm throttle / takeoff 1.5 /
+    mode AUTO (a speed change, a DO_JUMP loop, a yaw and a loiter; the mission ends with RTL:
+    lands, disarms) / arm throttle / takeoff 1.5 /
     param set SIM_MOT2_LOE 0.45 / mode LAND
 
 MAVProxy runs in a tmux session on a private tmux server (``tmux -S`` socket in tmp_path); its stdout goes through
@@ -50,8 +51,13 @@ HOME_LAT, HOME_LON, HOME_ALT = 45.4972, -73.5789, 30.0
 M_PER_DEG_LAT = 6371000.0 * math.pi / 180.0
 DLAT = 1.0 / M_PER_DEG_LAT                                       # 1 m north
 DLON = 1.0 / (M_PER_DEG_LAT * math.cos(math.radians(HOME_LAT)))  # 1 m east
-# The mission's three NAV_WAYPOINTs (seq 2, 3, 4), as (north, east) metres from home.
-WAYPOINTS_NE = {2: (1.0, 0.0), 3: (1.0, 1.0), 4: (0.0, 1.0)}
+# The mission's NAV_WAYPOINTs and its NAV_LOITER_TIME, as (north, east) metres from home.
+WAYPOINTS_NE = {2: (1.0, 0.0), 4: (1.0, 1.0), 5: (1.0, 0.0), 8: (1.0, 0.0)}
+SPEED = 0.5                 # DO_CHANGE_SPEED (seq 3): the legs after the first waypoint
+JUMP_TO, REPEATS = 4, 2     # DO_JUMP (seq 6): the 4 -> 5 loop flown 1 + 2 times
+YAW_DEG = 45.0              # CONDITION_YAW (seq 7)
+LOITER_S = 1.0              # NAV_LOITER_TIME (seq 8)
+N_ITEMS = 10
 
 # PX4 custom_mode main/sub modes that the vehicle reports in HEARTBEAT.
 PX4_OFFBOARD = (6, 0)
@@ -75,13 +81,27 @@ def from_vehicle(m) -> bool:
 
 
 def mission_text() -> str:
-    """QGC WPL 110: home, NAV_TAKEOFF 1.5 m, three waypoints 1 m apart, RTL."""
+    """QGC WPL 110: home, NAV_TAKEOFF 1.5 m, a waypoint 1 m north at the default speed,
+    DO_CHANGE_SPEED 0.5 m/s, two waypoints 1 m apart, DO_JUMP back to the first of them with 2
+    repeats, CONDITION_YAW 45 deg, NAV_LOITER_TIME 1 s where the loop ends, RTL."""
+    def at(seq, cmd, p=(0, 0, 0, 0)):
+        n, e = WAYPOINTS_NE[seq]
+        return (seq, 0, 3, cmd, *p, HOME_LAT + n * DLAT, HOME_LON + e * DLON, 1.5, 1)
+
+    def do(seq, cmd, p):
+        return (seq, 0, 2, cmd, *p, 0.0, 0.0, 0.0, 1)
+
     rows = [(0, 1, 0, 16, 0, 0, 0, 0, HOME_LAT, HOME_LON, HOME_ALT, 1),
-            (1, 0, 3, 22, 0, 0, 0, 0, 0.0, 0.0, 1.5, 1)]
-    for seq, (n, e) in WAYPOINTS_NE.items():
-        rows.append((seq, 0, 3, 16, 0, 0.3, 0, 0, HOME_LAT + n * DLAT, HOME_LON + e * DLON, 1.5,
-                     1))
-    rows.append((5, 0, 3, 20, 0, 0, 0, 0, 0.0, 0.0, 0.0, 1))
+            (1, 0, 3, 22, 0, 0, 0, 0, 0.0, 0.0, 1.5, 1),
+            at(2, 16, (0, 0.3, 0, 0)),
+            do(3, 178, (1, SPEED, -1, 0)),
+            at(4, 16, (0, 0.3, 0, 0)),
+            at(5, 16, (0, 0.3, 0, 0)),
+            do(6, 177, (JUMP_TO, REPEATS, 0, 0)),
+            do(7, 115, (YAW_DEG, 0, 1, 0)),
+            at(8, 19, (LOITER_S, 0, 0, 0)),
+            (9, 0, 3, 20, 0, 0, 0, 0, 0.0, 0.0, 0.0, 1)]
+    assert len(rows) == N_ITEMS
     lines = ["QGC WPL 110"]
     for r in rows:
         lines.append("\t".join([*(str(x) for x in r[:4]), *(f"{x:g}" for x in r[4:8]),
@@ -373,16 +393,34 @@ def _auto(f: Flight) -> dict:
     ob = f.observer
     t0 = ob.now()
     r = _mode(f, "AUTO", "Mode MISSION", PX4_AUTO_MISSION)
-    # The mission: takeoff (already up), three 1 m legs, RTL (lands, disarms).
-    _, done = ob.wait_text("Disarmed", 40.0, t0)
+    # The mission: takeoff (already up), a leg, the speed change, the 4 -> 5 loop three times,
+    # the yaw, the loiter, RTL (lands, disarms).
+    _, done = ob.wait_text("Disarmed", 60.0, t0)
     t_end = ob.now()
     reached = [(t, m.seq) for t, m in ob.since(t0, "MISSION_ITEM_REACHED") if from_vehicle(m)]
-    at = {}
+    at, yaw_at = {}, {}
     for t, seq in reached:
         p = ob.last_position_before(t)
         at.setdefault(seq, (p.x, p.y, p.z) if p else None)
-    r.update(reached=[s for _, s in reached], at=at, end_text=done,
-             texts=ob.texts(t0), duration_s=t_end - t0)
+        att = [m for tm, m in ob.since(t0, "ATTITUDE") if tm <= t and from_vehicle(m)]
+        yaw_at.setdefault(seq, math.degrees(att[-1].yaw) if att else None)
+    t_of = dict((seq, t) for t, seq in reversed(reached))           # the first time each
+    speeds = [(t, math.hypot(m.vx, m.vy)) for t, m in ob.since(t0, "LOCAL_POSITION_NED")
+              if from_vehicle(m)]
+    t_change = t_of.get(3, t_end)
+    current = [m for _, m in ob.since(t0, "MISSION_CURRENT") if from_vehicle(m)]
+    # at the loiter point (within NAV_ACC_RAD, 0.2 m): its hold starts
+    t_arrive = next((t for t, m in ob.since(t_of.get(7, t_end), "LOCAL_POSITION_NED")
+                     if from_vehicle(m) and math.hypot(m.x - WAYPOINTS_NE[8][0],
+                                                       m.y - WAYPOINTS_NE[8][1]) < 0.2),
+                    None) if 8 in t_of else None
+    r.update(reached=[s for _, s in reached], at=at, yaw_at=yaw_at, end_text=done,
+             texts=ob.texts(t0), duration_s=t_end - t0,
+             peak_before=max((v for t, v in speeds if t < t_change), default=0.0),
+             peak_after=max((v for t, v in speeds if t_change + 0.5 < t < t_of.get(8, t_end)),
+                            default=0.0),
+             loiter_s=t_of[8] - t_arrive if t_arrive is not None else None,
+             last_current=(current[-1].seq, current[-1].mission_state) if current else None)
     return r
 
 
@@ -494,29 +532,33 @@ def test_takeoff_1_5_is_accepted_and_the_vehicle_climbs_to_1_5_m(flight):
     assert r["z"] <= -1.4 and r["climb_s"] <= 10.0, r
 
 
-def test_wp_load_sends_all_6_waypoints_and_the_vehicle_accepts(flight):
+def test_wp_load_sends_all_the_items_and_the_vehicle_accepts(flight):
     r = flight.step("wp_load")
-    assert "Sent all 6 waypoints" in r["sent"], r
+    assert f"Sent all {N_ITEMS} waypoints" in r["sent"], r
     assert "TYPE_MISSION: ACCEPTED" in r["ack"], r
-    assert "6 items" in r["vehicle_text"], r
+    assert f"{N_ITEMS} items" in r["vehicle_text"], r
 
 
-def test_wp_list_reads_back_the_6_waypoints_as_loaded(flight):
+def test_wp_list_reads_back_the_items_as_loaded(flight):
     r = flight.step("wp_list")
-    assert "Requesting 6 waypoints" in r["requested"], r
-    assert "Saved 6 waypoints" in r["saved"], r
+    assert f"Requesting {N_ITEMS} waypoints" in r["requested"], r
+    assert f"Saved {N_ITEMS} waypoints" in r["saved"], r
     items = r["items"]
-    assert len(items) == 6, items
-    want = [(16, 0, HOME_LAT, HOME_LON, HOME_ALT), (22, 3, 0, 0, 1.5)]
-    want += [(16, 3, HOME_LAT + n * DLAT, HOME_LON + e * DLON, 1.5)
-             for n, e in WAYPOINTS_NE.values()]
-    want += [(20, 3, 0, 0, 0)]
+    assert len(items) == N_ITEMS, items
+
+    def pos(seq):
+        n, e = WAYPOINTS_NE[seq]
+        return HOME_LAT + n * DLAT, HOME_LON + e * DLON, 1.5
+    want = [(16, 0, HOME_LAT, HOME_LON, HOME_ALT), (22, 3, 0, 0, 1.5), (16, 3, *pos(2)),
+            (178, 2, 0, 0, 0), (16, 3, *pos(4)), (16, 3, *pos(5)), (177, 2, 0, 0, 0),
+            (115, 2, 0, 0, 0), (19, 3, *pos(8)), (20, 3, 0, 0, 0)]
     for got, exp in zip(items, want):
         cmd, frame, lat, lon, alt = got[:5]
         assert (cmd, frame) == exp[:2], (got, exp)
         assert abs(lat - exp[2]) < 2e-7 and abs(lon - exp[3]) < 2e-7, (got, exp)
         assert abs(alt - exp[4]) < 1e-3, (got, exp)
-    assert [it[6] for it in items[2:5]] == [0.3, 0.3, 0.3]         # p2: acceptance radius
+    assert [items[i][6] for i in (2, 4, 5)] == [0.3, 0.3, 0.3]     # p2: acceptance radius
+    assert items[3][5:7] == (1.0, SPEED) and items[6][5:7] == (JUMP_TO, REPEATS)
 
 
 def test_mode_guided_is_accepted_and_the_vehicle_switches_and_holds(flight):
@@ -535,13 +577,25 @@ def test_mode_loiter_is_accepted_and_the_vehicle_holds(flight):
 
 def test_mode_auto_flies_the_uploaded_mission(flight):
     r = flight.step("auto")
+    print("MAVPROXY-MISSION", {k: (round(v, 2) if isinstance(v, float) else v) for k, v in r.items()
+                               if k in ("duration_s", "peak_before", "peak_after", "loiter_s",
+                                        "reached", "last_current")},
+          "yaw at 7, 8:", r["yaw_at"].get(7), r["yaw_at"].get(8))
     assert "DO_SET_MODE: ACCEPTED" in r["ack"]
-    reached = [s for s in r["reached"] if s in WAYPOINTS_NE]
-    assert reached == [2, 3, 4], (r["reached"], r["texts"])
+    # every item reported when done, the loop exactly 1 + REPEATS times, the jump never
+    loop = [4, 5] * (1 + REPEATS)
+    assert r["reached"] == [1, 2, 3, *loop, 7, 8, 9], (r["reached"], r["texts"])
     for seq, (n, e) in WAYPOINTS_NE.items():
         x, y, z = r["at"][seq]
         assert math.hypot(x - n, y - e) < 0.5 and abs(z + 1.5) < 0.3, (seq, r["at"][seq])
+    # the legs after DO_CHANGE_SPEED at 0.5 m/s, the first one at the shaping's 1 m/s
+    assert r["peak_after"] < SPEED + 0.1 and r["peak_before"] > SPEED + 0.15, r
+    # CONDITION_YAW done within PX4's 12 deg (MIS_YAW_ERR), the heading kept after it
+    assert abs(r["yaw_at"][7] - YAW_DEG) < 15.0 and abs(r["yaw_at"][8] - YAW_DEG) < 10.0, \
+        r["yaw_at"]
+    assert r["loiter_s"] >= LOITER_S - 0.25, r                     # NAV_LOITER_TIME held
     assert "Mission complete" in r["texts"] and "Landed" in r["texts"], r["texts"]
+    assert r["last_current"] == (9, M.MISSION_STATE_COMPLETE), r["last_current"]
 
 
 def test_fdd_detection_shows_in_mavproxy_console(flight):
@@ -558,6 +612,7 @@ def test_mode_land_lands_and_disarms(flight):
 
 def test_the_whole_flight_takes_under_90_s(flight):
     flight.step("land")
+    print("MAVPROXY-FLIGHT wall", round(flight.wall_s, 1), "s")
     assert flight.wall_s < 90.0, flight.wall_s
 
 

@@ -150,23 +150,48 @@ def test_offboard_moves_1_m_east(flight):
     wait_for(lambda: flight.tel.flight_mode() == FlightMode.HOLD, 3.0, "HOLD after offboard")
 
 
-def test_square_mission_uploaded_started_and_finished(flight):
-    corners = [(1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)]
+def square_mission(flight) -> MissionPlan:
+    """The square as MAVSDK's own examples write a mission (every field, NaN for "not set"):
+    1.0 m/s on the leg after the first corner, 0.4 m/s after the second (with a photo), a 90 deg
+    yaw and a 1 s loiter at the third, 1.0 m/s again to the last."""
+    nan = float("nan")
+    cam, act = MissionItem.CameraAction, MissionItem.VehicleAction
+    corners = [((1.0, 0.0), 1.0, cam.NONE, nan, nan), ((1.0, 1.0), 0.4, cam.TAKE_PHOTO, nan, nan),
+               ((0.0, 1.0), 1.0, cam.NONE, 1.0, 90.0), ((0.0, 0.0), nan, cam.NONE, nan, nan)]
     items = []
-    for north, east in corners:
+    for (north, east), speed, camera, loiter, yaw in corners:
         lat, lon = flight.latlon(north, east)
-        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=1.5,
-                                 speed_m_s=None, is_fly_through=False, acceptance_radius_m=0.3))
-    flight.mission.upload_mission(MissionPlan(items))
-    downloaded = flight.mission.download_mission()
-    assert len(downloaded.mission_items) == 4
+        items.append(MissionItem(lat, lon, 1.5, speed, False, nan, nan, camera, loiter, nan, 0.3,
+                                 yaw, nan, act.NONE))
+    return MissionPlan(items)
+
+
+def test_square_mission_with_speeds_loiter_yaw_and_photo_flies_and_finishes(flight):
+    plan = square_mission(flight)
+    flight.mission.upload_mission(plan)
+    downloaded = flight.mission.download_mission().mission_items
+    assert len(downloaded) == 4
+    assert [round(it.speed_m_s, 3) for it in downloaded[:3]] == [1.0, 0.4, 1.0]
+    assert downloaded[1].camera_action == MissionItem.CameraAction.TAKE_PHOTO
+    assert downloaded[2].loiter_time_s == 1.0 and downloaded[2].yaw_deg == 90.0
     flight.mission.start_mission()
     wait_for(lambda: flight.tel.flight_mode() == FlightMode.MISSION, 3.0, "flight mode MISSION")
     t0 = time.monotonic()
-    wait_for(flight.mission.is_mission_finished, 40.0,
-             f"mission finished (progress {flight.mission.mission_progress()})")
+    peak: dict[int, float] = {}           # MAVSDK's current item -> peak horizontal speed
+    while not flight.mission.is_mission_finished():
+        assert time.monotonic() - t0 < 45.0, f"mission not finished ({flight.mission.mission_progress()})"
+        v = flight.tel.position_velocity_ned().velocity
+        cur = flight.mission.mission_progress().current
+        peak[cur] = max(peak.get(cur, 0.0), math.hypot(v.north_m_s, v.east_m_s))
+        time.sleep(0.05)
     FIGURES["mission_s"] = round(time.monotonic() - t0, 1)
+    FIGURES["mission_peak_speed_by_item"] = {k: round(x, 2) for k, x in sorted(peak.items())}
+    # the leg to item 1 is flown at 1.0 m/s, the one to item 2 at 0.4 m/s
+    assert peak[1] > 0.65 and peak[2] < 0.5 and peak[1] > 1.6 * peak[2], peak
     assert flight.dist(0.0, 0.0, -1.5) < 0.35
+    yaw = flight.tel.attitude_euler().yaw_deg
+    FIGURES["mission_end_yaw_deg"] = round(yaw, 1)
+    assert abs(yaw - 90.0) < 15.0, yaw          # the third corner's yaw, kept to the end
 
 
 def test_land_and_stay_disarmed(flight):
