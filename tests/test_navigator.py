@@ -304,6 +304,39 @@ def test_do_jump_repeats_exactly_n_times(sim):
     assert [s for _, s in seen].count(2) == 3
 
 
+def test_a_paused_mission_keeps_its_jump_count_and_resumes_its_last_item(sim):
+    items = [up(1), wp(2, 1.0, 0.0, radius_m=0.05), wp(3, 1.0, 1.0, radius_m=0.05),
+             NavItem(4, ItemKind.JUMP, jump_to=2, repeat=2), NavItem(5, ItemKind.RTL)]
+    nav = sim.nav
+    seen, _ = fly(sim, items, 30.0, until=lambda: nav.mission._jumps.get(4) == 2)
+    nav.set_mode(Mode.HOLD)                        # paused in the last pass of the loop
+    sim.run(1.0)
+    nav.set_mode(Mode.MISSION)
+    more, _ = fly_on(sim, 30.0)
+    order = [s for _, s in seen + more]
+    assert order == [1, 2, 3, 2, 3, 2, 3, 5], order
+    # paused in the last item (RTL, seq 5 of 5 items: no home item), it resumes, not restarts
+    nav.mission.load(nav, items)
+    nav.arm([])
+    nav.set_mode(Mode.MISSION)
+    nav.mission.select(nav, 5)
+    nav.set_mode(Mode.HOLD)
+    nav.set_mode(Mode.MISSION)
+    assert nav.mission.current == 5
+
+
+def fly_on(sim, seconds):
+    """Go on flying the mission (already in MISSION mode)."""
+    nav, seen = sim.nav, []
+    for _ in range(int(round(seconds / DT))):
+        sim.run(DT)
+        seen += [(round(sim.t, 2), s) for s in nav.mission.reached]
+        nav.mission.reached.clear()
+        if nav.mission.complete:
+            break
+    return seen, None
+
+
 def test_jumps_to_nowhere_or_over_no_navigation_are_refused():
     with pytest.raises(BadMission, match="DO_JUMP to 7, no such item") as exc:
         check_items([up(), NavItem(1, ItemKind.JUMP, jump_to=7, repeat=1)])

@@ -184,9 +184,9 @@ class Mission:
             self.start(nav)
 
     def begin(self, nav: Navigator) -> None:
-        """MISSION mode entered: resume the current item (a completed mission restarts)."""
-        if self.complete or self.current >= len(self.items) or \
-                (self.items and self.current == self.items[0].seq):
+        """MISSION mode entered: resume the current item (a completed mission restarts, with
+        its jump counters and speeds afresh; a paused one keeps them)."""
+        if self.complete or self.item() is None:
             self.current = self.items[0].seq if self.items else 0
             self.complete = False
             self._restart()
