@@ -152,8 +152,9 @@ def test_offboard_moves_1_m_east(flight):
 
 def square_mission(flight) -> MissionPlan:
     """The square as MAVSDK's own examples write a mission (every field, NaN for "not set"):
-    1.0 m/s on the leg after the first corner, 0.4 m/s after the second (with a photo), a 90 deg
-    yaw and a 1 s loiter at the third, 1.0 m/s again to the last."""
+    1.0 m/s on the leg after the first corner, 0.4 m/s after the second (with a photo and the
+    gimbal pitched down 45 deg: skipped, no such hardware), a 90 deg yaw and a 1 s loiter at the
+    third, 1.0 m/s again to the last."""
     nan = float("nan")
     cam, act = MissionItem.CameraAction, MissionItem.VehicleAction
     corners = [((1.0, 0.0), 1.0, cam.NONE, nan, nan), ((1.0, 1.0), 0.4, cam.TAKE_PHOTO, nan, nan),
@@ -161,7 +162,8 @@ def square_mission(flight) -> MissionPlan:
     items = []
     for (north, east), speed, camera, loiter, yaw in corners:
         lat, lon = flight.latlon(north, east)
-        items.append(MissionItem(lat, lon, 1.5, speed, False, nan, nan, camera, loiter, nan, 0.3,
+        pitch = -45.0 if camera == cam.TAKE_PHOTO else nan
+        items.append(MissionItem(lat, lon, 1.5, speed, False, pitch, nan, camera, loiter, nan, 0.3,
                                  yaw, nan, act.NONE))
     return MissionPlan(items)
 
@@ -173,21 +175,28 @@ def test_square_mission_with_speeds_loiter_yaw_and_photo_flies_and_finishes(flig
     assert len(downloaded) == 4
     assert [round(it.speed_m_s, 3) for it in downloaded[:3]] == [1.0, 0.4, 1.0]
     assert downloaded[1].camera_action == MissionItem.CameraAction.TAKE_PHOTO
+    assert downloaded[1].gimbal_pitch_deg == -45.0
     assert downloaded[2].loiter_time_s == 1.0 and downloaded[2].yaw_deg == 90.0
     flight.mission.start_mission()
     wait_for(lambda: flight.tel.flight_mode() == FlightMode.MISSION, 3.0, "flight mode MISSION")
     t0 = time.monotonic()
-    peak: dict[int, float] = {}           # MAVSDK's current item -> peak horizontal speed
+    # peak horizontal speed on the two legs in the middle of the square, told apart by where
+    # the vehicle is (MAVSDK's progress index shifts after a download that skips gimbal items)
+    peak = {"1.0 m/s leg": 0.0, "0.4 m/s leg": 0.0}
     while not flight.mission.is_mission_finished():
         assert time.monotonic() - t0 < 45.0, f"mission not finished ({flight.mission.mission_progress()})"
-        v = flight.tel.position_velocity_ned().velocity
-        cur = flight.mission.mission_progress().current
-        peak[cur] = max(peak.get(cur, 0.0), math.hypot(v.north_m_s, v.east_m_s))
+        pv = flight.tel.position_velocity_ned()
+        p, v = pv.position, pv.velocity
+        speed = math.hypot(v.north_m_s, v.east_m_s)
+        if abs(p.north_m - 1.0) < 0.2 and 0.2 < p.east_m < 0.8:
+            peak["1.0 m/s leg"] = max(peak["1.0 m/s leg"], speed)
+        elif abs(p.east_m - 1.0) < 0.2 and 0.2 < p.north_m < 0.8:
+            peak["0.4 m/s leg"] = max(peak["0.4 m/s leg"], speed)
         time.sleep(0.05)
     FIGURES["mission_s"] = round(time.monotonic() - t0, 1)
-    FIGURES["mission_peak_speed_by_item"] = {k: round(x, 2) for k, x in sorted(peak.items())}
-    # the leg to item 1 is flown at 1.0 m/s, the one to item 2 at 0.4 m/s
-    assert peak[1] > 0.65 and peak[2] < 0.5 and peak[1] > 1.6 * peak[2], peak
+    FIGURES["mission_peak_speed"] = {k: round(x, 2) for k, x in peak.items()}
+    fast, slow = peak["1.0 m/s leg"], peak["0.4 m/s leg"]
+    assert fast > 0.65 and 0.2 < slow < 0.5 and fast > 1.6 * slow, peak
     assert flight.dist(0.0, 0.0, -1.5) < 0.35
     yaw = flight.tel.attitude_euler().yaw_deg
     FIGURES["mission_end_yaw_deg"] = round(yaw, 1)

@@ -213,6 +213,23 @@ def test_mavsdk_mission_items_are_accepted_as_px4_reads_them():
     assert nav[5].label == "IMAGE_START_CAPTURE"
 
 
+def test_mavsdk_vehicle_actions_take_off_and_land_where_the_item_is():
+    """MAVSDK's VehicleAction.TAKEOFF is a NAV_TAKEOFF with NaN params at the item's position;
+    LAND a NAV_LAND there with altitude 0; TRANSITION_TO_FW a DO_VTOL_TRANSITION (not a VTOL)."""
+    v = fake_vehicle()
+    nan = math.nan
+    items = [item_int(0, M.MAV_CMD_NAV_TAKEOFF, REL, LAT, LON, 1.5, (nan, nan, nan, nan)),
+             item_int(1, M.MAV_CMD_NAV_WAYPOINT, REL, LAT + 90, LON, 1.5, (0.5, 1.0, 0, nan)),
+             item_int(2, M.MAV_CMD_NAV_LAND, REL, LAT + 90, LON, 0.0, (nan, nan, nan, nan))]
+    assert upload(v, items).type == M.MAV_MISSION_ACCEPTED
+    take, _, land = v.nav.mission.items
+    assert take.kind == ItemKind.TAKEOFF and take.alt == 1.5 and take.north is None
+    assert land.kind == ItemKind.LAND and land.north == pytest.approx(1.0, abs=0.01)
+    ack = upload(v, [item_int(0, M.MAV_CMD_DO_VTOL_TRANSITION, M.MAV_FRAME_MISSION, 0, 0, 0,
+                              (M.MAV_VTOL_STATE_FW, 0, nan, nan))])
+    assert ack.type == M.MAV_MISSION_UNSUPPORTED
+
+
 def test_qgc_items_loiter_yaw_jump_and_home():
     v = fake_vehicle()
     nan = math.nan
