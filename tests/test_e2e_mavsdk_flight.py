@@ -150,23 +150,57 @@ def test_offboard_moves_1_m_east(flight):
     wait_for(lambda: flight.tel.flight_mode() == FlightMode.HOLD, 3.0, "HOLD after offboard")
 
 
-def test_square_mission_uploaded_started_and_finished(flight):
-    corners = [(1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)]
+def square_mission(flight) -> MissionPlan:
+    """The square as MAVSDK's own examples write a mission (every field, NaN for "not set"):
+    1.0 m/s on the leg after the first corner, 0.4 m/s after the second (with a photo and the
+    gimbal pitched down 45 deg: skipped, no such hardware), a 90 deg yaw and a 1 s loiter at the
+    third, 1.0 m/s again to the last."""
+    nan = float("nan")
+    cam, act = MissionItem.CameraAction, MissionItem.VehicleAction
+    corners = [((1.0, 0.0), 1.0, cam.NONE, nan, nan), ((1.0, 1.0), 0.4, cam.TAKE_PHOTO, nan, nan),
+               ((0.0, 1.0), 1.0, cam.NONE, 1.0, 90.0), ((0.0, 0.0), nan, cam.NONE, nan, nan)]
     items = []
-    for north, east in corners:
+    for (north, east), speed, camera, loiter, yaw in corners:
         lat, lon = flight.latlon(north, east)
-        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=1.5,
-                                 speed_m_s=None, is_fly_through=False, acceptance_radius_m=0.3))
-    flight.mission.upload_mission(MissionPlan(items))
-    downloaded = flight.mission.download_mission()
-    assert len(downloaded.mission_items) == 4
+        pitch = -45.0 if camera == cam.TAKE_PHOTO else nan
+        items.append(MissionItem(lat, lon, 1.5, speed, False, pitch, nan, camera, loiter, nan, 0.3,
+                                 yaw, nan, act.NONE))
+    return MissionPlan(items)
+
+
+def test_square_mission_with_speeds_loiter_yaw_and_photo_flies_and_finishes(flight):
+    plan = square_mission(flight)
+    flight.mission.upload_mission(plan)
+    downloaded = flight.mission.download_mission().mission_items
+    assert len(downloaded) == 4
+    assert [round(it.speed_m_s, 3) for it in downloaded[:3]] == [1.0, 0.4, 1.0]
+    assert downloaded[1].camera_action == MissionItem.CameraAction.TAKE_PHOTO
+    assert downloaded[1].gimbal_pitch_deg == -45.0
+    assert downloaded[2].loiter_time_s == 1.0 and downloaded[2].yaw_deg == 90.0
     flight.mission.start_mission()
     wait_for(lambda: flight.tel.flight_mode() == FlightMode.MISSION, 3.0, "flight mode MISSION")
     t0 = time.monotonic()
-    wait_for(flight.mission.is_mission_finished, 40.0,
-             f"mission finished (progress {flight.mission.mission_progress()})")
+    # peak horizontal speed on the two legs in the middle of the square, told apart by where
+    # the vehicle is (MAVSDK's progress index shifts after a download that skips gimbal items)
+    peak = {"1.0 m/s leg": 0.0, "0.4 m/s leg": 0.0}
+    while not flight.mission.is_mission_finished():
+        assert time.monotonic() - t0 < 45.0, f"mission not finished ({flight.mission.mission_progress()})"
+        pv = flight.tel.position_velocity_ned()
+        p, v = pv.position, pv.velocity
+        speed = math.hypot(v.north_m_s, v.east_m_s)
+        if abs(p.north_m - 1.0) < 0.2 and 0.2 < p.east_m < 0.8:
+            peak["1.0 m/s leg"] = max(peak["1.0 m/s leg"], speed)
+        elif abs(p.east_m - 1.0) < 0.2 and 0.2 < p.north_m < 0.8:
+            peak["0.4 m/s leg"] = max(peak["0.4 m/s leg"], speed)
+        time.sleep(0.05)
     FIGURES["mission_s"] = round(time.monotonic() - t0, 1)
+    FIGURES["mission_peak_speed"] = {k: round(x, 2) for k, x in peak.items()}
+    fast, slow = peak["1.0 m/s leg"], peak["0.4 m/s leg"]
+    assert fast > 0.65 and 0.2 < slow < 0.5 and fast > 1.6 * slow, peak
     assert flight.dist(0.0, 0.0, -1.5) < 0.35
+    yaw = flight.tel.attitude_euler().yaw_deg
+    FIGURES["mission_end_yaw_deg"] = round(yaw, 1)
+    assert abs(yaw - 90.0) < 15.0, yaw          # the third corner's yaw, kept to the end
 
 
 def test_land_and_stay_disarmed(flight):

@@ -8,16 +8,17 @@ outside the geofence) and a STATUSTEXT, and the old mission stays.
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT / MISSION_REQUEST n ->
 MISSION_ITEM_INT / MISSION_ITEM n, as uploaded. Fence and rally types: count 0, uploads refused.
 
-Items flown: NAV_WAYPOINT (param1 hold s, param2 acceptance radius m, param4 yaw deg),
-NAV_TAKEOFF (altitude), NAV_LAND (lat/lon, 0, 0 = where it is, as ArduPilot reads it),
-NAV_RETURN_TO_LAUNCH, NAV_LOITER_TIME (param1 s). A waypoint's lat/lon are always a position:
-0, 0 is the Gulf of Guinea, outside the geofence (INVALID_PARAM5_X), never "here"; a waypoint
-that keeps the position is written in the MISSION frame. A non-finite x or y is INVALID_PARAM5_X
-or INVALID_PARAM6_Y. Frames GLOBAL(_INT) (altitude AMSL), GLOBAL_RELATIVE_ALT(_INT),
-LOCAL_NED, MISSION (no position). Item 0 as a NAV_WAYPOINT in an absolute GLOBAL frame is the
-home position in ArduPilot's convention (QGC WPL files, MAVProxy's ``wp load``): it is stored
-and read back but not flown. Progress: MISSION_CURRENT (seq, total, mission_state) at 1 Hz and
-on change, MISSION_ITEM_REACHED for every item reached.
+Items (sitl/mission_items.py, the table in docs/mavlink.md): NAV_WAYPOINT, NAV_TAKEOFF,
+NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_DELAY, CONDITION_YAW,
+DO_CHANGE_SPEED, DO_JUMP, DO_SET_HOME are flown; camera, gimbal, ROI and servo items are
+accepted and skipped (no such hardware, as PX4 does); any other command is UNSUPPORTED. A bad
+parameter is INVALID_PARAMn, a DO_JUMP to a missing item INVALID_PARAM1 (checked when the last
+item has come). Frames GLOBAL(_INT) (altitude AMSL), GLOBAL_RELATIVE_ALT(_INT), LOCAL_NED,
+MISSION (no position). Item 0 as a NAV_WAYPOINT in an absolute GLOBAL frame is the home position
+in ArduPilot's convention (QGC WPL files, MAVProxy's ``wp load``): it is stored and read back but
+not flown. Progress, as PX4 sends it: MISSION_CURRENT (seq, total, mission_state, mission_mode)
+at 1 Hz and on change, MISSION_ITEM_REACHED for every item when it is done (after its hold; a
+DO_JUMP never).
 """
 
 from __future__ import annotations
@@ -25,86 +26,20 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
 from functools import partial
 
 from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import Mode
 from ..autopilot.common import Refused, check_target
-from ..autopilot.mission import ItemKind, NavItem
-from .streams import global_to_ned
+from ..autopilot.mission import BadMission, check_items
+from .mission_items import PARAM_CODES, BadItem, RawItem, to_nav_item
+
+__all__ = ["BadItem", "MissionService", "RawItem", "to_nav_item"]
 
 log = logging.getLogger(__name__)
 MAX_ITEMS = 200
 RETRY_S, RETRIES = 0.5, 5
-KINDS = {M.MAV_CMD_NAV_WAYPOINT: ItemKind.WAYPOINT, M.MAV_CMD_NAV_TAKEOFF: ItemKind.TAKEOFF,
-         M.MAV_CMD_NAV_LAND: ItemKind.LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH: ItemKind.RTL,
-         M.MAV_CMD_NAV_LOITER_TIME: ItemKind.LOITER_TIME}
-ABS = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
-REL = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-
-
-@dataclass(frozen=True)
-class RawItem:
-    """An item as uploaded (MISSION_ITEM_INT fields; x, y are lat/lon 1e7 or local 1e4 m)."""
-
-    seq: int
-    frame: int
-    command: int
-    current: int
-    autocontinue: int
-    params: tuple[float, float, float, float]
-    x: int
-    y: int
-    z: float
-
-
-class BadItem(Exception):
-    def __init__(self, result: int, text: str):
-        super().__init__(text)
-        self.result, self.text = result, text
-
-
-def to_nav_item(it: RawItem, home, check) -> NavItem | None:
-    """RawItem -> NavItem (None for the ArduPilot home item); raises BadItem."""
-    kind = KINDS.get(it.command)
-    if kind is None:
-        raise BadItem(M.MAV_MISSION_UNSUPPORTED, f"mission item {it.seq}: command {it.command} not supported")
-    if it.seq == 0 and kind == ItemKind.WAYPOINT and it.frame in ABS:
-        return None
-    p1, p2, _p3, p4 = it.params
-    north = east = alt = None
-    if it.frame in ABS or it.frame in REL:
-        if it.x != 0 or it.y != 0 or kind in (ItemKind.WAYPOINT, ItemKind.LOITER_TIME):
-            north, east = global_to_ned(home, it.x * 1e-7, it.y * 1e-7)
-        if math.isfinite(it.z):
-            alt = it.z - home.alt_m if it.frame in ABS else it.z
-    elif it.frame == M.MAV_FRAME_LOCAL_NED:
-        north, east = it.x * 1e-4, it.y * 1e-4
-        alt = -it.z
-    elif it.frame != M.MAV_FRAME_MISSION:
-        raise BadItem(M.MAV_MISSION_UNSUPPORTED_FRAME, f"mission item {it.seq}: frame {it.frame} not supported")
-    if kind in (ItemKind.TAKEOFF, ItemKind.RTL):
-        north = east = None
-    if kind in (ItemKind.LAND, ItemKind.RTL):
-        alt = None
-    if kind in (ItemKind.WAYPOINT, ItemKind.LOITER_TIME) and alt is None:
-        raise BadItem(M.MAV_MISSION_INVALID_PARAM7, f"mission item {it.seq}: no altitude")
-    try:
-        if north is not None or alt is not None:
-            check(0.0 if north is None else north, 0.0 if east is None else east,
-                  alt if alt is not None else 1.0)
-    except Refused as exc:
-        code = M.MAV_MISSION_INVALID_PARAM7 if "altitude" in str(exc) else M.MAV_MISSION_INVALID_PARAM5_X
-        raise BadItem(code, f"mission item {it.seq}: {exc}") from exc
-    hold = p1 if kind in (ItemKind.WAYPOINT, ItemKind.LOITER_TIME) and math.isfinite(p1) else 0.0
-    if hold < 0:
-        raise BadItem(M.MAV_MISSION_INVALID_PARAM1, f"mission item {it.seq}: negative hold time")
-    radius = p2 if kind == ItemKind.WAYPOINT and math.isfinite(p2) and p2 > 0 else 0.0
-    yaw = math.radians(p4) if kind == ItemKind.WAYPOINT and math.isfinite(p4) else None
-    return NavItem(it.seq, kind, north, east, alt, hold, radius,
-                   None if yaw is None else math.atan2(math.sin(yaw), math.cos(yaw)))
 
 
 class MissionService:
@@ -201,6 +136,10 @@ class MissionService:
             self._request_next()
             return
         self._up = None
+        try:
+            check_items([n for n in up["nav"] if n is not None])
+        except BadMission as exc:
+            return self._refuse(link, msg, BadItem(PARAM_CODES[exc.param], exc.text))
         self._replace(up["got"], up["nav"])
         self._ack(link, msg, M.MAV_MISSION_ACCEPTED)
         self.v.say(f"Mission of {len(self.items)} items accepted", M.MAV_SEVERITY_INFO)
@@ -274,7 +213,10 @@ class MissionService:
         return M.MISSION_STATE_PAUSED if self.started else M.MISSION_STATE_NOT_STARTED
 
     def current_message(self, tx):
-        return tx.mission_current_encode(self.v.nav.mission.current, len(self.items), self.state(), 0)
+        # mission_mode as PX4 fills it: 1 flying the mission, 2 suspended (another mode)
+        mode = 0 if not self.items else 1 if self.v.nav.mode == Mode.MISSION else 2
+        return tx.mission_current_encode(self.v.nav.mission.current, len(self.items), self.state(),
+                                         mode)
 
     def send_current(self) -> None:
         msg = self.current_message(self.v.gcs.tx)
