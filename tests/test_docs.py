@@ -56,3 +56,23 @@ def test_the_architecture_says_where_each_equation_lives():
     assert set(range(1, 52)) - cited <= {35, 36, 45, 46, 47, 48, 49}, sorted(set(range(1, 52)) - cited)
     for mod in re.findall(r"`((?:model|vehicle|afttcs)/\w+\.py)", table):
         assert (SRC / mod).exists(), mod
+
+
+def test_every_key_of_a_scenario_and_a_campaign_file_is_in_the_reference():
+    """docs/configs.md lists every key the loaders accept (a new field without its row fails)."""
+    import dataclasses
+
+    from qafttc_mav.campaign.spec import Axes, CampaignFile
+    from qafttc_mav.scenario import Reference, ReferenceStep, Scenario
+    from qafttc_mav.uncertainty import Uncertainty
+    text = (REPO / "docs" / "configs.md").read_text()
+    rows = set(re.findall(r"^\| `([\w.]+)` \|", text, re.M))
+    want = set()
+    for cls, prefix in ((Scenario, ""), (Uncertainty, "uncertainty."), (Reference, "reference."),
+                        (CampaignFile, ""), (Axes, "axes.")):
+        for f in dataclasses.fields(cls):
+            if f.name not in ("reference", "uncertainty", "axes"):
+                want.add(prefix + f.name)
+    steps = {f.name for f in dataclasses.fields(ReferenceStep)}
+    assert all(f"`{k}`" in text or k in ("x", "y", "z", "psi") for k in steps)
+    assert want <= rows, sorted(want - rows)

@@ -1,4 +1,4 @@
-"""Which of the fault monitor's events a person reads (docs/mavlink.md, "FDD texts").
+"""Which of the fault monitor's events a person reads (docs/mavlink.md).
 
 The monitor (afttcs/period.monitor) announces a detection when a motor's loss crosses the
 threshold and again whenever a detected loss moves by more than the threshold, so a 0.3 fault

@@ -8,7 +8,7 @@ outside the geofence) and a STATUSTEXT, and the old mission stays.
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT / MISSION_REQUEST n ->
 MISSION_ITEM_INT / MISSION_ITEM n, as uploaded. Fence and rally types: count 0, uploads refused.
 
-Items (sitl/mission_items.py, the table in docs/mavlink.md): NAV_WAYPOINT, NAV_TAKEOFF,
+Items (mission_items in this package, the table in docs/mavlink.md): NAV_WAYPOINT, NAV_TAKEOFF,
 NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_DELAY, CONDITION_YAW,
 DO_CHANGE_SPEED, DO_JUMP, DO_SET_HOME are flown; camera, gimbal, ROI and servo items are
 accepted and skipped (no such hardware, as PX4 does); any other command is UNSUPPORTED. A bad
