@@ -226,7 +226,23 @@ def test_local_engine_survives_a_dead_pool():
         eng.close()
 
 
-def test_ctrl_c_keeps_finished_rows_and_a_rerun_completes(tmp_path):
+def _processes_with(arg: str, wait_s: float) -> list[int]:
+    """The pids whose command line has ``arg``, once none is left or after ``wait_s``."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        pids = []
+        for d in Path("/proc").iterdir():
+            try:
+                if d.name.isdigit() and arg in (d / "cmdline").read_bytes().decode(errors="replace"):
+                    pids.append(int(d.name))
+            except OSError:
+                continue
+        if not pids or time.monotonic() > deadline:
+            return pids
+        time.sleep(0.05)
+
+
+def test_an_interrupt_keeps_finished_rows_stops_the_workers_and_a_rerun_completes(tmp_path):
     # smoke with 240 s flights (about 6 s for the 36 on 2 cores): its 14 s ones all finish in under
     # a second, before a SIGINT "halfway" could arrive
     slow = tmp_path / "slow.yaml"
@@ -240,9 +256,12 @@ def test_ctrl_c_keeps_finished_rows_and_a_rerun_completes(tmp_path):
     while not (rows.exists() and len(rows.read_text().splitlines()) >= 4):
         assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=15)
     assert proc.returncode != 0 and "interrupted" in err
+    # no worker flies on after the campaign exited (each held a 240 s flight, about 0.4 s
+    # of work; before, they flew on through their queues with SIGTERM ignored)
+    assert not _processes_with(str(slow), 1.0)
     kept = len(rows.read_text().splitlines())
     assert 4 <= kept < 32
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)

@@ -112,6 +112,13 @@ def _pair(controller: str):
     return pair
 
 
+def stop_worker() -> None:
+    """Stop this worker's lockstep pairs now (a worker told to end: runner._worker_stop)."""
+    for pair in list(_PAIRS.values()):
+        pair.close()
+    _PAIRS.clear()
+
+
 def fly(campaign: Campaign, case: Case | None, controller: str, twin_key, vcfg, ccfg, d,
         transport: str = "inprocess") -> RunLog:
     if case is None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import signal
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -32,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError, QafttcError
-from .flights import COLUMNS, ResultKind, Task, TaskResult, error_row, run_task
+from .flights import COLUMNS, ResultKind, Task, TaskResult, error_row, run_task, stop_worker
 from .spec import UNCERTAINTY_AXES, Campaign, load_campaign, resolve_campaign_path, spec_changes
 
 log = logging.getLogger(__name__)
@@ -151,6 +152,21 @@ class Progress:
 
 
 # ------------------------------------------------------------------ engines
+def _worker_init() -> None:
+    """A pool worker's signals: Ctrl-C reaches the whole foreground process group and is the
+    parent's to handle (it stops the workers); SIGTERM, the parent stopping it, ends the worker
+    at once, its lockstep processes stopped first. (Inherited, the parent's handler made a
+    KeyboardInterrupt that the pool returned as the task's result, and the worker, SIGTERM now
+    ignored, flew on through its queue after the campaign had exited.)"""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _worker_stop)
+
+
+def _worker_stop(signum, frame) -> None:
+    stop_worker()
+    os._exit(128 + signum)
+
+
 class LocalEngine:
     """A process pool. A worker that dies (a crash, the OOM killer) breaks the pool and every
     task in flight with it: those are flown again one by one, each in a fresh single-worker
@@ -169,7 +185,7 @@ class LocalEngine:
             self.pool.shutdown(wait=True)
             self.pool = None
         if self.pool is None:
-            self.pool, self._size = ProcessPoolExecutor(workers), workers
+            self.pool, self._size = ProcessPoolExecutor(workers, initializer=_worker_init), workers
         pool = self.pool
         futs = {pool.submit(run_task, t, tw): (t, tw) for t, tw in items}
         lost = []
@@ -199,8 +215,18 @@ class LocalEngine:
                 yield item[0], _died(item[0])
 
     def close(self, cancel: bool = False) -> None:
-        if self.pool is not None:
-            self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
+        """Shut the pool down; with ``cancel`` (an interrupt) its workers are stopped at once
+        instead of finishing the flights they hold."""
+        if self.pool is None:
+            return
+        procs = list((getattr(self.pool, "_processes", None) or {}).values()) if cancel else []
+        self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(2.0)
+        self.pool = None
 
 
 def _failed(t: Task, why) -> TaskResult:
