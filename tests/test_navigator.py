@@ -82,6 +82,25 @@ def test_takeoff_hold_land_and_auto_disarm(sim):
     assert not nav.armed
 
 
+def test_takeoff_hands_its_altitude_to_the_hold(sim):
+    """The take-off is declared done alt_reached_m below its altitude; the HOLD after it keeps
+    the take-off's set-point, so the vehicle settles at the commanded altitude, above the
+    point it took off from."""
+    nav = sim.nav
+    sim.n, sim.e = 0.4, -0.3
+    nav.step(sim.view())
+    nav.arm([])
+    nav.takeoff(1.5)
+    while nav.mode == Mode.TAKEOFF:
+        sim.run(DT)
+    done_at = -sim.d
+    assert done_at < 1.5 - nav.settings.alt_reached_m + 0.03     # declared done below 1.5 m
+    assert nav.target[:3] == pytest.approx((0.4, -0.3, -1.5))
+    sim.run(2.0)
+    assert nav.mode == Mode.HOLD and -sim.d == pytest.approx(1.5, abs=0.05)
+    assert (sim.n, sim.e) == pytest.approx((0.4, -0.3))
+
+
 def test_forced_disarm_in_the_air(sim):
     nav = sim.nav
     nav.arm([])
@@ -181,6 +200,28 @@ def test_rtl_climbs_returns_and_lands(sim):
             break
     assert top == pytest.approx(nav.settings.rtl_alt_m, abs=0.11)
     assert nav.landed == Landed.ON_GROUND and math.hypot(sim.n, sim.e) < 0.21
+
+
+def test_rtl_lands_on_home_not_at_the_acceptance_radius(sim):
+    """The descent starts within NAV_ACC_RAD of home and its set-point is home's position, so
+    the vehicle touches down on home (PX4's RTL), not up to NAV_ACC_RAD away from it."""
+    nav = sim.nav
+    nav.arm([])
+    nav.takeoff(1.5)
+    sim.run(2.0)
+    nav.reposition(1.5, 1.0, 1.5, None)
+    sim.run(2.0)
+    nav.set_mode(Mode.RTL)
+    started = None
+    for _ in range(500):
+        sim.run(DT)
+        if started is None and nav.mission.phase.value == "descend":
+            started = math.hypot(sim.n, sim.e)
+            assert nav.target[:2] == pytest.approx((0.0, 0.0))
+        if nav.landed == Landed.ON_GROUND:
+            break
+    assert started is not None and 0.1 < started <= nav.settings.acceptance_radius_m + 1e-9
+    assert nav.landed == Landed.ON_GROUND and math.hypot(sim.n, sim.e) < 0.05
 
 
 def test_px4_custom_mode_round_trip():

@@ -4,7 +4,8 @@ Items are in local terms (:class:`NavItem`); the mission turns the current one i
 navigator's target and moves on when it is reached (within its radius or NAV_ACC_RAD, then held
 for its hold time), taken off (TAKEOFF) or landed (LAND). A return (RTL, the mode or an item, and
 a NAV_LAND with a position) flies :class:`ReturnPhase` CLIMB (to RTL_RETURN_ALT, or stays
-higher), APPROACH (horizontally) and DESCEND (lands there). Every method is given the navigator
+higher), APPROACH (horizontally, until within NAV_ACC_RAD) and DESCEND (onto the landing
+point's horizontal position: the set-point keeps it while the vehicle descends). Every method is given the navigator
 whose target it sets."""
 
 from __future__ import annotations
@@ -63,6 +64,8 @@ class Navigator(Protocol):
     def here(self) -> tuple[float, float, float, float]: ...
 
     def land_here(self) -> None: ...
+
+    def land_at(self, north: float, east: float) -> None: ...
 
     def say(self, text: str) -> None: ...
 
@@ -204,8 +207,11 @@ class Mission:
             nav.target = (0.0, 0.0, tg[2], tg[3])
         elif self.phase == ReturnPhase.APPROACH and _near(nav, nav.settings.acceptance_radius_m,
                                                            True):
+            # within NAV_ACC_RAD of the landing point: descend onto it, not where the vehicle
+            # is (PX4's RTL lands on home's position; landing here would touch down up to
+            # NAV_ACC_RAD away)
             self.phase = ReturnPhase.DESCEND
-            nav.land_here()
+            nav.land_at(tg[0], tg[1])
 
     def at_touchdown(self, nav: Navigator) -> None:
         """Landed flying the mission: the current item is reached, on to the next."""

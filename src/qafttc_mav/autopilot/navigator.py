@@ -138,13 +138,16 @@ class Navigator:
             raise Refused(f"{mode.value} denied: not flying")
         self.enter(mode)
 
-    def enter(self, mode: Mode) -> None:
-        """Switch to ``mode`` (checked by the caller) and set its target."""
+    def enter(self, mode: Mode, hold_at=None) -> None:
+        """Switch to ``mode`` (checked by the caller) and set its target. HOLD and GUIDED
+        hold where the vehicle is, or at ``hold_at`` (north, east, down, yaw) when given: a
+        take-off hands over its own set-point, as PX4's takeoff loiters at the take-off
+        point and altitude rather than where the vehicle was when it was declared done."""
         self.mode = mode
         self.say(f"Mode {mode.value}")
         if mode in (Mode.HOLD, Mode.GUIDED):
             if self.flying:
-                self.target = self.here(yaw=self.held_yaw)
+                self.target = hold_at if hold_at is not None else self.here(yaw=self.held_yaw)
         elif mode == Mode.LAND:
             self.land_here()
         elif mode == Mode.RTL:
@@ -156,8 +159,14 @@ class Navigator:
             self.mission.begin(self)
 
     def land_here(self) -> None:
+        """LAND: descend where the vehicle is."""
+        self.land_at(self.view.north, self.view.east)
+
+    def land_at(self, north: float, east: float) -> None:
+        """Descend onto (north, east) (NED, m): the target is that point ``land_depth_m``
+        below the ground, so the descent also closes what horizontal error is left."""
         self.landed = Landed.LANDING if self.flying else self.landed
-        self.target = self.here(down=self.settings.land_depth_m, yaw=self.held_yaw)
+        self.target = (north, east, self.settings.land_depth_m, self.held_yaw)
 
     # ------------------------------------------------------------------ commands
     def takeoff(self, alt: float | None) -> None:       # alt above home (None: MIS_TAKEOFF_ALT)
@@ -240,7 +249,10 @@ class Navigator:
         if -v.down >= self.takeoff_alt - s.alt_reached_m:
             self.landed = Landed.IN_AIR
             if self.mode == Mode.TAKEOFF:
-                self.enter(self._next_mode)
+                # the take-off is done within alt_reached_m of its altitude; the hold that
+                # follows keeps the take-off's set-point (its altitude), not the vehicle's
+                # position at that moment (which would settle alt_reached_m low)
+                self.enter(self._next_mode, hold_at=self.target)
             elif self.mode == Mode.MISSION:
                 self.mission.at_takeoff_altitude(self)
         elif -v.down > s.takeoff_detect_m and self.mode not in (Mode.TAKEOFF, Mode.MISSION):
