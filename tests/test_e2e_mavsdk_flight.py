@@ -3,7 +3,8 @@
 ``qafttc-mav sitl`` and ``qafttc-mav companion`` run as real processes in real time with no
 scenario (the vehicle starts landed and disarmed at home) on free loopback ports; MAVSDK is the
 ground station on the SITL's GCS link. One flight, in the order of the issue's "Must show";
-each test checks one step and relies on the ones before it (definition order).
+each test checks one step and relies on the ones before it (definition order). After the
+landing it takes off again, flies 1.4 m away and returns (RTL), to measure where RTL lands.
 
 Time bounds: MAVSDK's blocking calls end on their own (commands 4 x 0.5 s, missions 5 x 0.5 s,
 parameters 6 x 0.5 s); every other wait has a deadline.
@@ -112,6 +113,21 @@ def test_arm_and_take_off_to_1p5_m(flight):
     wait_for(flight.tel.in_air, 5.0, "in_air")
     wait_for(lambda: abs(flight.ned().down_m + 1.5) < 0.1, 15.0, "1.5 m altitude")
     wait_for(lambda: flight.tel.flight_mode() == FlightMode.HOLD, 5.0, "HOLD after take-off")
+    lo, hi = _hold_altitude(flight)
+    FIGURES["takeoff_hold_alt_m"] = (lo, hi)
+    print("MAVSDK-FLIGHT take-off hold altitude", lo, hi)
+    assert 1.45 <= lo and hi <= 1.55, f"HOLD after take-off at {lo:.3f}-{hi:.3f} m, not 1.5 m"
+
+
+def _hold_altitude(flight, settle_s: float = 2.0, sample_s: float = 1.0):
+    """The altitude's range (m) over ``sample_s`` after ``settle_s`` in HOLD."""
+    time.sleep(settle_s)
+    alts = []
+    end = time.monotonic() + sample_s
+    while time.monotonic() < end:
+        alts.append(-flight.ned().down_m)
+        time.sleep(0.05)
+    return round(min(alts), 3), round(max(alts), 3)
 
 
 def test_goto_location_2_m_north(flight):
@@ -178,4 +194,41 @@ def test_land_and_stay_disarmed(flight):
     assert not flight.tel.armed()
     assert abs(flight.ned().down_m) < 0.05
     FIGURES["fdd_texts"] = [t for t in flight.texts if t.startswith("FDD")]
-    print("MAVSDK-FLIGHT", FIGURES)
+
+
+def test_rtl_from_1_m_away_lands_within_0p05_m_of_home(flight):
+    """Up again, 1 m north and 1 m east, RTL: it descends onto home's position (PX4's RTL),
+    not where it was when it came within NAV_ACC_RAD (0.2 m) of it; then it disarms itself.
+    The hover test's fault is cleared on the ground first: this measures where the navigator
+    lands the vehicle. (With SIM_MOT3_LOE 0.3 left in, the companion, restarted on the ground,
+    re-estimates it during this short flight, and the vehicle descended 0.036 m off its
+    set-point, home, all the way down.)"""
+    flight.param.set_param_float("SIM_MOT3_LOE", 0.0)
+    flight.action.arm()
+    wait_for(flight.tel.armed, 3.0, "armed")
+    flight.action.takeoff()
+    wait_for(lambda: flight.tel.flight_mode() == FlightMode.HOLD and flight.tel.in_air(), 15.0,
+             "in the air and HOLD after the second take-off")
+    lat, lon = flight.latlon(1.0, 1.0)
+    flight.action.goto_location(lat, lon, flight.home.alt_m + 1.5, 0.0)
+    wait_for(lambda: flight.dist(1.0, 1.0, -1.5) < 0.2, 15.0,
+             f"within 0.2 m of 1 m north, 1 m east (at {flight.ned()})")
+    flight.action.return_to_launch()
+    wait_for(lambda: flight.tel.flight_mode() == FlightMode.RETURN_TO_LAUNCH, 3.0, "mode RTL")
+    trace = []                       # (s, distance from home m, altitude m) while returning
+    t0 = time.monotonic()
+
+    def landed():
+        p = flight.ned()
+        trace.append((round(time.monotonic() - t0, 1), round(math.hypot(p.north_m, p.east_m), 3),
+                      round(-p.down_m, 3)))
+        time.sleep(0.1)
+        return flight.tel.landed_state() == LandedState.ON_GROUND
+
+    wait_for(landed, 25.0, f"RTL landed (at {flight.ned()})")
+    wait_for(lambda: not flight.tel.armed(), 5.0, "disarmed by itself after the RTL landing")
+    d = flight.dist(0.0, 0.0)
+    FIGURES["rtl_landing_from_home_m"] = round(d, 3)
+    print("MAVSDK-FLIGHT", FIGURES, "RTL trace", trace[::5])
+    assert d < 0.05, f"RTL landed {d:.3f} m from home (at {flight.ned()}); trace {trace[::5]}"
+    assert abs(flight.ned().down_m) < 0.05
