@@ -47,6 +47,15 @@ class Commander:
             raise Refused("Disarming denied: in the air (force with 21196)")
         return True
 
+    def check_reboot(self, flying: bool) -> None:
+        """A reboot (PREFLIGHT_REBOOT_SHUTDOWN) is allowed disarmed only (on the ground, or
+        after a crash, which disarms): Refused in flight, and armed on the ground (PX4's
+        commander refuses it armed too)."""
+        if flying:
+            raise Refused("Reboot denied: flying (land and disarm first)")
+        if self.armed:
+            raise Refused("Reboot denied: armed (disarm first)")
+
     def preflight_expired(self, t: float, limit_s: float) -> bool:
         """Armed on the ground for more than ``limit_s`` (COM_DISARM_PRFLT)."""
         return self.armed_since is not None and t - self.armed_since > limit_s

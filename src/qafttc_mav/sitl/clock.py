@@ -43,6 +43,11 @@ class Clock:
         self.hold_t = 0.0
         self.hold_acked = True          # the new flight's command is the answer
 
+    def reboot(self) -> None:
+        """A reboot: time 0 again (time_boot_ms and the state's time_usec restart); a
+        lockstep driver's hold stays as it asked."""
+        self.k = 0
+
     def at_hold(self) -> bool:
         return self.hold_t is not None and self.t >= self.hold_t - 1e-9
 

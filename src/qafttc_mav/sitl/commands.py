@@ -26,7 +26,8 @@ FORCE = 21196
 USED = {M.MAV_CMD_REQUEST_MESSAGE: 1, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: 1,
         M.MAV_CMD_SET_MESSAGE_INTERVAL: 2, M.MAV_CMD_INJECT_FAILURE: 3,
         M.MAV_CMD_COMPONENT_ARM_DISARM: 1, M.MAV_CMD_USER_1: 1, M.MAV_CMD_DO_SET_MODE: 2,
-        M.MAV_CMD_DO_SET_MISSION_CURRENT: 1, M.MAV_CMD_USER_2: 6}
+        M.MAV_CMD_DO_SET_MISSION_CURRENT: 1, M.MAV_CMD_USER_2: 6,
+        M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: 1}
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,7 @@ class CommandService:
             M.MAV_CMD_DO_REPOSITION: self._reposition,
             M.MAV_CMD_MISSION_START: self._mission_start,
             M.MAV_CMD_DO_SET_MISSION_CURRENT: self._mission_current,
+            M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self._reboot,
             M.MAV_CMD_USER_1: self._hold_clock,
             M.MAV_CMD_USER_2: self._reset_flight,
         }
@@ -189,6 +191,21 @@ class CommandService:
 
     def _mission_current(self, link, c: Cmd):
         return M.MAV_RESULT_ACCEPTED if self.v.missions.set_current(int(c.params[0])) else M.MAV_RESULT_DENIED
+
+    def _reboot(self, link, c: Cmd):
+        """PREFLIGHT_REBOOT_SHUTDOWN: param1 = 1 reboots the vehicle (``Sitl.reboot``
+        in vehicle.py), disarmed only (DENIED with the reason otherwise); ACCEPTED is sent (at
+        once) before the restart, so it is the old boot's last word. param2..4 (onboard
+        computer, camera, gimbal: MAVSDK sets them) are ignored: the companion re-synchronises
+        by itself. Shutdown (2) and bootloader (3) are UNSUPPORTED."""
+        if int(c.params[0]) != 1:
+            return M.MAV_RESULT_UNSUPPORTED
+        self.v.nav.commander.check_reboot(self.v.nav.flying)       # Refused: DENIED
+        ack_cmd(link, c, M.MAV_RESULT_ACCEPTED)
+        log.info("reboot requested by %d/%d", *c.src)
+        self.v.reboot()
+        self.v.say("Rebooted: disarmed on the ground", M.MAV_SEVERITY_NOTICE)
+        return None
 
     # ------------------------------------------------------------------ lockstep clock
     def _reset_flight(self, link, c: Cmd):

@@ -75,8 +75,12 @@ class VehicleParameters:
             return
         if name in READ_WHERE_USED:
             return
+        self._reconfigure_plant()
+
+    def _reconfigure_plant(self) -> None:
+        """The plant's physical parameters, delta A and noise from the table."""
         pv = {k: p.value for k, p in self.service.params.items()}
-        plant = v.plant
+        plant = self.vehicle.plant
         vehicle = dataclasses.replace(
             plant.cfg.vehicle, mass_kg=pv["SIM_MASS_KG"], ixx_kgm2=pv["SIM_IXX"],
             iyy_kgm2=pv["SIM_IYY"], izz_kgm2=pv["SIM_IZZ"], arm_length_m=pv["SIM_ARM_L"],
@@ -92,3 +96,11 @@ class VehicleParameters:
         for i in range(1, 5):
             self.service.params[f"SIM_MOT{i}_LOE"].value = 0.0
         self.service.params["SIM_DELTA_A"].value = delta_a
+
+    def reboot(self) -> None:
+        """A reboot (``Sitl.reboot`` in vehicle.py): the table is kept, as PX4 keeps its
+        parameters across a reboot, and the new plant gets its values; the fault injection
+        (SIM_MOTn_LOE) is cleared, as PX4's failure injection does not survive a reboot."""
+        for i in range(1, 5):
+            self.service.params[f"SIM_MOT{i}_LOE"].value = 0.0
+        self._reconfigure_plant()

@@ -33,7 +33,7 @@ from ..errors import LockstepTimeout
 from ..events import CrashEvent, FaultEvent
 from ..mavlink.frames import model_to_ned, vehicle_event_text
 from ..mavlink.ids import AUTOPILOT_COMPID as COMPID
-from ..mavlink.link import UdpLink, write_counters, write_stats
+from ..mavlink.link import LinkCounters, UdpLink, write_counters, write_stats
 from ..mavlink.ports import instance_ports
 from ..mavlink.signing import Signer
 from ..model.battery import battery_initial, battery_step
@@ -193,6 +193,42 @@ class Sitl:
         log.info("new flight: seed %d, delta A %g, start %s, %s plant", seed, delta_a,
                  tuple(position_m), plant)
         return M.MAV_RESULT_ACCEPTED
+
+    def reboot(self) -> None:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 = 1), disarmed (the commander refuses it
+        otherwise): the vehicle as this process was at its start, on the ground: a new plant
+        at the start position (same seed, upright, not crashed), time 0 (time_boot_ms
+        restarts), battery full, a new navigator (disarmed, HOLD; the uploaded mission kept,
+        from its first item, as PX4 keeps missions in storage), failsafe, offboard exchange,
+        telemetry schedule and link counters afresh. Parameters are kept (PX4 keeps its
+        parameters) and applied to the new plant; the fault injection SIM_MOTn_LOE is cleared.
+        The companion sees the state's time go back to 0 and starts its controller over
+        (companion.py); the same processes, sockets and signing keys go on."""
+        self.nav.commander.check_reboot(self.nav.flying)
+        x, y, _ = self.opts.initial_position_m
+        self.plant = Plant(self.vcfg, uncertainty=self._truth_for(self.params.value("SIM_DELTA_A")),
+                           kind=self.opts.plant, seed=self.opts.seed,
+                           initial=VehicleState.hover((x, y, 0.0), 0.0))
+        self.parameters.reboot()
+        self.clock.reboot()
+        self.battery = battery_initial(self.vcfg.battery)
+        items = list(self.nav.mission.items)
+        self.nav = Navigator(self.nav.settings)
+        self._truth = (-1, None)
+        self.nav.start(self._view(), in_air=False)
+        self.nav.mission.load(self.nav, items)
+        self.offboard.reset()
+        self.offboard.last_command_wall = None
+        self.failsafe = Failsafe()
+        self.fdd_mask = 0
+        self.started = self.announced_crash = False
+        self._t_cmd = None
+        self.boot_wall = time.monotonic()
+        self.streams.restart()
+        for link in (self.gcs, self.off):
+            link.counters = LinkCounters()
+        log.info("rebooted: on the ground at (%g, %g), disarmed, parameters kept, faults "
+                 "cleared", x, y)
 
     # ------------------------------------------------------------------ state for services
     def say(self, text: str, severity=M.MAV_SEVERITY_INFO, links=None) -> None:

@@ -1,0 +1,155 @@
+"""MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN on the vehicle in process (sockets bound, no loop running).
+
+A vehicle that crashed (every motor off at 1 m: it falls and touches down at 4 m/s) refuses to
+arm; the reboot is ACKed ACCEPTED before the restart, and the restarted vehicle is upright on
+the ground at its start, time 0, disarmed, its parameters kept and its faults cleared. Armed
+(on the ground or flying) the reboot is DENIED with the reason. The companion's side and the
+real ground tools: tests/test_e2e_mavproxy.py (crash, `reboot`, arm and take off again).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from qafttc_mav.autopilot.common import Landed
+from qafttc_mav.autopilot.modes import Mode
+from qafttc_mav.mavlink.link import LinkCounters, QuietLog
+from qafttc_mav.orchestration.supervision import free_udp_port
+from qafttc_mav.params import load_vehicle_config
+from qafttc_mav.statevec import IX, IY, IZ
+
+START = (0.5, -0.5, 1.0)          # model frame, z up (m)
+
+
+class Recorder:
+    """A link that keeps what is sent, decoded back (tests/test_services.py has the same)."""
+
+    name = "gcs"
+
+    def __init__(self):
+        self.tx = M.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.rx = M.MAVLink(None)
+        self.counters = LinkCounters()
+        self.quiet = QuietLog(logging.getLogger("test"))
+        self.sent = []
+
+    def send(self, msg):
+        self.sent += self.rx.parse_buffer(msg.pack(self.tx)) or []
+
+    queue = send
+
+    def flush(self):
+        pass
+
+    def acks(self):
+        return [m.result for m in self.sent if m.get_type() == "COMMAND_ACK"]
+
+
+@pytest.fixture
+def sitl():
+    from qafttc_mav.sitl.vehicle import Sitl, SitlOptions
+    opts = SitlOptions(gcs_bind=("127.0.0.1", free_udp_port()),
+                       gcs_remote=("127.0.0.1", free_udp_port()),
+                       offboard_bind=("127.0.0.1", free_udp_port()),
+                       offboard_remote=("127.0.0.1", free_udp_port()),
+                       initial_position_m=START, start_in_air=True)
+    s = Sitl(load_vehicle_config(), opts)
+    said = []
+    real_say = s.say
+    s.say = lambda text, *a, **k: (said.append(text), real_say(text, *a, **k))
+    s.said = said
+    yield s
+    s.gcs.close()
+    s.off.close()
+
+
+def reboot(s, link, param1=1.0):
+    """PREFLIGHT_REBOOT_SHUTDOWN from a GCS (255/190) as MAVProxy sends it; its ACK's result."""
+    gcs = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    cmd = gcs.command_long_encode(1, 1, M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, param1,
+                                  0, 0, 0, 0, 0, 0)
+    s.commands.handle(link, M.MAVLink(None).parse_buffer(cmd.pack(gcs))[0])
+    return link.acks()[-1]
+
+
+def crash(s):
+    """Every motor off in the air: it falls and crashes on touch-down."""
+    for m in range(1, 5):
+        s.set_loe(m, 1.0)
+    for _ in range(200):
+        s._advance(np.full(4, s.plant.params.hover_input))
+        if s.plant.crashed and not s.nav.armed:
+            return
+    pytest.fail("the vehicle did not crash")
+
+
+def test_reboot_after_a_crash_restarts_the_vehicle_with_its_parameters(sitl):
+    s = sitl
+    s.parameters.service.params["SIM_MASS_KG"].value = 1.6
+    s.parameters.apply("SIM_MASS_KG", 1.6)
+    s.nav.settings.takeoff_alt_m = 1.2                  # MIS_TAKEOFF_ALT, as a PARAM_SET sets it
+    crash(s)
+    assert "vehicle crashed" in s.prearm_failures()
+    assert s.k > 0 and s.status().crashed
+    s.gcs.counters.datagrams = s.off.counters.datagrams = 7   # what the links had counted
+    seen = []
+    real = s.reboot
+    link = Recorder()
+    s.reboot = lambda: (seen.append(list(link.acks())), real())
+    assert reboot(s, link) == M.MAV_RESULT_ACCEPTED
+    assert seen == [[M.MAV_RESULT_ACCEPTED]]          # the ACK went before the restart
+    assert link.acks() == [M.MAV_RESULT_ACCEPTED]     # and only once
+    assert s.said[-1].startswith("Rebooted")
+    # a new vehicle: upright on the ground at its start, time 0, disarmed in HOLD
+    assert not s.plant.crashed and s.plant.on_ground and s.k == 0
+    x = s.plant.x
+    assert (x[IX], x[IY], x[IZ]) == pytest.approx((START[0], START[1], 0.0))
+    assert not s.nav.armed and s.nav.mode == Mode.HOLD and s.nav.landed == Landed.ON_GROUND
+    assert "vehicle crashed" not in s.prearm_failures()
+    assert s.status().time_us == 0 and not s.status().crashed
+    assert s.gcs.counters.datagrams == 0 and s.off.counters.datagrams == 0
+    # parameters kept (and the new plant built with them), the fault injection cleared
+    assert s.params.value("SIM_MASS_KG") == pytest.approx(1.6)
+    assert s.plant.cfg.vehicle.mass_kg == pytest.approx(1.6)
+    assert s.nav.settings.takeoff_alt_m == 1.2
+    assert [s.params.value(f"SIM_MOT{i}_LOE") for i in range(1, 5)] == [0.0] * 4
+    assert np.all(s.plant.gamma == 0.0)
+    # it flies again: armed (the companion is the one check left), a take-off climbs
+    s.nav.arm([])
+    s.nav.takeoff(1.0)
+    for _ in range(10):
+        s._advance(np.full(4, 1.3 * s.plant.params.hover_input))
+    assert s.nav.landed == Landed.TAKEOFF and s.plant.x[IZ] > 0.0 and not s.plant.crashed
+
+
+def test_reboot_is_refused_armed_and_in_flight(sitl):
+    s = sitl
+    link = Recorder()
+    assert s.nav.flying
+    assert reboot(s, link) == M.MAV_RESULT_DENIED
+    assert s.said[-1] == "Reboot denied: flying (land and disarm first)"
+    k = s.k
+    s._advance(np.full(4, s.plant.params.hover_input))
+    assert s.k == k + 1 and s.nav.flying              # nothing restarted
+    s.nav.disarm(reason="test")                       # on the ground, armed
+    s.nav.landed = Landed.ON_GROUND
+    s.nav.commander.armed = True
+    assert reboot(s, link) == M.MAV_RESULT_DENIED
+    assert s.said[-1] == "Reboot denied: armed (disarm first)"
+
+
+def test_only_reboot_is_supported(sitl):
+    s = sitl
+    link = Recorder()
+    s.nav.disarm(reason="test")
+    s.nav.landed = Landed.ON_GROUND
+    for param1 in (0.0, 2.0, 3.0, math.inf):
+        k = s.k
+        got = reboot(s, link, param1)
+        assert got == (M.MAV_RESULT_DENIED if math.isinf(param1) else M.MAV_RESULT_UNSUPPORTED)
+        assert s.k == k
