@@ -5,7 +5,8 @@ One flight (module fixture) does every step in order, the way an operator types 
 
     arm throttle / takeoff 1.5 / wp load FILE / wp list / mode GUIDED / mode LOITER /
     mode AUTO (the mission ends with RTL: lands, disarms) / arm throttle / takeoff 1.5 /
-    param set SIM_MOT2_LOE 0.45 / mode LAND
+    long INJECT_FAILURE 101 1 0 (every motor off: it crashes) / arm throttle (denied) /
+    reboot / arm throttle / takeoff 1.5 / param set SIM_MOT2_LOE 0.45 / mode LAND
 
 MAVProxy runs in a tmux session on a private tmux server (``tmux -S`` socket in tmp_path); its stdout goes through
 ``tee`` into a file in tmp_path, which is what the tests read (the typed commands are echoed by the
@@ -386,6 +387,49 @@ def _auto(f: Flight) -> dict:
     return r
 
 
+def _crash(f: Flight) -> dict:
+    """Up again, past 0.8 m, then every motor off (MAV_CMD_INJECT_FAILURE, motors, OFF, all):
+    it falls and touches down far above the crash speed; arming is refused after it."""
+    mp, ob = f.mavproxy, f.observer
+    arm = _arm(f)
+    t0 = ob.now()
+    off = mp.send("takeoff 1.5")
+    ack = mp.wait(r"Got COMMAND_ACK: NAV_TAKEOFF: \w+", 8.0, off, "takeoff ACK")
+    assert "ACCEPTED" in ack, f"MAVProxy: {ack!r}"
+    ob.position(lambda m: m.z <= -0.8, 10.0, "LOCAL_POSITION_NED z <= -0.8", t0)
+    off = mp.send(f"long INJECT_FAILURE {M.FAILURE_UNIT_SYSTEM_MOTOR} {M.FAILURE_TYPE_OFF} 0")
+    inject = mp.wait(r"Got COMMAND_ACK: INJECT_FAILURE: \w+", 8.0, off, "INJECT_FAILURE ACK")
+    _, crash = ob.wait_text("CRASH", 5.0, t0)
+    ob.heartbeat(lambda m: not armed(m), 5.0, "a disarmed HEARTBEAT after the crash", t0)
+    t1 = ob.now()
+    off = mp.send("arm throttle")
+    refused = mp.wait(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: \w+", 8.0, off, "arm ACK")
+    _, why = ob.wait_text("Arming denied", 5.0, t1)
+    return {"arm": arm, "inject_ack": inject, "crash_text": crash, "rearm_ack": refused,
+            "rearm_text": why}
+
+
+def _reboot(f: Flight) -> dict:
+    """MAVProxy's `reboot` (PREFLIGHT_REBOOT_SHUTDOWN, param1 = 1) on the crashed vehicle: the
+    vehicle answers ACCEPTED, restarts (time_boot_ms from 0, upright on the ground, faults
+    cleared) and is armable again once the companion answers."""
+    mp, ob = f.mavproxy, f.observer
+    t0 = ob.now()
+    t_cmd = time.monotonic()
+    off = mp.send("reboot")
+    ack = mp.wait(r"Got COMMAND_ACK: PREFLIGHT_REBOOT_SHUTDOWN: \w+", 8.0, off, "reboot ACK")
+    _, text = ob.wait_text("Rebooted", 5.0, t0)
+    _, hb = ob.heartbeat(lambda m: m.system_status == M.MAV_STATE_STANDBY, 5.0,
+                         "a STANDBY HEARTBEAT after the reboot", t0)
+    _, att = ob.wait(lambda m: from_vehicle(m) and m.time_boot_ms < 2000, 5.0,
+                     "ATTITUDE with time_boot_ms < 2 s", t0, "ATTITUDE")
+    _, ss = ob.wait(lambda m: from_vehicle(m) and
+                    m.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK, 5.0,
+                    "SYS_STATUS with the pre-arm checks passing", t0, "SYS_STATUS")
+    return {"ack": ack, "text": text, "hb_status": hb.system_status, "boot_ms": att.time_boot_ms,
+            "tilt": max(abs(att.roll), abs(att.pitch)), "ready_s": time.monotonic() - t_cmd}
+
+
 def _rearm_takeoff(f: Flight) -> dict:
     a = _arm(f)
     t = _takeoff(f)
@@ -425,7 +469,8 @@ def _land(f: Flight) -> dict:
 
 STEPS = [("arm", _arm), ("takeoff", _takeoff), ("wp_load", _wp_load), ("wp_list", _wp_list),
          ("guided", _guided), ("loiter", _loiter), ("auto", _auto),
-         ("rearm_takeoff", _rearm_takeoff), ("fdd", _fdd), ("land", _land)]
+         ("crash", _crash), ("reboot", _reboot), ("rearm_takeoff", _rearm_takeoff),
+         ("fdd", _fdd), ("land", _land)]
 
 
 def run_steps(session, steps, mavproxy, observer, procs, sitl_log) -> None:
@@ -544,6 +589,29 @@ def test_mode_auto_flies_the_uploaded_mission(flight):
     assert "Mission complete" in r["texts"] and "Landed" in r["texts"], r["texts"]
 
 
+def test_a_crash_refuses_arming(flight):
+    r = flight.step("crash")
+    assert "INJECT_FAILURE: ACCEPTED" in r["inject_ack"], r
+    assert r["crash_text"].startswith("CRASH touch-down"), r
+    assert "COMPONENT_ARM_DISARM: DENIED" in r["rearm_ack"], r
+    assert "vehicle crashed" in r["rearm_text"], r
+
+
+def test_reboot_after_the_crash_restarts_the_vehicle(flight):
+    r = flight.step("reboot")
+    assert "PREFLIGHT_REBOOT_SHUTDOWN: ACCEPTED" in r["ack"], r
+    assert r["text"].startswith("Rebooted"), r
+    assert r["boot_ms"] < 2000 and r["tilt"] < 0.05, r
+    assert r["ready_s"] < 5.0, r
+
+
+def test_after_the_reboot_it_arms_and_takes_off_again(flight):
+    r = flight.step("rearm_takeoff")
+    assert "COMPONENT_ARM_DISARM: ACCEPTED" in r["arm"]["ack"], r
+    assert "NAV_TAKEOFF: ACCEPTED" in r["takeoff"]["ack"], r
+    assert r["takeoff"]["z"] <= -1.4, r
+
+
 def test_fdd_detection_shows_in_mavproxy_console(flight):
     r = flight.step("fdd")
     assert "FDD: motor 2" in r["line"] and r["latency_s"] <= 5.0, r
@@ -558,6 +626,12 @@ def test_mode_land_lands_and_disarms(flight):
 
 def test_the_whole_flight_takes_under_90_s(flight):
     flight.step("land")
+    rb, up = flight.results["reboot"], flight.results["rearm_takeoff"]["takeoff"]
+    print("MAVPROXY-FLIGHT", {"wall_s": round(flight.wall_s, 1),
+                              "crash": flight.results["crash"]["crash_text"],
+                              "reboot_ready_s": round(rb["ready_s"], 2),
+                              "boot_ms_after_reboot": rb["boot_ms"],
+                              "climb_after_reboot_s": round(up["climb_s"], 2)})
     assert flight.wall_s < 90.0, flight.wall_s
 
 
