@@ -68,11 +68,12 @@ def sitl():
     s.off.close()
 
 
-def reboot(s, link, param1=1.0):
-    """PREFLIGHT_REBOOT_SHUTDOWN from a GCS (255/190) as MAVProxy sends it; its ACK's result."""
+def reboot(s, link, param1=1.0, others=0.0):
+    """PREFLIGHT_REBOOT_SHUTDOWN from a GCS (255/190) as MAVProxy sends it (MAVSDK's
+    ``Action.reboot`` sets param2-4, ``others``, to 1 too); its ACK's result."""
     gcs = M.MAVLink(None, srcSystem=255, srcComponent=190)
     cmd = gcs.command_long_encode(1, 1, M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, param1,
-                                  0, 0, 0, 0, 0, 0)
+                                  others, others, others, 0, 0, 0)
     s.commands.handle(link, M.MAVLink(None).parse_buffer(cmd.pack(gcs))[0])
     return link.acks()[-1]
 
@@ -153,3 +154,12 @@ def test_only_reboot_is_supported(sitl):
         got = reboot(s, link, param1)
         assert got == (M.MAV_RESULT_DENIED if math.isinf(param1) else M.MAV_RESULT_UNSUPPORTED)
         assert s.k == k
+
+
+def test_mavsdk_reboot_on_the_ground_is_accepted(sitl):
+    s = sitl
+    link = Recorder()
+    s.nav.disarm(reason="test")
+    s.nav.landed = Landed.ON_GROUND
+    assert reboot(s, link, 1.0, others=1.0) == M.MAV_RESULT_ACCEPTED
+    assert s.k == 0 and not s.nav.armed and s.said[-1].startswith("Rebooted")
