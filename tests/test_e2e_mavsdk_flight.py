@@ -207,8 +207,7 @@ def test_rtl_from_1_m_away_lands_within_0p05_m_of_home(flight):
     flight.action.arm()
     wait_for(flight.tel.armed, 3.0, "armed")
     flight.action.takeoff()
-    wait_for(lambda: flight.tel.flight_mode() == FlightMode.HOLD and flight.tel.in_air(), 15.0,
-             "in the air and HOLD after the second take-off")
+    wait_for(flight.tel.in_air, 5.0, "in the air again")     # and on to 1 m N, 1 m E at once
     lat, lon = flight.latlon(1.0, 1.0)
     flight.action.goto_location(lat, lon, flight.home.alt_m + 1.5, 0.0)
     wait_for(lambda: flight.dist(1.0, 1.0, -1.5) < 0.2, 15.0,
