@@ -6,7 +6,8 @@ One flight (module fixture) does every step in order, the way an operator types 
     arm throttle / takeoff 1.5 / wp load FILE / wp list / mode GUIDED / mode LOITER /
     mode AUTO (the mission ends with RTL: lands, disarms) / arm throttle / takeoff 1.5 /
     long INJECT_FAILURE 101 1 0 (every motor off: it crashes) / arm throttle (denied) /
-    reboot / arm throttle / takeoff 1.5 / param set SIM_MOT2_LOE 0.45 / mode LAND
+    reboot / arm throttle / takeoff 1.5 / reboot (denied: flying) / param set SIM_MOT2_LOE 0.45 /
+    mode LAND
 
 MAVProxy runs in a tmux session on a private tmux server (``tmux -S`` socket in tmp_path); its stdout goes through
 ``tee`` into a file in tmp_path, which is what the tests read (the typed commands are echoed by the
@@ -430,6 +431,18 @@ def _reboot(f: Flight) -> dict:
             "tilt": max(abs(att.roll), abs(att.pitch)), "ready_s": time.monotonic() - t_cmd}
 
 
+def _reboot_in_flight(f: Flight) -> dict:
+    """`reboot` while flying: DENIED with the reason; the vehicle flies on (it holds)."""
+    mp, ob = f.mavproxy, f.observer
+    t0 = ob.now()
+    off = mp.send("reboot")
+    ack = mp.wait(r"Got COMMAND_ACK: PREFLIGHT_REBOOT_SHUTDOWN: \w+", 8.0, off, "reboot ACK")
+    _, why = ob.wait_text("Reboot denied", 5.0, t0)
+    time.sleep(0.5)
+    zs = [m.z for _, m in ob.since(t0, "LOCAL_POSITION_NED") if from_vehicle(m)]
+    return {"ack": ack, "text": why, "zs": zs}
+
+
 def _rearm_takeoff(f: Flight) -> dict:
     a = _arm(f)
     t = _takeoff(f)
@@ -470,7 +483,7 @@ def _land(f: Flight) -> dict:
 STEPS = [("arm", _arm), ("takeoff", _takeoff), ("wp_load", _wp_load), ("wp_list", _wp_list),
          ("guided", _guided), ("loiter", _loiter), ("auto", _auto),
          ("crash", _crash), ("reboot", _reboot), ("rearm_takeoff", _rearm_takeoff),
-         ("fdd", _fdd), ("land", _land)]
+         ("reboot_in_flight", _reboot_in_flight), ("fdd", _fdd), ("land", _land)]
 
 
 def run_steps(session, steps, mavproxy, observer, procs, sitl_log) -> None:
@@ -610,6 +623,13 @@ def test_after_the_reboot_it_arms_and_takes_off_again(flight):
     assert "COMPONENT_ARM_DISARM: ACCEPTED" in r["arm"]["ack"], r
     assert "NAV_TAKEOFF: ACCEPTED" in r["takeoff"]["ack"], r
     assert r["takeoff"]["z"] <= -1.4, r
+
+
+def test_reboot_in_flight_is_denied_with_the_reason(flight):
+    r = flight.step("reboot_in_flight")
+    assert "PREFLIGHT_REBOOT_SHUTDOWN: DENIED" in r["ack"], r
+    assert r["text"] == "Reboot denied: flying (land and disarm first)", r
+    assert r["zs"] and all(abs(z + 1.5) < 0.2 for z in r["zs"]), r["zs"]
 
 
 def test_fdd_detection_shows_in_mavproxy_console(flight):
