@@ -5,8 +5,8 @@ navigator's target and moves on when it is reached (within its radius or NAV_ACC
 for its hold time), taken off (TAKEOFF) or landed (LAND). A return (RTL, the mode or an item, and
 a NAV_LAND with a position) flies :class:`ReturnPhase` CLIMB (to RTL_RETURN_ALT, or stays
 higher), APPROACH (horizontally, until within NAV_ACC_RAD) and DESCEND (onto the landing
-point's horizontal position: the set-point keeps it while the vehicle descends). Every method is given the navigator
-whose target it sets."""
+point's horizontal position: the set-point keeps it while the vehicle descends). Every method is
+given the navigator whose target it sets."""
 
 from __future__ import annotations
 
