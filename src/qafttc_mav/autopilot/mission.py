@@ -17,8 +17,9 @@ shaping sets the speed (1 m/s per axis). With one, the target is a point moving 
 straight leg at the cruise speed (horizontal) and at most the vertical speed.
 
 A return (RTL, the mode or an item, and a NAV_LAND with a position) flies :class:`ReturnPhase`
-CLIMB (to RTL_RETURN_ALT, or stays higher), APPROACH (horizontally, to ``home``) and DESCEND
-(lands there). Every method is given the navigator whose target it sets."""
+CLIMB (to RTL_RETURN_ALT, or stays higher), APPROACH (horizontally, to ``home``, until within
+NAV_ACC_RAD) and DESCEND (onto the landing point's horizontal position: the set-point keeps it
+while the vehicle descends). Every method is given the navigator whose target it sets."""
 
 from __future__ import annotations
 
@@ -127,6 +128,8 @@ class Navigator(Protocol):
     def here(self) -> tuple[float, float, float, float]: ...
 
     def land_here(self) -> None: ...
+
+    def land_at(self, north: float, east: float) -> None: ...
 
     def say(self, text: str) -> None: ...
 
@@ -421,8 +424,11 @@ class Mission:
             nav.target = (*self.home, tg[2], tg[3])
         elif self.phase == ReturnPhase.APPROACH and _near(nav, nav.settings.acceptance_radius_m,
                                                            True):
+            # within NAV_ACC_RAD of the landing point: descend onto it, not where the vehicle
+            # is (PX4's RTL lands on home's position; landing here would touch down up to
+            # NAV_ACC_RAD away)
             self.phase = ReturnPhase.DESCEND
-            nav.land_here()
+            nav.land_at(tg[0], tg[1])
 
     def at_touchdown(self, nav: Navigator) -> None:
         """Landed flying the mission: the current item is reached, on to the next."""
