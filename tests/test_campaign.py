@@ -14,8 +14,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from qafttc_mav.campaign import results as R
 from qafttc_mav.campaign.flights import COLUMNS, ResultKind, Task, run_task
 from qafttc_mav.campaign.runner import CampaignError, LocalEngine, run_campaign
 from qafttc_mav.campaign.spec import Case, load_campaign
@@ -325,3 +327,147 @@ def test_progress_redraws_on_a_terminal_and_writes_lines_to_a_log():
     assert "\r" not in log.getvalue() and log.getvalue().count("\n") == 2
     assert log.getvalue().splitlines()[-1].strip().startswith("[" + "#" * 30 + "] 5/5 flights")
     assert tty.getvalue().startswith("\r") and tty.getvalue().endswith("\n")
+
+
+# ------------------------------------------------------------------ summary and plots (no flights)
+
+LIMIT = 1.0 - 1.4 * 9.81 / 4 / 7.2          # configs/qballx4.yaml: hover thrust over F-bar
+
+
+def _rows(estimates=True):
+    """Synthetic rows of an envelope-like grid: the estimate error small (0.02-0.05) at LOE <=
+    0.5, diverged (8-11) at 0.7, every flight at 0.8 crashed; afttcs deviates more than mrac
+    for the pair 1+3 at LOE 0.5, delta A -0.4 only."""
+    rows, k = [], 0
+    for motor in ("1", "2", "1+3"):
+        for loe in (0.1, 0.5, 0.7, 0.8):
+            for onset in (14.0, 20.0, 8.0):
+                for da in (0.0, -0.4):
+                    cid = f"c{k:05d}"
+                    k += 1
+                    crashed = loe == 0.8
+                    for c in ("afttcs", "mrac"):
+                        r = {col: None for col in COLUMNS}
+                        worse = c == "afttcs" and motor == "1+3" and loe == 0.5 and da == -0.4
+                        r.update(case_id=cid, controller=c, motor=motor, loe=loe, onset_s=onset,
+                                 delta_a=da, seed=0, crashed=crashed, flight_s=30.0,
+                                 false_detections=0 if c == "afttcs" else None,
+                                 peak_deviation_m=(1.3 if worse else 0.3) if c == "afttcs" else 1.0)
+                        if c == "afttcs" and estimates:
+                            r["worst_estimate_error_after_2s"] = (
+                                9.0 + onset / 10 if loe == 0.7 else 0.02 + 0.03 * loe + onset / 1000)
+                            r["detection_delay_s"] = 0.5 if loe == 0.1 else 0.1
+                            r["isolated"] = True
+                        rows.append(r)
+    return rows
+
+
+def _heat_axes(fig):
+    return [ax for ax in fig.axes if ax.images and ax.get_xlabel()]
+
+
+def test_axes_sort_as_numbers_and_motor_sets_single_first():
+    assert sorted(["14.0", "20.0", "8.0"], key=R.axis_sort_key) == ["8.0", "14.0", "20.0"]
+    assert sorted([14.0, 20.0, 8.0], key=R.axis_sort_key) == [8.0, 14.0, 20.0]
+    assert sorted(["2+4", "1+3", "10", "2", "1"], key=R.axis_sort_key) == ["1", "2", "10", "1+3", "2+4"]
+
+
+def test_yaw_balanced_limit_from_the_vehicle():
+    from qafttc_mav.params import load_vehicle_config
+    p = load_vehicle_config().vehicle
+    assert R.yaw_balanced_loe_limit(p) == pytest.approx(LIMIT)
+    assert 0.5 < R.nominal_loe_limit() < 0.55
+
+
+def test_envelope_heat_maps_read_right(tmp_path):
+    rows = _rows()
+    fig = R.plot_envelope(tmp_path / "e.png", [r for r in rows if r["controller"] == "afttcs"],
+                          "afttcs", LIMIT)
+    axes = _heat_axes(fig)
+    assert len(axes) == 4
+    for ax in axes:
+        assert ax.get_ylabel() == "LOE of the faulted motor"
+        assert [t.get_text() for t in ax.get_yticklabels()] == ["0.1", "0.5", "0.7", "0.8"]
+        assert ax.images[0].get_clim()[0] == 0.0
+    assert axes[0].get_xlabel() == "faulted motor(s)"
+    assert [t.get_text() for t in axes[0].get_xticklabels()] == ["1", "2", "1+3"]
+    assert axes[1].get_xlabel() == "fault onset (s)"
+    assert [t.get_text() for t in axes[1].get_xticklabels()] == ["8", "14", "20"]
+    # the estimate error: the diverged LOE 0.7 cells above a scale clipped at the largest
+    # yaw-balanced cell, and the colour bar says so; the crashed row is marked, not coloured
+    est = axes[2]
+    vmax = est.images[0].get_clim()[1]
+    assert vmax == pytest.approx(0.02 + 0.03 * 0.5 + 0.02)
+    labels = [a.get_ylabel() for a in fig.axes if not a.images]
+    assert any("clipped at 0.055" in lab and "LOE <= 0.52" in lab for lab in labels), labels
+    texts = [t.get_text() for t in est.texts]
+    assert "all crashed" in texts and "11.0" in texts
+    _assert_png_file(tmp_path / "e.png")
+
+
+def test_a_controller_without_fdd_has_no_estimate_panels(tmp_path):
+    rows = [r for r in _rows() if r["controller"] == "mrac"]
+    fig = R.plot_envelope(tmp_path / "m.png", rows, "mrac", LIMIT)
+    assert [ax.get_title() for ax in _heat_axes(fig)] == ["mrac: survival rate"] * 2
+
+
+def test_close_values_get_enough_digits_on_a_scale_from_0(tmp_path):
+    rows = [r for r in _rows() if r["controller"] == "afttcs" and r["loe"] <= 0.5]
+    for r, v in zip(rows, np.linspace(0.0195, 0.0225, len(rows))):
+        r["worst_estimate_error_after_2s"] = float(v)
+    fig = R.plot_envelope(tmp_path / "s.png", rows, "afttcs", LIMIT)
+    est = _heat_axes(fig)[2]
+    assert est.images[0].get_clim() == pytest.approx((0.0, 0.0225))
+    texts = [t.get_text() for t in est.texts]
+    assert len(set(texts)) == len(texts) > 1, texts      # no two cells read the same
+
+
+def test_detection_delay_by_loe_and_ratio_scatter_by_motor_and_delta_a(tmp_path):
+    rows = _rows()
+    fig = R.plot_detection_delay(tmp_path / "d.png", rows, ("afttcs", "mrac"))
+    ax, = fig.axes
+    leg = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert [x.split(" (")[0] for x in leg] == ["LOE 0.1", "LOE 0.5", "LOE 0.7", "LOE 0.8"]
+    fig = R.plot_peak_ratio(tmp_path / "r.png", rows, "afttcs", LIMIT)
+    ax = fig.axes[0]
+    colors = {tuple(np.round(c.get_facecolor()[0], 3)) for c in ax.collections}
+    assert len(colors) == 3                           # one colour per motor set
+    legends = [c for c in ax.get_children() if type(c).__name__ == "Legend"]
+    entries = [t.get_text() for lg in legends for t in lg.get_texts()]
+    assert entries == ["motor 1", "motor 2", "motor 1+3", "delta A -0.4", "delta A 0"]
+    assert any("3 of them at LOE <= 0.52" in t.get_text() for t in ax.texts)
+    _assert_png_file(tmp_path / "r.png")
+
+
+def test_summary_split_by_regime_rounded_with_the_cases_above_1(tmp_path):
+    from types import SimpleNamespace
+    camp = SimpleNamespace(name="t", spec={"scenario": "hover"}, controllers=("afttcs", "mrac"))
+    rows = _rows()
+    for r in rows:
+        if r["detection_delay_s"] is not None:
+            r["detection_delay_s"] = 0.1 + 0.05000000000000002
+    s = R.write_results(tmp_path, camp, rows, {"wall_s": 1.23456789})
+    text = (tmp_path / "summary.json").read_text()
+    assert "0.15000000000000002" not in text and "1.23456789" not in text
+    assert json.loads(text) == s and s["run"]["wall_s"] == 1.235
+    assert s["yaw_balanced_loe_limit"] == 0.5231
+    a = s["controllers"]["afttcs"]
+    bal, beyond = a["by_regime"]["yaw_balanced"], a["by_regime"]["beyond_yaw_balance"]
+    assert bal["flights"] == 36 and beyond["flights"] == 36
+    assert bal["survival_rate"] == 1.0 and beyond["survival_rate"] == 0.5
+    assert bal["worst_estimate_error"] == pytest.approx(0.055) and beyond["worst_estimate_error"] > 9
+    assert bal["detection_delay_s"]["p50"] == 0.15
+    above = a["peak_deviation_ratio_above_1"]
+    assert len(above) == 3 and {(c["motor"], c["loe"], c["delta_a"]) for c in above} == {("1+3", 0.5, -0.4)}
+    assert above[0]["ratio"] == 1.3
+    out = R.format_summary(s)
+    assert "LOE <= 0.52 (yaw balanced" in out and "LOE > 0.52 (beyond yaw balance" in out
+    assert out.index("LOE <= 0.52") < out.index("LOE > 0.52") < out.index("all flights")
+    assert "motor 1+3 LOE 0.5 delta A -0.4: 3 cases, up to 1.30x" in out
+    assert {p.name for p in (tmp_path / "plots").iterdir()} == {
+        "envelope-afttcs.png", "envelope-mrac.png", "detection_delay.png", "peak_deviation_ratio.png"}
+
+
+def _assert_png_file(path):
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
