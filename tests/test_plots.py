@@ -217,6 +217,8 @@ def test_inputs_in_microseconds_with_a_zoom_on_each_faulted_motor(runs, tmp_path
     _assert_onsets_on_every_panel(fig, ONSETS)
     labels = _legend_labels(fig)
     assert LABEL["afttcs"] in labels and LABEL["mrac"] in labels and "fault onset" in labels
+    # without the vehicle's hover input: no trim line, the saturation still drawn
+    assert plots.TRIM_LABEL not in labels and plots.SATURATION_LABEL in labels
     main, zoom = fig.axes[:4], fig.axes[4:]
     for i, ax in enumerate(main):
         assert "PWM (µs)" in ax.get_ylabel()
@@ -230,6 +232,25 @@ def test_inputs_in_microseconds_with_a_zoom_on_each_faulted_motor(runs, tmp_path
         assert np.allclose(line.get_ydata(), runs["afttcs"].pwm_us[:, motor - 1])
 
 
+def test_inputs_show_saturation_and_hover_trim_and_afttcs_on_top(runs, tmp_path):
+    hover = 0.5 * PWM_MAX                       # the synthetic runs hover at half scale
+    fig = plot_inputs(runs, tmp_path / "u.png", "synthetic", hover_input=hover)
+    labels = _legend_labels(fig)
+    assert plots.SATURATION_LABEL in labels and plots.TRIM_LABEL in labels
+    main = fig.axes[:4]
+    gamma = runs["afttcs"].gamma
+    for i, ax in enumerate(main):
+        sat = [ln for ln in ax.get_lines() if ln.get_label() == plots.SATURATION_LABEL]
+        assert len(sat) == 1 and np.allclose(sat[0].get_ydata(), 2000.0)
+        assert ax.get_ylim()[1] >= 2000.0
+        trim, = [ln for ln in ax.get_lines() if ln.get_label() == plots.TRIM_LABEL]
+        # 1500 us before a fault, hover / (1 - LOE) after it
+        assert np.allclose(trim.get_ydata(), 1000.0 + 1000.0 * np.clip(0.5 / (1.0 - gamma[:, i]), 0, 1))
+        a = next(ln for ln in ax.get_lines() if ln.get_label() == LABEL["afttcs"])
+        m = next(ln for ln in ax.get_lines() if ln.get_label() == LABEL["mrac"])
+        assert a.get_zorder() > m.get_zorder() and a.get_alpha() < 1.0   # on top, see-through
+
+
 # --- fault estimates --------------------------------------------------------------------------
 
 
@@ -240,9 +261,11 @@ def test_estimates_zoom_on_the_faulted_motor_and_mark_detections(runs, tmp_path)
     assert len(fig.axes) == 4 + len(ONSETS)
     _assert_onsets_on_every_panel(fig, ONSETS)
     labels = _legend_labels(fig)
-    for want in ("true LOE", "ATSKF estimate", "FDD detection",
+    for want in ("true LOE", "ATSKF estimate", plots.DETECTION_LABEL,
                  "FDD fault cleared", "fault onset"):
         assert want in labels
+    # repeated triangles on one motor are the estimate announced again, and the legend says so
+    assert "re-announced" in plots.DETECTION_LABEL
     main, zoom = fig.axes[:4], fig.axes[4:]
     for ax, (t0, motor, _) in zip(zoom, sorted(ONSETS)):
         assert ax.get_ylabel() == rf"$\gamma_{motor}$"
@@ -250,7 +273,7 @@ def test_estimates_zoom_on_the_faulted_motor_and_mark_detections(runs, tmp_path)
         est = next(ln for ln in ax.get_lines() if ln.get_label().startswith("ATSKF"))
         assert np.allclose(est.get_ydata(), run.gamma_hat[:, motor - 1])
     # detection markers on the named motor's panel only
-    det = {i: [ln for ln in ax.get_lines() if ln.get_label() == "FDD detection"]
+    det = {i: [ln for ln in ax.get_lines() if ln.get_label() == plots.DETECTION_LABEL]
            for i, ax in enumerate(main)}
     assert len(det[1]) == 2 and len(det[3]) == 1 and not det[0] and not det[2]
 

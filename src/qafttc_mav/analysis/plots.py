@@ -173,10 +173,11 @@ def _flown(run: RunLog, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return run.t[:n], y[:n]
 
 
-def _plot_run(ax, run: RunLog, y: np.ndarray, kind: str) -> None:
-    """One controller's curve, up to its crash (marked with an X)."""
+def _plot_run(ax, run: RunLog, y: np.ndarray, kind: str, **over) -> None:
+    """One controller's curve, up to its crash (marked with an X); ``over`` overrides its
+    style (draw order, alpha)."""
     n = _until_crash(run)
-    ax.plot(run.t[:n], y[:n], label=label(kind), **style(kind))
+    ax.plot(run.t[:n], y[:n], label=label(kind), **{**style(kind), **over})
     if run.crashed:
         ax.plot(run.t[n - 1], y[n - 1], ls="none", marker="X", ms=8, color=style(kind)["color"],
                 mec="k", mew=0.6, label=f"{label(kind)}: crash", zorder=5)
@@ -300,28 +301,64 @@ def _zoom_on_motors(zoom, main, faults, t, draw, series, ylabel, pad: float) -> 
         _shade(main[motor - 1], lo, hi)
 
 
-def plot_inputs(runs: dict, path: Path, title: str) -> Figure:
-    """Figs. 3, 5, 8: the PWM inputs of the four motors in microseconds (1000-2000 us); a zoom on
-    the faulted motor's input around each fault onset."""
+SATURATION_LABEL = "saturation u_max (2000 µs)"
+TRIM_LABEL = "hover trim (m g / 4 at the true LOE)"
+_SAT_STYLE = dict(color="0.25", lw=1.6, ls="-", alpha=0.55, zorder=1.2)
+_TRIM_STYLE = dict(color="k", lw=0.8, ls=(0, (7, 3)), alpha=0.8, zorder=2.4)   # between the traces
+
+
+def input_style(kind: str) -> dict:
+    """Draw order and alpha of an input trace: AFTTCS on top but translucent, so that the
+    other controllers' traces under it show through and neither hides the other."""
+    return dict(zorder=2.6, alpha=0.6) if kind == "afttcs" else dict(zorder=2.2, alpha=0.9)
+
+
+def hover_trim_us(run: RunLog, hover_input: float) -> np.ndarray:
+    """(N, 4) PWM in microseconds at which each motor gives a quarter of the weight, with its
+    true LOE at each step (saturated at u_max)."""
+    u = hover_input / np.clip(1.0 - run.gamma, 1e-6, None)
+    return 1000.0 + 1000.0 * np.clip(u / run.pwm_max, 0.0, 1.0)
+
+
+def plot_inputs(runs: dict, path: Path, title: str, hover_input: float | None = None) -> Figure:
+    """Figs. 3, 5, 8: the PWM inputs of the four motors in microseconds (1000-2000 us), with
+    the saturation (u_max) and, given the hover input m g / (4 K), each motor's hover trim at
+    its true LOE; a zoom on the faulted motor's input around each fault onset. AFTTCS is drawn
+    on top, the other controllers faded under it."""
     first = next(iter(runs.values()))
     onsets = onset_groups(first.fault_onsets)
     faults = sorted(first.fault_onsets, key=lambda f: (f[0], f[1]))
     fig, main, zoom = _layout(4, len(faults))
     pwm = {kind: run.pwm_us for kind, run in runs.items()}
+    trim = hover_trim_us(first, hover_input) if hover_input else None
+
     def draw(ax, motor: int) -> None:
         for kind, run in runs.items():
-            _plot_run(ax, run, pwm[kind][:, motor - 1], kind)
+            _plot_run(ax, run, pwm[kind][:, motor - 1], kind, **input_style(kind))
+        if trim is not None:
+            ax.plot(first.t, trim[:, motor - 1], label=TRIM_LABEL, **_TRIM_STYLE)
 
     for i, ax in enumerate(main):
         draw(ax, i + 1)
+        ax.axhline(2000.0, label=SATURATION_LABEL, **_SAT_STYLE)
         ax.set_ylabel(f"motor {i + 1}\nPWM (µs)")
     main[0].set_xlim(first.t[0], first.t[-1])
-    _zoom_on_motors(zoom, main, faults, first.t, draw,
-                    lambda m: [_flown(r, pwm[k][:, m - 1]) for k, r in runs.items()],
+
+    def series(m):
+        out = [_flown(r, pwm[k][:, m - 1]) for k, r in runs.items()]
+        return out + ([(first.t, trim[:, m - 1])] if trim is not None else [])
+
+    _zoom_on_motors(zoom, main, faults, first.t, draw, series,
                     lambda m: f"motor {m} PWM (µs)", 10.0)
+    for ax in zoom:                    # the saturation where the zoom reaches it
+        if ax.get_ylim()[1] >= 2000.0:
+            ax.axhline(2000.0, label=SATURATION_LABEL, **_SAT_STYLE)
     for ax in main + zoom:
         _mark_onsets(ax, onsets)
     return _finish(fig, main, zoom, path, title)
+
+
+DETECTION_LABEL = "FDD detection (repeated ▼ on a motor: the estimate re-announced as it grows)"
 
 
 def _detections(ax, run: RunLog, motor: int) -> None:
@@ -334,7 +371,7 @@ def _detections(ax, run: RunLog, motor: int) -> None:
         y = 0.0 if not np.isfinite(y) else y
         if what == "detect":
             ax.plot(t, y, ls="none", marker="v", ms=7, color="k", mec="w", mew=0.6,
-                    zorder=5, label="FDD detection")
+                    zorder=5, label=DETECTION_LABEL)
         else:
             ax.plot(t, y, ls="none", marker="o", ms=7, mfc="none", mec="k", mew=1.2,
                     zorder=5, label="FDD fault cleared")
@@ -448,13 +485,15 @@ def plot_ablation(summary: dict, path: Path,
 # ---------------------------------------------------------------------------------------------
 
 
-def write_plots(runs: dict, out_dir: Path, scenario: str) -> list[Path]:
-    """tracking.png, control_inputs.png and fault_estimates_<controller>.png for every run that
-    has estimates; the paths written."""
+def write_plots(runs: dict, out_dir: Path, scenario: str,
+                hover_input: float | None = None) -> list[Path]:
+    """tracking.png, control_inputs.png (with the hover trim given ``hover_input``, the
+    vehicle's m g / (4 K)) and fault_estimates_<controller>.png for every run that has
+    estimates; the paths written."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / "tracking.png", out_dir / "control_inputs.png"]
     plot_tracking(runs, paths[0], f"{scenario}: tracking performance")
-    plot_inputs(runs, paths[1], f"{scenario}: control inputs")
+    plot_inputs(runs, paths[1], f"{scenario}: control inputs", hover_input)
     for kind, run in runs.items():
         if not np.all(np.isnan(run.gamma_hat)):
             p = out_dir / f"fault_estimates_{kind}.png"
@@ -464,5 +503,6 @@ def write_plots(runs: dict, out_dir: Path, scenario: str) -> list[Path]:
 
 
 __all__ = ["STYLE", "LABEL", "style", "label", "Onset", "onset_groups", "most_affected_axis",
+           "hover_trim_us", "input_style", "SATURATION_LABEL", "TRIM_LABEL", "DETECTION_LABEL",
            "plot_tracking", "plot_inputs", "plot_fault_estimates", "plot_ablation", "write_plots"]
 

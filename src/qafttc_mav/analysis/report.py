@@ -17,14 +17,16 @@ def write_metrics(path: Path, metrics: dict) -> None:
 
 
 def write_artefacts(out_dir: Path, scenario_name: str, seed: int, runs: dict, twins: dict,
-                    extra: dict | None = None) -> dict:
+                    extra: dict | None = None, hover_input: float | None = None) -> dict:
+    """``hover_input``: the vehicle's per-motor hover input m g / (4 K), for the hover trim of
+    control_inputs.png (none drawn without it)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     metrics = scenario_metrics(scenario_name, seed, runs, twins)
     if extra:
         metrics.update(extra)
     write_metrics(out_dir / "metrics.json", metrics)
     write_timeseries(runs, out_dir / "timeseries.csv")
-    write_plots(runs, out_dir / "plots", scenario_name)
+    write_plots(runs, out_dir / "plots", scenario_name, hover_input)
     return metrics
 
 

@@ -41,8 +41,11 @@ def _fly_seed(sc, path, kinds, args, out: Path, seed: int, mode: str,
             print(f"     {sc.duration_s:.0f} s flown in {fw:.2f} s wall (real-time factor "
                   f"{sc.duration_s / fw:.0f}); {time.perf_counter() - tf:.1f} s with process start",
                   file=sys.stderr, flush=True)
+    from ..params import load_vehicle_config
+    vcfg = load_vehicle_config(args.vehicle_config) if args.vehicle_config else load_vehicle_config()
     metrics = write_artefacts(out, sc.name, seed, runs, twins,
-                              extra={"transport": "mavlink", "mode": mode})
+                              extra={"transport": "mavlink", "mode": mode},
+                              hover_input=vcfg.vehicle.hover_input)
     return metrics, len(runs) + len(twins)
 
 

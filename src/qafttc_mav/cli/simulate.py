@@ -18,7 +18,8 @@ def _simulate_seed(task) -> tuple[dict, int]:
     scenario, vcfg, ccfg, kinds, seed, out, tag = task
     report = progress if not tag else (lambda m: progress(f"{tag}{m}"))
     runs, twins = simulate_with_twins(scenario, vcfg, ccfg, kinds, seed, progress=report)
-    return write_artefacts(out, scenario.name, seed, runs, twins), len(runs) + len(twins)
+    return (write_artefacts(out, scenario.name, seed, runs, twins,
+                            hover_input=vcfg.vehicle.hover_input), len(runs) + len(twins))
 
 
 def cmd_simulate(args) -> int:
@@ -47,7 +48,8 @@ def _simulate(args, scenario, vcfg, ccfg, kinds, out: Path) -> int:
         runs, twins = simulate_with_twins(scenario, vcfg, ccfg, kinds, args.seed,
                                           progress=progress)
         wall = time.perf_counter() - t0
-        metrics = write_artefacts(out, scenario.name, args.seed, runs, twins)
+        metrics = write_artefacts(out, scenario.name, args.seed, runs, twins,
+                                  hover_input=vcfg.vehicle.hover_input)
         print(format_table(metrics))
         print(f"{len(runs) + len(twins)} runs of {scenario.duration_s:.0f} s in {wall:.1f} s wall; "
               f"artefacts in {out}")
