@@ -116,12 +116,18 @@ def peak_ratios(rows: list[dict], controller: str, mrac: dict) -> dict:
 
 
 def _group(rows: list[dict], ratios: dict | None = None) -> dict:
-    ok = [r for r in rows if r["error"] is None]
-    out = {"flights": len(rows), "errors": len(rows) - len(ok)}
+    """The figures of ``rows``; with ``ratios`` (peak_ratios) also their peak-deviation ratio."""
+    out = _figures(rows)
     if ratios is not None:
         rs = [ratios[r["case_id"]] for r in rows if r["case_id"] in ratios]
         out["peak_deviation_ratio_vs_mrac"] = {"p50": _pct(rs, 50), "p95": _pct(rs, 95),
                                                "max": max(rs) if rs else None, "n": len(rs)}
+    return out
+
+
+def _figures(rows: list[dict]) -> dict:
+    ok = [r for r in rows if r["error"] is None]
+    out = {"flights": len(rows), "errors": len(rows) - len(ok)}
     if not ok:
         return out
     out["survival_rate"] = 1.0 - sum(bool(r["crashed"]) for r in ok) / len(ok)
