@@ -452,7 +452,8 @@ def test_summary_split_by_regime_rounded_with_the_cases_above_1(tmp_path):
     assert json.loads(text) == s and s["run"]["wall_s"] == 1.235
     assert s["yaw_balanced_loe_limit"] == 0.5231
     a = s["controllers"]["afttcs"]
-    bal, beyond = a["by_regime"]["yaw_balanced"], a["by_regime"]["beyond_yaw_balance"]
+    bal, beyond = a["by_regime"][R.YAW_BALANCED], a["by_regime"][R.BEYOND]
+    assert s["yaw_balanced_per_case"] is False
     assert bal["flights"] == 36 and beyond["flights"] == 36
     assert bal["survival_rate"] == 1.0 and beyond["survival_rate"] == 0.5
     assert bal["worst_estimate_error"] == pytest.approx(0.055) and beyond["worst_estimate_error"] > 9
@@ -471,3 +472,11 @@ def test_summary_split_by_regime_rounded_with_the_cases_above_1(tmp_path):
 def _assert_png_file(path):
     data = path.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_the_regime_follows_a_case_s_mass_and_thrust_gain():
+    heavy = {"loe": 0.3, "mass_scale": 1.3, "thrust_gain_scale": 0.8}
+    assert R.case_limit(heavy, LIMIT) == pytest.approx(1 - 1.4 * 1.3 * 9.81 / 4 / (7.2 * 0.8))
+    assert R.row_regime(heavy, LIMIT) == R.BEYOND
+    assert R.row_regime({"loe": 0.3, "mass_scale": 1.0, "thrust_gain_scale": 1.0}, LIMIT) == R.YAW_BALANCED
+    assert R.row_regime({"loe": 0.5}, LIMIT) == R.YAW_BALANCED        # no scales: nominal

@@ -17,7 +17,8 @@ summary.json, per controller (over the rows without an error):
 - ``by_regime``: the figures above over the flights with LOE at most the yaw-balanced limit
   (``yaw_balanced``) and above it (``beyond_yaw_balance``). The limit (top-level
   ``yaw_balanced_loe_limit``, 0.523 for configs/qballx4.yaml) is the largest LOE at which the
-  faulted motor still gives a quarter of the weight at full thrust: 1 - (m g / 4) / F-bar.
+  faulted motor still gives a quarter of the weight at full thrust: 1 - (m g / 4) / F-bar; a
+  case with a ``mass_scale`` or ``thrust_gain_scale`` has its own (``yaw_balanced_per_case``).
   Above it no controller can hover with the yaw moments balanced, the faulted motor saturates
   and many flights end on the ground; mixing those in hides the figures of the regime a
   fault-tolerant controller is built for.
@@ -75,10 +76,30 @@ def regime_of(loe: float, limit: float) -> str:
     return YAW_BALANCED if loe <= limit + 1e-9 else BEYOND
 
 
-def regime_title(regime: str, limit: float) -> str:
+def case_limit(row: dict, limit: float) -> float:
+    """The yaw-balanced limit of the vehicle a case flies: the nominal ``limit`` with the
+    hover thrust scaled by its ``mass_scale`` and the maximum thrust by its
+    ``thrust_gain_scale`` (uncertainty campaigns)."""
+    mass = row.get("mass_scale") or 1.0
+    gain = row.get("thrust_gain_scale") or 1.0
+    return 1.0 - (1.0 - limit) * mass / gain
+
+
+def row_regime(row: dict, limit: float) -> str:
+    return regime_of(row["loe"], case_limit(row, limit))
+
+
+def regime_title(regime: str, limit: float, per_case: bool = False) -> str:
+    """``per_case``: the campaign varies mass or thrust gain (case_limit)."""
+    scaled = "; nominal, scaled per case by mass / thrust gain" if per_case else ""
     if regime == YAW_BALANCED:
-        return f"LOE <= {limit:.2f} (yaw balanced: the faulted motor still lifts a quarter of the weight)"
-    return f"LOE > {limit:.2f} (beyond yaw balance: the faulted motor saturates)"
+        return (f"LOE <= {limit:.2f} (yaw balanced: the faulted motor still lifts a quarter of "
+                f"the weight{scaled})")
+    return f"LOE > {limit:.2f} (beyond yaw balance: the faulted motor saturates{scaled})"
+
+
+def varies_thrust_or_mass(rows: list[dict]) -> bool:
+    return any(case_limit(r, 0.5) != 0.5 for r in rows)
 
 
 def rounded(obj, digits: int = 4):
@@ -158,7 +179,7 @@ def summarize(rows: list[dict], controllers, loe_limit: float | None = None) -> 
         rs = [r for r in rows if r["controller"] == c]
         ratios = peak_ratios(rs, c, mrac) if c != "mrac" and mrac else None
         s = _group(rs, ratios)
-        s["by_regime"] = {g: _group([r for r in rs if regime_of(r["loe"], limit) == g], ratios)
+        s["by_regime"] = {g: _group([r for r in rs if row_regime(r, limit) == g], ratios)
                           for g in (YAW_BALANCED, BEYOND)}
         s["by_motor"] = {m: _group([r for r in rs if r["motor"] == m], ratios)
                          for m in sorted({r["motor"] for r in rs}, key=axis_sort_key)}
@@ -171,7 +192,8 @@ def summarize(rows: list[dict], controllers, loe_limit: float | None = None) -> 
             s["peak_deviation_ratio_above_1"] = [
                 {"case_id": k, "motor": by_id[k]["motor"], "loe": by_id[k]["loe"],
                  "onset_s": by_id[k]["onset_s"], "delta_a": by_id[k]["delta_a"],
-                 "seed": by_id[k]["seed"], "ratio": v} for v, k in above]
+                 "seed": by_id[k]["seed"], "regime": row_regime(by_id[k], limit), "ratio": v}
+                for v, k in above]
         out[c] = s
     return out
 
@@ -219,7 +241,8 @@ def format_summary(summary: dict) -> str:
         for g in (YAW_BALANCED, BEYOND):
             part = {c: s["by_regime"][g] for c, s in ctrls.items() if "by_regime" in s}
             if any(p["flights"] for p in part.values()):
-                sections.append((regime_title(g, limit), part))
+                sections.append((regime_title(g, limit, summary.get("yaw_balanced_per_case", False)),
+                                 part))
     if len(sections) != 1:
         sections.append(("all flights" if sections else "", ctrls))
     for title, part in sections:
@@ -238,7 +261,7 @@ def format_summary(summary: dict) -> str:
         lines.append(f"{c}: peak deviation above mrac's in {len(above)} cases both survived "
                      f"(summary.json peak_deviation_ratio_above_1):")
         for g in (YAW_BALANCED, BEYOND):
-            part = [a for a in above if limit is None or regime_of(a["loe"], limit) == g]
+            part = [a for a in above if a.get("regime", g) == g]
             if not part:
                 continue
             groups = above_1_groups(part)
@@ -478,7 +501,7 @@ def plot_peak_ratio(path: Path, rows: list[dict], controller: str, limit: float)
     ax.text(limit, 0.02, f"yaw-balanced limit {limit:.2f} ", transform=ax.get_xaxis_transform(),
             fontsize=7, va="bottom", ha="right", color="0.3")
     n_above = sum(v > 1.0 for v in ratios.values())
-    n_balanced = sum(v > 1.0 and regime_of(by_id[k]["loe"], limit) == YAW_BALANCED
+    n_balanced = sum(v > 1.0 and row_regime(by_id[k], limit) == YAW_BALANCED
                      for k, v in ratios.items())
     ax.text(0.01, 0.98, f"{n_above} of {len(ratios)} cases above 1, {n_balanced} of them at LOE "
             f"<= {limit:.2f}\n(listed in summary.json, peak_deviation_ratio_above_1)",
@@ -529,6 +552,7 @@ def write_results(out: Path, campaign, rows: list[dict], run_info: dict) -> dict
     summary = rounded({"campaign": campaign.name, "scenario": campaign.spec["scenario"],
                        "cases": len({r["case_id"] for r in rows}), "rows": len(rows),
                        "yaw_balanced_loe_limit": limit,
+                       "yaw_balanced_per_case": varies_thrust_or_mass(rows),
                        "controllers": summarize(rows, campaign.controllers, limit),
                        "run": run_info})
     (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
