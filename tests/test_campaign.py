@@ -435,7 +435,7 @@ def test_detection_delay_by_loe_and_ratio_scatter_by_motor_and_delta_a(tmp_path)
     legends = [c for c in ax.get_children() if type(c).__name__ == "Legend"]
     entries = [t.get_text() for lg in legends for t in lg.get_texts()]
     assert entries == ["motor 1", "motor 2", "motor 1+3", "delta A -0.4", "delta A 0"]
-    assert any("3 of them at LOE <= 0.52" in t.get_text() for t in ax.texts)
+    assert any("3 of them yaw balanced (LOE <= 0.52" in t.get_text() for t in ax.texts)
     _assert_png_file(tmp_path / "r.png")
 
 
@@ -480,3 +480,11 @@ def test_the_regime_follows_a_case_s_mass_and_thrust_gain():
     assert R.row_regime(heavy, LIMIT) == R.BEYOND
     assert R.row_regime({"loe": 0.3, "mass_scale": 1.0, "thrust_gain_scale": 1.0}, LIMIT) == R.YAW_BALANCED
     assert R.row_regime({"loe": 0.5}, LIMIT) == R.YAW_BALANCED        # no scales: nominal
+
+
+def test_heat_maps_follow_the_axes_a_campaign_varies():
+    env = _rows()
+    assert R.heat_axes(env) == ("loe", ("motor", "onset_s"))
+    unc = [dict(r, loe=0.0, motor="1", onset_s=10.0, mass_scale=m, thrust_gain_scale=g)
+           for r, (m, g) in zip(env, [(0.8, 1.0), (1.3, 1.2)] * len(env))]
+    assert R.heat_axes(unc) == ("delta_a", ("mass_scale", "thrust_gain_scale"))

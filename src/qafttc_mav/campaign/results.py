@@ -89,13 +89,22 @@ def row_regime(row: dict, limit: float) -> str:
     return regime_of(row["loe"], case_limit(row, limit))
 
 
-def regime_title(regime: str, limit: float, per_case: bool = False) -> str:
+def regime_short(regime: str, limit: float, per_case: bool = False) -> str:
     """``per_case``: the campaign varies mass or thrust gain (case_limit)."""
-    scaled = "; nominal, scaled per case by mass / thrust gain" if per_case else ""
+    if per_case:
+        return "yaw balanced" if regime == YAW_BALANCED else "beyond yaw balance"
+    return f"LOE <= {limit:.2f}" if regime == YAW_BALANCED else f"LOE > {limit:.2f}"
+
+
+def regime_title(regime: str, limit: float, per_case: bool = False) -> str:
+    short = regime_short(regime, limit, per_case)
+    if per_case:
+        sign = "<=" if regime == YAW_BALANCED else ">"
+        return (f"{short} (LOE {sign} the case's limit: {limit:.2f} for the nominal vehicle, "
+                "scaled by mass / thrust gain)")
     if regime == YAW_BALANCED:
-        return (f"LOE <= {limit:.2f} (yaw balanced: the faulted motor still lifts a quarter of "
-                f"the weight{scaled})")
-    return f"LOE > {limit:.2f} (beyond yaw balance: the faulted motor saturates{scaled})"
+        return f"{short} (yaw balanced: the faulted motor still lifts a quarter of the weight)"
+    return f"{short} (beyond yaw balance: the faulted motor saturates)"
 
 
 def varies_thrust_or_mass(rows: list[dict]) -> bool:
@@ -265,7 +274,8 @@ def format_summary(summary: dict) -> str:
             if not part:
                 continue
             groups = above_1_groups(part)
-            where = regime_title(g, limit).split(" (")[0] if limit is not None else "all"
+            where = (regime_short(g, limit, summary.get("yaw_balanced_per_case", False))
+                     if limit is not None else "all")
             lines.append(f"  {where}: {len(part)} cases, up to {groups[0][2]:.2f}x")
             for text, n, worst in groups[:4]:
                 lines.append(f"    {text}: {n} cases, up to {worst:.2f}x")
@@ -395,28 +405,44 @@ def _survived(r) -> bool:
     return not r["crashed"]
 
 
+Y_AXES = ("loe", "delta_a", "mass_scale", "thrust_gain_scale")
+X_AXES = ("motor", "onset_s", "mass_scale", "thrust_gain_scale", "delta_a", "plant", "loe")
+
+
+def heat_axes(rows: list[dict]) -> tuple[str, tuple[str, str]]:
+    """(y, (x1, x2)) of the heat maps: LOE against motor and onset where they vary (the
+    envelope); else the axes the campaign varies (an uncertainty campaign: delta A against
+    mass and thrust gain), first in Y_AXES and X_AXES order."""
+    varied = {k for k in X_AXES if len({r.get(k) for r in rows}) > 1}
+    y = next((k for k in Y_AXES if k in varied), "loe")
+    xs = [k for k in X_AXES if k in varied and k != y]
+    xs += [k for k in ("motor", "onset_s") if k not in xs and k != y]
+    return y, (xs[0], xs[1])
+
+
 def plot_envelope(path: Path, rows: list[dict], controller: str, limit: float):
-    """envelope-<controller>.png: survival rate over LOE x motor and LOE x onset; for a
-    controller with an FDD, the worst estimate error after 2 s over the same axes (flights that
-    survived). Returns the figure (closed, saved) and its heat maps' axes."""
+    """envelope-<controller>.png: survival rate over LOE x motor and LOE x onset (heat_axes);
+    for a controller with an FDD, the worst estimate error after 2 s over the same axes
+    (flights that survived). Returns the figure (closed, saved)."""
     import matplotlib.pyplot as plt
     est = [r["worst_estimate_error_after_2s"] for r in rows
            if _survived(r) and r["worst_estimate_error_after_2s"] is not None]
+    ykey, xkeys = heat_axes(rows)
     nrows = 2 if est else 1
     fig, axes = plt.subplots(nrows, 2, figsize=(11, 4.2 * nrows), squeeze=False)
     surv = lambda r: 0.0 if r["crashed"] else 1.0  # noqa: E731
-    for ax, xkey in zip(axes[0], ("motor", "onset_s")):
-        _heat(ax, rows, "loe", xkey, surv, np.mean, f"{controller}: survival rate",
+    for ax, xkey in zip(axes[0], xkeys):
+        _heat(ax, rows, ykey, xkey, surv, np.mean, f"{controller}: survival rate",
               "share of flights that did not crash", digits=2)
     if est:
         value = lambda r: None if r["crashed"] else r["worst_estimate_error_after_2s"]  # noqa: E731
-        grids = [_grid(rows, "loe", x, value, max) for x in ("motor", "onset_s")]
-        cells = np.concatenate([g.ravel() for _, _, g in grids])
-        regime = np.concatenate([g[[regime_of(y, limit) == YAW_BALANCED for y in ys]].ravel()
-                                 for ys, _, g in grids])
+        balanced = [r for r in rows if row_regime(r, limit) == YAW_BALANCED]
+        cells = np.concatenate([_grid(rows, ykey, x, value, max)[2].ravel() for x in xkeys])
+        regime = np.concatenate([_grid(balanced, ykey, x, value, max)[2].ravel() for x in xkeys]) \
+            if balanced else np.array([])
         vmax, note = error_scale(cells, regime, f"LOE <= {limit:.2f}")
-        for ax, xkey in zip(axes[1], ("motor", "onset_s")):
-            _heat(ax, rows, "loe", xkey, value, max,
+        for ax, xkey in zip(axes[1], xkeys):
+            _heat(ax, rows, ykey, xkey, value, max,
                   f"{controller}: worst estimate error after 2 s (flights that survived)",
                   r"largest $|\hat\gamma - \gamma|$ in the cell", vmax=vmax, note=note)
     _save(fig, path)
@@ -503,8 +529,9 @@ def plot_peak_ratio(path: Path, rows: list[dict], controller: str, limit: float)
     n_above = sum(v > 1.0 for v in ratios.values())
     n_balanced = sum(v > 1.0 and row_regime(by_id[k], limit) == YAW_BALANCED
                      for k, v in ratios.items())
-    ax.text(0.01, 0.98, f"{n_above} of {len(ratios)} cases above 1, {n_balanced} of them at LOE "
-            f"<= {limit:.2f}\n(listed in summary.json, peak_deviation_ratio_above_1)",
+    ax.text(0.01, 0.98, f"{n_above} of {len(ratios)} cases above 1, {n_balanced} of them yaw "
+            f"balanced (LOE <= {limit:.2f} nominal)\n(listed in summary.json, "
+            "peak_deviation_ratio_above_1)",
             transform=ax.transAxes, fontsize=7, va="top")
     ax.set_xlabel(axis_label("loe"))
     ax.set_ylabel(f"peak deviation {controller} / mrac")
