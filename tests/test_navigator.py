@@ -193,44 +193,41 @@ def test_mission_from_the_ground_reports_every_item_and_completes(sim):
     assert math.hypot(sim.n, sim.e) < nav.settings.acceptance_radius_m + 1e-9 and sim.d == 0.0
 
 
-def test_rtl_climbs_returns_and_lands(sim):
+def _rtl_from(sim, alt_m, north, east):
+    """Take off to ``alt_m``, go to (north, east), RTL until landed: (the highest point, the
+    distance from home where the descent started)."""
     nav = sim.nav
     nav.arm([])
-    nav.takeoff(0.5)
-    sim.run(1.0)
-    nav.reposition(2.0, 0.0, 0.5, None)
+    nav.takeoff(alt_m)
+    sim.run(2.0)
+    nav.reposition(north, east, alt_m, None)
     sim.run(2.5)
     nav.set_mode(Mode.RTL)
-    top = 0.0
+    top, started = 0.0, None
     for _ in range(500):
         sim.run(DT)
         top = max(top, -sim.d)
-        if nav.landed == Landed.ON_GROUND:
-            break
-    assert top == pytest.approx(nav.settings.rtl_alt_m, abs=0.11)
-    assert nav.landed == Landed.ON_GROUND and math.hypot(sim.n, sim.e) < 0.21
-
-
-def test_rtl_lands_on_home_not_at_the_acceptance_radius(sim):
-    """The descent starts within NAV_ACC_RAD of home and its set-point is home's position, so
-    the vehicle touches down on home (PX4's RTL), not up to NAV_ACC_RAD away from it."""
-    nav = sim.nav
-    nav.arm([])
-    nav.takeoff(1.5)
-    sim.run(2.0)
-    nav.reposition(1.5, 1.0, 1.5, None)
-    sim.run(2.0)
-    nav.set_mode(Mode.RTL)
-    started = None
-    for _ in range(500):
-        sim.run(DT)
         if started is None and nav.mission.phase.value == "descend":
             started = math.hypot(sim.n, sim.e)
             assert nav.target[:2] == pytest.approx((0.0, 0.0))
         if nav.landed == Landed.ON_GROUND:
             break
-    assert started is not None and 0.1 < started <= nav.settings.acceptance_radius_m + 1e-9
-    assert nav.landed == Landed.ON_GROUND and math.hypot(sim.n, sim.e) < 0.05
+    assert nav.landed == Landed.ON_GROUND
+    return top, started
+
+
+def test_rtl_climbs_returns_and_lands(sim):
+    top, _ = _rtl_from(sim, 0.5, 2.0, 0.0)
+    assert top == pytest.approx(sim.nav.settings.rtl_alt_m, abs=0.11)
+    assert math.hypot(sim.n, sim.e) < 0.05
+
+
+def test_rtl_lands_on_home_not_at_the_acceptance_radius(sim):
+    """The descent starts within NAV_ACC_RAD of home and its set-point is home's position, so
+    the vehicle touches down on home (PX4's RTL), not up to NAV_ACC_RAD away from it."""
+    _, started = _rtl_from(sim, 1.5, 1.5, 1.0)
+    assert started is not None and 0.1 < started <= sim.nav.settings.acceptance_radius_m + 1e-9
+    assert math.hypot(sim.n, sim.e) < 0.05
 
 
 # ------------------------------------------------------------------ mission items

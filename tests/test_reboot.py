@@ -9,7 +9,6 @@ real ground tools: tests/test_e2e_mavproxy.py (crash, `reboot`, arm and take off
 
 from __future__ import annotations
 
-import logging
 import math
 
 import numpy as np
@@ -18,36 +17,13 @@ from pymavlink.dialects.v20 import common as M
 
 from qafttc_mav.autopilot.common import Landed
 from qafttc_mav.autopilot.modes import Mode
-from qafttc_mav.mavlink.link import LinkCounters, QuietLog
 from qafttc_mav.orchestration.supervision import free_udp_port
 from qafttc_mav.params import load_vehicle_config
 from qafttc_mav.statevec import IX, IY, IZ
 
+from recording_link import Recorder
+
 START = (0.5, -0.5, 1.0)          # model frame, z up (m)
-
-
-class Recorder:
-    """A link that keeps what is sent, decoded back (tests/test_services.py has the same)."""
-
-    name = "gcs"
-
-    def __init__(self):
-        self.tx = M.MAVLink(None, srcSystem=1, srcComponent=1)
-        self.rx = M.MAVLink(None)
-        self.counters = LinkCounters()
-        self.quiet = QuietLog(logging.getLogger("test"))
-        self.sent = []
-
-    def send(self, msg):
-        self.sent += self.rx.parse_buffer(msg.pack(self.tx)) or []
-
-    queue = send
-
-    def flush(self):
-        pass
-
-    def acks(self):
-        return [m.result for m in self.sent if m.get_type() == "COMMAND_ACK"]
 
 
 @pytest.fixture

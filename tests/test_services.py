@@ -7,7 +7,6 @@ services in the real process over real UDP; these check each service's own rules
 
 from __future__ import annotations
 
-import logging
 import math
 from functools import partial
 from types import SimpleNamespace
@@ -18,36 +17,13 @@ from pymavlink.dialects.v20 import common as M
 from qafttc_mav.autopilot.common import check_target
 from qafttc_mav.autopilot.navigator import ItemKind, Navigator, VehicleView
 from qafttc_mav.sitl.commands import CommandService
-from qafttc_mav.mavlink.link import LinkCounters, QuietLog
 from qafttc_mav.sitl.missions import MissionService, RawItem, to_nav_item, BadItem
 from qafttc_mav.sitl.params_service import Param, ParamService
 from qafttc_mav.params import HomeParams
 
+from recording_link import Recorder
+
 HOME = HomeParams(45.4972, -73.5789, 30.0)
-
-
-class Recorder:
-    """A link that keeps what is sent (decoded back, as a receiver would see it)."""
-
-    name = "gcs"
-
-    def __init__(self):
-        self.tx = M.MAVLink(None, srcSystem=1, srcComponent=1)
-        self.rx = M.MAVLink(None)
-        self.counters = LinkCounters()
-        self.quiet = QuietLog(logging.getLogger("test"))
-        self.sent = []
-
-    def send(self, msg):
-        self.sent += self.rx.parse_buffer(msg.pack(self.tx)) or []
-
-    queue = send
-
-    def flush(self):
-        pass
-
-    def of(self, mtype):
-        return [m for m in self.sent if m.get_type() == mtype]
 
 
 def ground_msg(mtype, **fields):
