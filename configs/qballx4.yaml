@@ -29,6 +29,16 @@ vehicle:
   physics_substeps: 4           # RK4 at 5 ms, a divisor of the 20 ms control period
   crash_speed_mps: 2.0          # chosen: touch-down faster than this breaks the airframe
   crash_tilt_rad: 1.3           # chosen: beyond ~75 deg tilt the vehicle is lost
+rotor:                          # plant: rigid_body only (vehicle/rigid_plant.py); not published for the QBall-X4
+  # chosen: a 10-inch propeller (~14 g, tapered blade: ~0.6 of a rod's m D^2/12 = 7.5e-5) plus
+  # hub and outrunner bell (~30 g at ~14 mm: 6e-6); kg m^2 about the spin axis
+  inertia_kgm2: 5.0e-5
+  # chosen: F = k_T Omega^2 with an APC 10x4.7 static thrust coefficient C_T ~ 0.11
+  # (k_T = C_T rho D^4 / (4 pi^2) = 1.4e-5 N s^2): hover 3.43 N at Omega ~ 495 rad/s (4700 rpm)
+  thrust_coeff_nps2: 1.4e-5
+  # chosen: an idle ESC's rotor speed (~1000 rpm), the floor of Omega in the spin-up reaction
+  # torque J_r F' / (2 k_T Omega), which eq. 5's thrust-first motor leaves unbounded at F = 0
+  speed_min_radps: 100.0
 noise:                          # chosen: a motion-capture system (OptiTrack class) at 50 Hz
   position_m: 0.002
   velocity_mps: 0.01

@@ -113,6 +113,27 @@ class VehicleParams:
 
 
 @dataclass(frozen=True)
+class RotorParams:
+    """The rotors as spinning bodies, for ``plant: rigid_body`` only (vehicle/rigid_plant.py): the
+    paper's eq. 1-2 have no rotor inertia. A rotor's speed is Omega = sqrt(F / k_T) (static
+    thrust F = k_T Omega^2, e.g. Bouabdallah 2007, eq. 2.11); its angular momentum J_r Omega is
+    along the body z axis, signed by its spin (eq. 2: rotors 1, 2 clockwise, 3, 4
+    counter-clockwise seen from above). None of the three is published for the QBall-X4; the
+    values in configs/qballx4.yaml are chosen for its 10-inch propellers (reasons there)."""
+
+    inertia_kgm2: float = 5.0e-5        # J_r: propeller, hub and motor bell about the spin axis
+    thrust_coeff_nps2: float = 1.4e-5   # k_T, N s^2 (F = k_T Omega^2)
+    speed_min_radps: float = 100.0      # floor of Omega in d Omega / dt = F' / (2 k_T Omega)
+
+    def validate(self) -> None:
+        if not self.inertia_kgm2 >= 0:
+            raise ValueError("inertia_kgm2", "must be >= 0")
+        for name in ("thrust_coeff_nps2", "speed_min_radps"):
+            if not getattr(self, name) > 0:
+                raise ValueError(name, "must be > 0")
+
+
+@dataclass(frozen=True)
 class NoiseParams:
     """Standard deviations of the white measurement noise added to the measured state."""
 
@@ -152,6 +173,7 @@ class VehicleConfig:
     noise: NoiseParams
     home: HomeParams = field(default_factory=HomeParams)
     battery: BatteryParams = field(default_factory=BatteryParams)
+    rotor: RotorParams = field(default_factory=RotorParams)
 
 
 def load_vehicle_config(path: str | Path = DEFAULT_VEHICLE_CONFIG) -> VehicleConfig:
@@ -159,5 +181,5 @@ def load_vehicle_config(path: str | Path = DEFAULT_VEHICLE_CONFIG) -> VehicleCon
     return from_mapping(VehicleConfig, load_yaml(path), path)
 
 
-__all__ = ["VehicleParams", "NoiseParams", "HomeParams", "VehicleConfig", "load_vehicle_config",
+__all__ = ["VehicleParams", "RotorParams", "NoiseParams", "HomeParams", "VehicleConfig", "load_vehicle_config",
            "DEFAULT_VEHICLE_CONFIG"]
