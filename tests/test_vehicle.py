@@ -15,6 +15,10 @@ from qafttc_mav.vehicle.dynamics import (allocation, motor_thrust_rate, rigid_bo
 from qafttc_mav.vehicle.plant import Plant
 
 
+# the plants with eq. 1's physical parameters: the same motors, faults, contact and crash rules
+PHYSICAL = ["nonlinear", "rigid_body"]
+
+
 def _replace_vehicle(cfg, **kw):
     return dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle, **kw))
 
@@ -43,7 +47,7 @@ def test_allocation_eq2(p):
 
 # -- hover trim --------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("kind", ["nonlinear", "linear"])
+@pytest.mark.parametrize("kind", ["nonlinear", "linear", "rigid_body"])
 def test_hover_trim_keeps_vehicle_still(quiet_cfg, p, kind):
     plant = Plant(quiet_cfg, kind=kind, initial=VehicleState.hover((0.3, -0.2, 1.0), p.hover_thrust_n))
     x0 = plant.x.copy()
@@ -75,8 +79,9 @@ def test_free_fall_without_drag_is_g_t2_over_2(quiet_cfg, p):
     assert plant.x[IZD] == pytest.approx(-p.gravity_mps2, abs=1e-6)
 
 
-def test_free_fall_with_linear_drag_matches_closed_form(quiet_cfg, p):
-    plant = Plant(quiet_cfg, initial=VehicleState.hover((0, 0, 10.0), 0.0))
+@pytest.mark.parametrize("kind", PHYSICAL)
+def test_free_fall_with_linear_drag_matches_closed_form(quiet_cfg, p, kind):
+    plant = Plant(quiet_cfg, kind=kind, initial=VehicleState.hover((0, 0, 10.0), 0.0))
     for _ in range(int(round(1.0 / p.dt_s))):
         plant.step(np.zeros(4))
     g, m, k = p.gravity_mps2, p.mass_kg, p.drag_translational_nspm[2]
@@ -91,8 +96,9 @@ def test_free_fall_with_linear_drag_matches_closed_form(quiet_cfg, p):
     assert free - drop < k / m * g * t ** 3 / 6.0 + 1e-3
 
 
-def test_thrust_decays_no_faster_than_rate_limit(quiet_cfg, p):
-    plant = Plant(quiet_cfg, initial=VehicleState.hover((0, 0, 50.0), p.hover_thrust_n))
+@pytest.mark.parametrize("kind", PHYSICAL)
+def test_thrust_decays_no_faster_than_rate_limit(quiet_cfg, p, kind):
+    plant = Plant(quiet_cfg, kind=kind, initial=VehicleState.hover((0, 0, 50.0), p.hover_thrust_n))
     F0 = p.hover_thrust_n
     prev = plant.thrust_n
     rates = []
@@ -130,10 +136,11 @@ def test_motor_step_reaches_63_percent_at_one_time_constant(p):
     assert F / (K * u) == pytest.approx(1.0 - math.exp(-1.0), abs=1e-8)
 
 
-def test_plant_motor_step_follows_first_order_response(quiet_cfg, p):
+@pytest.mark.parametrize("kind", PHYSICAL)
+def test_plant_motor_step_follows_first_order_response(quiet_cfg, p, kind):
     K, w = p.thrust_gain_n, p.motor_bandwidth_radps
     du = 0.01
-    plant = Plant(quiet_cfg, initial=VehicleState.hover((0, 0, 100.0), p.hover_thrust_n))
+    plant = Plant(quiet_cfg, kind=kind, initial=VehicleState.hover((0, 0, 100.0), p.hover_thrust_n))
     for _ in range(50):
         plant.step(np.full(4, p.hover_input + du))
         expected = p.hover_thrust_n + K * du * (1.0 - math.exp(-w * plant.t))
@@ -152,12 +159,13 @@ def test_motor_thrust_rate_limits(p):
         p.thrust_gain_n * p.motor_bandwidth_radps * u - p.motor_bandwidth_radps * F, abs=1e-12)
 
 
+@pytest.mark.parametrize("kind", PHYSICAL)
 @pytest.mark.parametrize("thrust_max", [None, 5.0])
-def test_thrust_and_rate_limits_hold_under_saturating_command(quiet_cfg, p, thrust_max):
+def test_thrust_and_rate_limits_hold_under_saturating_command(quiet_cfg, p, thrust_max, kind):
     # with the repository values K u_max == F-bar, so lower F-bar to exercise its clamp too
     cfg = quiet_cfg if thrust_max is None else _replace_vehicle(quiet_cfg, thrust_max_n=thrust_max)
     vp = cfg.vehicle
-    plant = Plant(cfg, initial=VehicleState.hover((0, 0, 100.0), p.hover_thrust_n))
+    plant = Plant(cfg, kind=kind, initial=VehicleState.hover((0, 0, 100.0), p.hover_thrust_n))
     prev = plant.thrust_n
     seen_max = 0.0
     for k in range(100):
@@ -175,8 +183,9 @@ def test_thrust_and_rate_limits_hold_under_saturating_command(quiet_cfg, p, thru
     assert seen_max > 0.99 * vp.thrust_max_n
 
 
-def test_plant_input_sanitising(quiet_cfg, p):
-    plant = Plant(quiet_cfg)
+@pytest.mark.parametrize("kind", PHYSICAL)
+def test_plant_input_sanitising(quiet_cfg, p, kind):
+    plant = Plant(quiet_cfg, kind=kind)
     plant.step(np.array([np.nan, -1.0, 0.5 * p.pwm_input_max, 2.0 * p.pwm_input_max]))
     np.testing.assert_array_equal(plant.u_applied, [0.0, 0.0, 0.5 * p.pwm_input_max,
                                                     p.pwm_input_max])
@@ -184,12 +193,13 @@ def test_plant_input_sanitising(quiet_cfg, p):
 
 # -- LOE faults, eq. 8 -------------------------------------------------------------------------
 
+@pytest.mark.parametrize("kind", PHYSICAL)
 @pytest.mark.parametrize("motor,loe", [(1, 0.25), (2, 0.3), (3, 0.6), (4, 1.0)])
-def test_loe_steady_thrust_is_one_minus_gamma_K_u(quiet_cfg, p, motor, loe):
+def test_loe_steady_thrust_is_one_minus_gamma_K_u(quiet_cfg, p, motor, loe, kind):
     # the asymmetric thrust tumbles the vehicle: switch off crash detection and fly high, the motor
     # model does not depend on the attitude
     cfg = _replace_vehicle(quiet_cfg, crash_tilt_rad=1e9, crash_speed_mps=1e9)
-    plant = Plant(cfg, initial=VehicleState.hover((0, 0, 1000.0), p.hover_thrust_n))
+    plant = Plant(cfg, kind=kind, initial=VehicleState.hover((0, 0, 1000.0), p.hover_thrust_n))
     plant.set_loe(motor, loe)
     np.testing.assert_array_equal(plant.gamma, np.eye(4)[motor - 1] * loe)
     u = p.hover_input
@@ -201,8 +211,9 @@ def test_loe_steady_thrust_is_one_minus_gamma_K_u(quiet_cfg, p, motor, loe):
     np.testing.assert_allclose(plant.thrust_n, expected, atol=1e-9)
 
 
-def test_compensated_loe_keeps_hover(quiet_cfg, p):
-    plant = Plant(quiet_cfg, initial=VehicleState.hover((0, 0, 1.0), p.hover_thrust_n))
+@pytest.mark.parametrize("kind", PHYSICAL)
+def test_compensated_loe_keeps_hover(quiet_cfg, p, kind):
+    plant = Plant(quiet_cfg, kind=kind, initial=VehicleState.hover((0, 0, 1.0), p.hover_thrust_n))
     plant.set_loe(1, 0.25)
     u = np.full(4, p.hover_input)
     u[0] /= 1.0 - 0.25          # eq. 8: the motor receives (1 - gamma) u = u0
@@ -229,8 +240,9 @@ def test_plant_rejects_bad_kind_and_delta(quiet_cfg):
 
 # -- ground contact and crash ------------------------------------------------------------------
 
-def test_drop_from_one_metre_crashes_and_never_goes_below_ground(quiet_cfg, p):
-    plant = Plant(quiet_cfg)     # hovering at 1 m, then the motors are switched off
+@pytest.mark.parametrize("kind", PHYSICAL)
+def test_drop_from_one_metre_crashes_and_never_goes_below_ground(quiet_cfg, p, kind):
+    plant = Plant(quiet_cfg, kind=kind)     # hovering at 1 m, then the motors are switched off
     zs = []
     for _ in range(100):
         plant.step(np.zeros(4))
@@ -244,10 +256,11 @@ def test_drop_from_one_metre_crashes_and_never_goes_below_ground(quiet_cfg, p):
     assert np.all(plant.thrust_n == 0.0) and np.all(plant.u_applied == 0.0)
 
 
-def test_slow_landing_is_not_a_crash(quiet_cfg, p):
+@pytest.mark.parametrize("kind", PHYSICAL)
+def test_slow_landing_is_not_a_crash(quiet_cfg, p, kind):
     v = 0.5
     assert v < p.crash_speed_mps
-    plant = Plant(quiet_cfg, initial=VehicleState((0, 0, 0.3), (0, 0, -v), (0, 0, 0), (0, 0, 0),
+    plant = Plant(quiet_cfg, kind=kind, initial=VehicleState((0, 0, 0.3), (0, 0, -v), (0, 0, 0), (0, 0, 0),
                                                  (p.hover_thrust_n,) * 4))
     zs = []
     for _ in range(75):
@@ -258,8 +271,9 @@ def test_slow_landing_is_not_a_crash(quiet_cfg, p):
     assert min(zs) >= 0.0 and plant.x[IZ] == 0.0 and plant.x[IZD] == 0.0
 
 
-def test_excessive_tilt_is_a_crash(quiet_cfg, p):
-    plant = Plant(quiet_cfg, initial=VehicleState.hover((0, 0, 50.0), p.hover_thrust_n))
+@pytest.mark.parametrize("kind", PHYSICAL)
+def test_excessive_tilt_is_a_crash(quiet_cfg, p, kind):
+    plant = Plant(quiet_cfg, kind=kind, initial=VehicleState.hover((0, 0, 50.0), p.hover_thrust_n))
     for _ in range(100):
         plant.step(np.array([p.pwm_input_max, 0.0, p.hover_input, p.hover_input]))  # pitch hard
         if plant.crashed:

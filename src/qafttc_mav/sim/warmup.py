@@ -25,3 +25,4 @@ def warm_up(vcfg=None, ccfg=None, kinds=("afttcs", "mrac")) -> None:
             u = ctrl.step(y, np.array([0.0, 0.0, 1.0, 0.0]), applied).u
             plant.step(u)
         ctrl.predicted_inputs(u, np.array([0.0, 0.0, 1.0, 0.0]), 2)   # the companion's plan
+    Plant(vcfg, kind="rigid_body").step(np.full(4, vcfg.vehicle.hover_input))

@@ -13,6 +13,11 @@ realisations are offered:
   kept, so K omega in B_a scales too). Not realised: the kinematic unit entries (velocity is the
   derivative of position) and the 1/m entries, because scaling the mass changes the hover trim
   (the G g term of Remark 1 that the paper discards) and would leave too little thrust margin.
+- ``plant="rigid_body"``: the rigid body with quaternion attitude, Euler's equations and the
+  rotors' gyroscopic terms (vehicle/rigid_plant.py), for flight far from hover; delta A and the
+  other uncertainty as on the nonlinear plant (the same physical parameters, the same tilt
+  coupling). Its own state is ``rigid.s``; ``x`` is the x_a derived from it after every step
+  (read it; writing it does not move the vehicle).
 """
 
 from __future__ import annotations
@@ -30,10 +35,12 @@ from ..statevec import IF, IPHI, IPHID, IPSID, ITH, ITHD, IXD, IYD, IZ, IZD, NA,
 from ..uncertainty import Uncertainty
 from .dynamics import motor_thrust_rate, rk4_step
 from .kernels import control_period, pack_params
+from .rigid_plant import RigidBody, pack_rigid
 
 log = logging.getLogger(__name__)
 
-PLANT_KINDS = ("nonlinear", "linear")
+PLANT_KINDS = ("nonlinear", "linear", "rigid_body")
+PHYSICAL_KINDS = ("nonlinear", "rigid_body")     # eq. 1's parameters carry the uncertainty
 
 
 def realise_uncertainty(p: VehicleParams, delta_a: float) -> VehicleParams:
@@ -66,6 +73,7 @@ class Plant:
         if initial is None:
             initial = VehicleState.hover((0.0, 0.0, 1.0), p.hover_thrust_n)
         self.x = initial.to_array()
+        self.rigid = RigidBody(self.x) if kind == "rigid_body" else None
         self.t = 0.0
         self.step_count = 0
         self.gamma = np.zeros(4)
@@ -97,8 +105,9 @@ class Plant:
         u, nominal = self.uncertainty, self.cfg.vehicle
         truth = u.physical(nominal)
         self.nominal = nominal
-        self.params = realise_uncertainty(truth, u.delta_a) if self.kind == "nonlinear" else truth
-        self.horizontal_coupling = 1.0 + u.delta_a if self.kind == "nonlinear" else 1.0
+        physical = self.kind in PHYSICAL_KINDS
+        self.params = realise_uncertainty(truth, u.delta_a) if physical else truth
+        self.horizontal_coupling = 1.0 + u.delta_a if physical else 1.0
         self._h = self.params.dt_s / self.params.physics_substeps
         self._packed = None
         self._fmax = truth.thrust_max_n * np.asarray(truth.motor_thrust_scale)
@@ -132,6 +141,14 @@ class Plant:
         if self.kind == "nonlinear":
             # the compiled period (kernels.py), the inputs' clamp and eq. 8 included
             event, value, self.on_ground = control_period(
+                self.x, ua, self.gamma, umax, self.u_applied, self._kernel_params(),
+                self.horizontal_coupling, self._h, p.physics_substeps, self.crashed)
+            self.t += p.physics_substeps * self._h
+            self._kernel_event(event, value)
+        elif self.rigid is not None:
+            # the compiled rigid-body period (rigid_plant.py): the same inputs' clamp, eq. 8,
+            # contact and crash rules; self.x is its x_a
+            event, value, self.on_ground = self.rigid.period(
                 self.x, ua, self.gamma, umax, self.u_applied, self._kernel_params(),
                 self.horizontal_coupling, self._h, p.physics_substeps, self.crashed)
             self.t += p.physics_substeps * self._h
@@ -173,7 +190,8 @@ class Plant:
     def _kernel_params(self) -> np.ndarray:
         """The parameters packed for the compiled period (once)."""
         if self._packed is None:
-            self._packed = pack_params(self.params)
+            self._packed = pack_rigid(self.params, self.cfg.rotor) if self.kind == "rigid_body" \
+                else pack_params(self.params)
         return self._packed
 
     def _kernel_event(self, event: int, value: float) -> None:
@@ -206,7 +224,8 @@ class Plant:
     def stretch_args(self) -> tuple | None:
         """The arguments of vehicle.kernels.control_period after x, u, gamma and u_applied
         (umax, parameters, coupling, h, substeps), or None when the plant has no compiled
-        period (the linear plant)."""
+        period the loop flies (the linear plant; the rigid body's period is compiled, but the
+        loop flies the nonlinear one's: its flights take the per-period path)."""
         if self.kind != "nonlinear":
             return None
         p = self.params
@@ -269,4 +288,4 @@ def _limit_rate(fd: float, thrust: float, p: VehicleParams, fmax: float) -> floa
     return fd
 
 
-__all__ = ["Plant", "PLANT_KINDS", "realise_uncertainty", "motor_thrust_rate", "NA"]
+__all__ = ["Plant", "PLANT_KINDS", "PHYSICAL_KINDS", "realise_uncertainty", "motor_thrust_rate", "NA"]
