@@ -23,7 +23,8 @@ from .uncertainty import Uncertainty
 
 SCENARIO_DIR = REPO_CONFIGS / "scenarios"
 INJECTION_METHODS = ("param", "command")
-PLANTS = ("nonlinear", "linear")        # vehicle/plant.py
+# vehicle/plant.py's PLANT_KINDS; MAV_CMD_USER_2's param6 is a plant's index here
+PLANTS = ("nonlinear", "linear", "rigid_body")
 # what a run can hold: every flight keeps per-step arrays of its whole duration in memory (and
 # the reference is evaluated against every step of it), so the sizes are capped at load
 MAX_DURATION_S = 36000.0        # 10 h of simulated time
@@ -58,7 +59,7 @@ class Scenario:
     name: str
     description: str
     duration_s: float
-    plant: str                          # "nonlinear" | "linear"
+    plant: str                          # one of PLANTS
     initial_position_m: tuple[float, float, float]
     reference: Reference
     faults: tuple[Fault, ...] = ()
@@ -83,7 +84,7 @@ class Scenario:
         if len(self.faults) > MAX_FAULTS:
             raise ValueError("faults", f"at most {MAX_FAULTS} faults, got {len(self.faults)}")
         if self.plant not in PLANTS:
-            raise ValueError("plant", "must be 'nonlinear' or 'linear'")
+            raise ValueError("plant", f"must be one of {', '.join(PLANTS)}, got {self.plant!r}")
         if not -0.9 < self.delta_a < 1.0:
             raise ValueError("delta_a", "must be within (-0.9, 1)")
         if self.delta_a != 0.0 and self.uncertainty.delta_a != 0.0:

@@ -5,7 +5,8 @@ flies the scenario exactly as ``qafttc-mav run`` does, with no process start:
 
 1. the SITL is held at the end of the previous flight (or at 0 after start-up);
 2. ``COMMAND_LONG MAV_CMD_USER_2`` (param1 seed, param2 delta A, param3..5 start x, y, z in the
-   model frame, param6 plant kind 0 nonlinear / 1 linear) -> COMMAND_ACK ACCEPTED: a new plant
+   model frame, param6 plant kind, its index in
+   scenario.PLANTS: 0 nonlinear / 1 linear / 2 rigid_body) -> COMMAND_ACK ACCEPTED: a new plant
    with that seed at time 0, held at 0, faults cleared, armed and hovering in GUIDED
    (sitl.py ``reset_flight``);
 3. the driver's usual lockstep flight: holds (MAV_CMD_USER_1) at each event, set-points and
@@ -26,7 +27,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as M
 
 from ..errors import ProcessFailed
-from ..scenario import Scenario
+from ..scenario import PLANTS, Scenario
 from ..sim.runlog import RunLog
 from ..mavlink.ids import DRIVER_COMPID, DRIVER_SYSID
 from ..mavlink.link import UdpLink
@@ -86,7 +87,7 @@ class LockstepPair:
         reset = self._driver(None, True)
         self.link.send(self.link.tx.command_long_encode(
             1, 1, M.MAV_CMD_USER_2, 0, float(seed), float(truth.delta_a), float(x), float(y),
-            float(z), 1.0 if scenario.plant == "linear" else 0.0, 0.0))
+            float(z), float(PLANTS.index(scenario.plant)), 0.0))
         ack = reset.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and
                              m.command == M.MAV_CMD_USER_2, self.step_timeout_s,
                              "COMMAND_ACK of the reset")

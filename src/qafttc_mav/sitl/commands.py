@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import Mode, decode_do_set_mode
 from ..autopilot.navigator import Refused
+from ..scenario import PLANTS
 from .missions import ABS, REL
 from .streams import global_to_ned
 
@@ -194,13 +195,16 @@ class CommandService:
     def _reset_flight(self, link, c: Cmd):
         """MAV_CMD_USER_2 (lockstep, while the clock is held): a new flight in the same
         processes. param1 seed, param2 delta A, param3..5 start position x, y, z (model frame,
-        z up, m), param6 plant kind (0 nonlinear, 1 linear); sitl.py ``reset_flight``."""
+        z up, m), param6 plant kind (its index in scenario.PLANTS: 0 nonlinear, 1 linear,
+        2 rigid_body); sitl.py ``reset_flight``."""
         p1, p2, p3, p4 = c.params
         if c.frame is not None:
             return M.MAV_RESULT_UNSUPPORTED
         z, kind = c.lat, c.lon                  # param5, param6 (Cmd names them lat/lon)
+        if kind is None or int(kind) not in range(len(PLANTS)):
+            return M.MAV_RESULT_DENIED
         return self.v.reset_flight(int(p1), float(p2), (float(p3), float(p4), float(z)),
-                                   "linear" if int(kind) == 1 else "nonlinear")
+                                   PLANTS[int(kind)])
 
     def _hold_clock(self, link, c: Cmd):
         return self.v.clock.request_hold(link, c)
