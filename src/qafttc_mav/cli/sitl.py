@@ -2,16 +2,36 @@
 
 from __future__ import annotations
 
+import argparse
+import logging
+
+from ..scenario import PLANTS
 from .options import FAILSAFE_TIMEOUT, MAX_TIME, SEED, SPEED, address, instance
+
+log = logging.getLogger(__name__)
+
+
+def plant_kind(text: str) -> str:
+    """An argparse ``type=`` for ``--plant``: one of scenario.PLANTS (vehicle/plant.py)."""
+    if text not in PLANTS:
+        raise argparse.ArgumentTypeError(f"must be one of {', '.join(PLANTS)}, got {text!r}")
+    return text
 
 
 def _scenario_vehicle_options(args) -> dict:
-    if not args.scenario:
-        return {}
-    from ..scenario import load_scenario
-    sc = load_scenario(args.scenario)
-    return {"plant": sc.plant, "delta_a": sc.truth.delta_a, "uncertainty": sc.truth,
-            "initial_position_m": sc.initial_position_m, "start_in_air": True}
+    """The vehicle's options from ``--scenario`` and ``--plant``: a scenario's plant, delta A
+    and start; ``--plant`` chooses the plant without a scenario and overrides a scenario's."""
+    out = {}
+    if args.scenario:
+        from ..scenario import load_scenario
+        sc = load_scenario(args.scenario)
+        out = {"plant": sc.plant, "delta_a": sc.truth.delta_a, "uncertainty": sc.truth,
+               "initial_position_m": sc.initial_position_m, "start_in_air": True}
+    if args.plant is not None:
+        if out and out["plant"] != args.plant:
+            log.info("--plant %s instead of the scenario's %s", args.plant, out["plant"])
+        out["plant"] = args.plant
+    return out
 
 
 def cmd_sitl(args) -> int:
@@ -40,6 +60,9 @@ def add_parser(sub) -> None:
     s.add_argument("--scenario", help="take plant kind, delta A and start position from a "
                    "scenario, and start armed and flying there in GUIDED (default: landed and "
                    "disarmed at home)")
+    s.add_argument("--plant", type=plant_kind, metavar="KIND",
+                   help=f"the truth model: {', '.join(PLANTS)} (default: the scenario's, or "
+                   "nonlinear; vehicle/plant.py)")
     s.add_argument("--gcs-bind", type=address)
     s.add_argument("--gcs-remote", type=address)
     s.add_argument("--offboard-bind", type=address)

@@ -112,7 +112,8 @@ class Stats:
 class Sitl:
     def __init__(self, vcfg: VehicleConfig, opts: SitlOptions):
         self.vcfg, self.opts = vcfg, opts
-        Plant(vcfg).step(np.full(4, vcfg.vehicle.hover_input))   # compile/load the plant kernel
+        # compile/load the plant kernel
+        Plant(vcfg, kind=opts.plant).step(np.full(4, vcfg.vehicle.hover_input))
         ports = instance_ports(opts.instance)
         self.gcs = UdpLink("gcs", opts.gcs_bind or ("127.0.0.1", ports.gcs_local),
                            opts.gcs_remote or ("127.0.0.1", ports.gcs_remote), opts.sysid, COMPID)
