@@ -1,5 +1,6 @@
 """sim/loop.py's compiled flight loop against simulate_run's Python loop: the same flight, bit
-for bit, through fault onsets, reference changes, FDD events, a crash and a linear plant."""
+for bit, through fault onsets, reference changes, FDD events, a crash, a linear plant and the
+rigid-body plant."""
 
 from __future__ import annotations
 
@@ -56,6 +57,25 @@ def test_the_compiled_loop_crashes_as_the_python_loop(vcfg, ccfg):
     b = simulate_flight(sc, vcfg, ccfg, "mrac", compiled_loop=False)
     assert a.log.crashed and a.log.crash_reason and a.plant.on_ground
     _same_end(a, b)
+
+
+def test_the_compiled_loop_flies_the_rigid_body_as_the_python_loop(vcfg, ccfg):
+    sc = replace(load_scenario("scenario2"), duration_s=40.0, plant="rigid_body")
+    a = simulate_flight(sc, vcfg, ccfg, "afttcs", seed=3, compiled_loop=True)
+    b = simulate_flight(sc, vcfg, ccfg, "afttcs", seed=3, compiled_loop=False)
+    _same_end(a, b)
+    assert np.array_equal(a.plant.rigid.s, b.plant.rigid.s)      # its own state too
+    assert len(a.log.detections) >= 2 and not a.log.crashed
+
+
+def test_the_compiled_loop_crashes_the_rigid_body_as_the_python_loop(vcfg, ccfg):
+    sc = replace(load_scenario("scenario1"), duration_s=12.0, faults=(Fault(3.0, 2, 0.95),),
+                 plant="rigid_body")
+    a = simulate_flight(sc, vcfg, ccfg, "mrac", compiled_loop=True)
+    b = simulate_flight(sc, vcfg, ccfg, "mrac", compiled_loop=False)
+    assert a.log.crashed and a.log.crash_reason and a.plant.on_ground
+    _same_end(a, b)
+    assert np.array_equal(a.plant.rigid.s, b.plant.rigid.s)
 
 
 def test_the_linear_plant_takes_the_python_loop(vcfg, ccfg):

@@ -26,6 +26,7 @@ from ..afttcs.period import period
 from ..afttcs.state import O
 from ..layout import vec
 from ..vehicle.kernels import control_period
+from ..vehicle.rigid_plant import rb_control_period
 
 # the result vector of fly_stretch
 R_K, R_EVENT, R_VALUE, R_ON_GROUND = range(4)
@@ -37,13 +38,15 @@ STRETCH = 500          # periods at most in one call
 def fly_stretch(k0, k1, dt, r, noise, plant, plant_consts, ctrl, rec, with_gamma_hat, res):
     """Periods k0 .. k1-1 at the reference ``r``. ``plant`` is the plant's (x, gamma,
     u_applied), updated in place; ``plant_consts`` (umax, parameters, coupling, h, substeps,
-    crashed) the rest of control_period's arguments; ``ctrl`` the controller's buffers
+    rigid, crashed) the rest of control_period's arguments, ``rigid`` the rigid-body plant's own
+    state (vehicle/rigid_plant.py, updated in place: its period flies) or empty (the nonlinear
+    plant's); ``ctrl`` the controller's buffers
     (state, its table, constants, theirs, output, its table: period.period's); ``rec`` the
     record's (t, r, x, u, gamma, gamma-hat, thrust margin) arrays, whose rows k0.. are written. Writes the
     results vector ``res`` (R_*: the next period, the plant's event and value from
     control_period, on_ground)."""
     x, gamma, u_applied = plant
-    umax, P, hc, h, n_sub, crashed = plant_consts
+    umax, P, hc, h, n_sub, rigid, crashed = plant_consts
     S, LS, C, LC, out, LO = ctrl
     rec_t, rec_r, rec_x, rec_u, rec_gamma, rec_gamma_hat, rec_margin = rec
     inputs = np.empty((1, 4))
@@ -62,8 +65,12 @@ def fly_stretch(k0, k1, dt, r, noise, plant, plant_consts, ctrl, rec, with_gamma
         if with_gamma_hat:
             rec_gamma_hat[k] = vec(out, LO, O.gamma_hat)
             rec_margin[k] = vec(out, LO, O.thrust_margin)[0]
-        event, value, on_ground = control_period(x, u, gamma, umax, u_applied, P, hc, h, n_sub,
-                                                 crashed)
+        if rigid.shape[0] == 0:
+            event, value, on_ground = control_period(x, u, gamma, umax, u_applied, P, hc, h,
+                                                     n_sub, crashed)
+        else:
+            event, value, on_ground = rb_control_period(rigid, x, u, gamma, umax, u_applied, P,
+                                                        hc, h, n_sub, crashed)
         res[R_K] = k + 1
         res[R_ON_GROUND] = 1.0 if on_ground else 0.0
         if event != 0 or vec(out, LO, O.n_events)[0] != 0.0:

@@ -223,14 +223,15 @@ class Plant:
     # -- the compiled flight loop (sim/loop.py) ----------------------------------------------
     def stretch_args(self) -> tuple | None:
         """The arguments of vehicle.kernels.control_period after x, u, gamma and u_applied
-        (umax, parameters, coupling, h, substeps), or None when the plant has no compiled
-        period the loop flies (the linear plant; the rigid body's period is compiled, but the
-        loop flies the nonlinear one's: its flights take the per-period path)."""
-        if self.kind != "nonlinear":
+        (umax, parameters, coupling, h, substeps) and the rigid body's own state (empty for the
+        nonlinear plant: sim/loop.fly_stretch flies the period of the plant it is given), or
+        None when the plant has no compiled period (the linear plant)."""
+        if self.kind == "linear":
             return None
         p = self.params
+        rigid = self.rigid.s if self.rigid is not None else np.empty(0)
         return (p.pwm_input_max, self._kernel_params(), self.horizontal_coupling, self._h,
-                p.physics_substeps)
+                p.physics_substeps, rigid)
 
     def after_stretch(self, periods: int, event: int, value: float, on_ground: bool) -> None:
         """The bookkeeping of :meth:`step` for ``periods`` periods flown by the compiled loop,
