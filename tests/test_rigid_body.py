@@ -351,3 +351,26 @@ def test_uncertainty_is_realised_as_on_the_nonlinear_plant(quiet_cfg):
             rb_derivative(s, kwu, np.concatenate([P, [0.0, Prb[-2], Prb[-1]]]),
                           rb.horizontal_coupling, b0)
             np.testing.assert_allclose(b0[10:13], a[[7, 9, 11]], rtol=1e-12, atol=1e-12)
+
+
+def test_a_campaign_flies_both_plants_on_its_plant_axis(tmp_path):
+    import json
+
+    from qafttc_mav.campaign.runner import run_campaign
+    from qafttc_mav.campaign.spec import load_campaign
+    path = tmp_path / "plants.yaml"
+    path.write_text("name: plants\nscenario: hover\nduration_s: 8.0\ncontrollers: [afttcs]\n"
+                    "sampling: grid\naxes:\n  motor: [2]\n  loe: [0.3]\n  onset_s: [4.0]\n"
+                    "  delta_a: [0.0]\n  seed: [0]\n  plant: [nonlinear, rigid_body]\n")
+    c = load_campaign(str(path))
+    assert [c.flight(k).plant for k in c.cases] == ["nonlinear", "rigid_body"]
+    run_campaign(str(path), tmp_path / "out", workers=1, stream=None)
+    rows = [json.loads(x) for x in (tmp_path / "out" / "rows.jsonl").read_text().splitlines()]
+    rows = {r["plant"]: r for r in rows if "case_id" in r}
+    assert set(rows) == {"nonlinear", "rigid_body"}
+    for r in rows.values():
+        assert r["error"] is None and not r["crashed"], r
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(path.read_text().replace("rigid_body", "rigid"))
+    with pytest.raises(Exception, match="nonlinear, linear, rigid_body"):
+        load_campaign(str(bad))

@@ -87,7 +87,7 @@ def test_the_linear_truth_is_the_nonlinear_truth_at_the_nominal_trim(vcfg, u):
         assert np.allclose(B[rows, j], colu[rows], atol=1e-5), j
 
 
-@pytest.mark.parametrize("kind", ["nonlinear", "linear"])
+@pytest.mark.parametrize("kind", ["nonlinear", "linear", "rigid_body"])
 def test_the_nominal_uncertainty_changes_nothing_bit_for_bit(vcfg, kind):
     a = Plant(vcfg, delta_a=-0.4, kind=kind, seed=3)
     b = Plant(vcfg, uncertainty=Uncertainty(delta_a=-0.4), kind=kind, seed=3)
