@@ -122,6 +122,38 @@ def test_torque_free_body_keeps_energy_momentum_and_a_unit_quaternion(quiet_cfg)
     assert not np.allclose(plant.rigid.body_rates, (1.5, -2.0, 3.0), atol=0.1)  # it did tumble
 
 
+def test_with_the_rotors_spinning_the_total_angular_momentum_is_kept(quiet_cfg, p):
+    """Rotors 1, 2 at 2 N, 3, 4 at 4 N held steady (h = J_r sum s_i Omega_i != 0), no yaw drag
+    moment (K_y = 0), no rotational drag: no external torque, so the body's and rotors'
+    angular momentum R (I omega + h e3) is constant in the world frame, and the gyroscopic
+    torque does no work (1/2 omega^T I omega constant). A wrong sign of -omega x h e3 breaks
+    both."""
+    f = np.array([2.0, 2.0, 4.0, 4.0])
+    cfg = _cfg(quiet_cfg, drag_rotational=(0.0, 0.0, 0.0), crash_tilt_rad=1e9,
+               yaw_moment_coeff_m=0.0, ixx_kgm2=0.02)
+    plant = Plant(cfg, kind="rigid_body",
+                  initial=VehicleState((0, 0, 1e4), (0, 0, 0), (0, 0, 0), (0, 0, 0), tuple(f)))
+    plant.rigid.s[RB.wx:RB.wz + 1] = (2.0, -1.0, 1.5)
+    rot, v = cfg.rotor, cfg.vehicle
+    h = rot.inertia_kgm2 * 2 * (math.sqrt(4.0 / rot.thrust_coeff_nps2)
+                                - math.sqrt(2.0 / rot.thrust_coeff_nps2))
+    inertia = np.array([v.ixx_kgm2, v.iyy_kgm2, v.izz_kgm2])
+
+    def invariants():
+        s = plant.rigid.s
+        w = s[RB.wx:RB.wz + 1]
+        return 0.5 * inertia @ w ** 2, _rotation(s[6:10]) @ (inertia * w + [0.0, 0.0, h])
+
+    e0, l0 = invariants()
+    for _ in range(250):
+        plant.step(f / v.thrust_gain_n)
+    e1, l1 = invariants()
+    assert h > 0.01                              # comparable with I omega (~0.05 N m s)
+    assert e1 == pytest.approx(e0, rel=1e-8)
+    np.testing.assert_allclose(l1, l0, atol=1e-8 * np.linalg.norm(l0))
+    np.testing.assert_allclose(plant.thrust_n, f, atol=1e-12)
+
+
 def test_axisymmetric_body_without_torque_keeps_the_size_of_omega(quiet_cfg):
     plant, p = _tumbling(quiet_cfg, (0.5, -0.3, 4.0))
     assert p.ixx_kgm2 == p.iyy_kgm2
