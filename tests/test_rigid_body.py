@@ -385,9 +385,13 @@ def test_uncertainty_is_realised_as_on_the_nonlinear_plant(quiet_cfg):
             np.testing.assert_allclose(b0[10:13], a[[7, 9, 11]], rtol=1e-12, atol=1e-12)
 
 
-def test_a_campaign_flies_both_plants_on_its_plant_axis(tmp_path):
+def _rows(out):
     import json
+    rows = [json.loads(x) for x in (out / "rows.jsonl").read_text().splitlines()]
+    return {r["plant"]: r for r in rows if "case_id" in r}
 
+
+def test_a_campaign_flies_both_plants_on_its_plant_axis(tmp_path):
     from qafttc_mav.campaign.runner import run_campaign
     from qafttc_mav.campaign.spec import load_campaign
     path = tmp_path / "plants.yaml"
@@ -397,11 +401,19 @@ def test_a_campaign_flies_both_plants_on_its_plant_axis(tmp_path):
     c = load_campaign(str(path))
     assert [c.flight(k).plant for k in c.cases] == ["nonlinear", "rigid_body"]
     run_campaign(str(path), tmp_path / "out", workers=1, stream=None)
-    rows = [json.loads(x) for x in (tmp_path / "out" / "rows.jsonl").read_text().splitlines()]
-    rows = {r["plant"]: r for r in rows if "case_id" in r}
+    rows = _rows(tmp_path / "out")
     assert set(rows) == {"nonlinear", "rigid_body"}
     for r in rows.values():
         assert r["error"] is None and not r["crashed"], r
+    # over MAVLink, a lockstep pair reset between flights (MAV_CMD_USER_2's param6 = the
+    # plant's index): the same rows (lockstep determinism)
+    run_campaign(str(path), tmp_path / "mav", workers=1, stream=None, transport="mavlink")
+    mav = _rows(tmp_path / "mav")
+    for plant, r in rows.items():
+        assert mav[plant]["error"] is None, mav[plant]
+        for k in ("rms_x_m", "rms_z_m", "rms_psi_rad", "detection_delay_s"):
+            assert mav[plant][k] == pytest.approx(r[k], rel=1e-6), (plant, k)
+    assert mav["nonlinear"]["rms_psi_rad"] != mav["rigid_body"]["rms_psi_rad"]
     bad = tmp_path / "bad.yaml"
     bad.write_text(path.read_text().replace("rigid_body", "rigid"))
     with pytest.raises(Exception, match="nonlinear, linear, rigid_body"):
