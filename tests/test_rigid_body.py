@@ -199,6 +199,28 @@ def test_pure_yaw_torque_spins_it_at_the_rate_the_drag_balances(quiet_cfg, p):
     assert abs(plant.x[IZ] - 10.0) < 1e-9 and not plant.crashed
 
 
+def test_relaxed_hover_after_a_motor_loss_spins_at_issue_17s_rate(quiet_cfg, p):
+    """Motor 1 at LOE 0.6 and full command gives 0.4 F-bar = 2.88 N; its opposite (2) matches it
+    and 3, 4 carry the rest of the weight: no roll or pitch moment, lift = weight, and the yaw
+    drag spins the vehicle up to r = K_y (F1 + F2 - F3 - F4) / k6 = -3.69 rad/s (issue 17:
+    about 3.7). It hovers there, level, spinning."""
+    fa = 0.4 * p.thrust_max_n
+    fb = (p.mass_kg * p.gravity_mps2 - 2 * fa) / 2
+    f = np.array([fa, fa, fb, fb])
+    plant = Plant(quiet_cfg, kind="rigid_body",
+                  initial=VehicleState((0, 0, 2.0), (0, 0, 0), (0, 0, 0), (0, 0, 0), tuple(f)))
+    plant.set_loe(1, 0.6)
+    u = np.array([p.pwm_input_max, fa / p.thrust_gain_n, fb / p.thrust_gain_n,
+                  fb / p.thrust_gain_n])
+    for _ in range(int(round(40.0 / p.dt_s))):
+        plant.step(u)
+    r = p.yaw_moment_coeff_m * (2 * fa - 2 * fb) / p.drag_rotational[2]
+    assert r == pytest.approx(-3.69, abs=0.01)
+    np.testing.assert_allclose(plant.rigid.body_rates, (0.0, 0.0, r), atol=1e-4)
+    assert abs(plant.x[IZ] - 2.0) < 1e-6 and not plant.crashed
+    np.testing.assert_allclose(plant.thrust_n, f, atol=1e-9)
+
+
 def test_gyroscopic_and_spin_up_terms_in_closed_form(p, vcfg):
     """Rotors 1 and 2 (clockwise) at F_a, 3 and 4 at F_b: h = J_r (2 Om_b - 2 Om_a) along
     body z, Om = sqrt(F / k_T). Rolling at p gives a pitch acceleration +p h / I_y (-omega x
