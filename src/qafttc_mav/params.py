@@ -181,5 +181,5 @@ def load_vehicle_config(path: str | Path = DEFAULT_VEHICLE_CONFIG) -> VehicleCon
     return from_mapping(VehicleConfig, load_yaml(path), path)
 
 
-__all__ = ["VehicleParams", "RotorParams", "NoiseParams", "HomeParams", "VehicleConfig", "load_vehicle_config",
-           "DEFAULT_VEHICLE_CONFIG"]
+__all__ = ["VehicleParams", "RotorParams", "NoiseParams", "HomeParams", "VehicleConfig",
+           "load_vehicle_config", "DEFAULT_VEHICLE_CONFIG"]

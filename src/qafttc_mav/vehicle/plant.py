@@ -289,4 +289,5 @@ def _limit_rate(fd: float, thrust: float, p: VehicleParams, fmax: float) -> floa
     return fd
 
 
-__all__ = ["Plant", "PLANT_KINDS", "PHYSICAL_KINDS", "realise_uncertainty", "motor_thrust_rate", "NA"]
+__all__ = ["Plant", "PLANT_KINDS", "PHYSICAL_KINDS", "realise_uncertainty", "motor_thrust_rate",
+           "NA"]
