@@ -186,7 +186,7 @@ def test_mission_request_list_is_empty(gcs):
     assert mc.target_system == 255 and mc.target_component == 190
 
 
-@pytest.mark.parametrize("cmd", [M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_CMD_DO_SET_SERVO, 31999])
+@pytest.mark.parametrize("cmd", [M.MAV_CMD_DO_SET_RELAY, M.MAV_CMD_DO_SET_SERVO, 31999])
 def test_unknown_command_long_is_unsupported(gcs, cmd):
     ack = gcs.command(cmd, 1.0)
     assert ack.result == M.MAV_RESULT_UNSUPPORTED

@@ -217,6 +217,8 @@ def test_square_mission_with_speeds_loiter_yaw_and_photo_flies_and_finishes(flig
     yaw = flight.tel.attitude_euler().yaw_deg
     FIGURES["mission_end_yaw_deg"] = round(yaw, 1)
     assert abs(yaw - 90.0) < 15.0, yaw          # the third corner's yaw, kept to the end
+    # DO_CHANGE_SPEED as a command (Action.set_current_speed): ACCEPTED, else MAVSDK raises
+    flight.action.set_current_speed(0.8)
 
 
 def test_land_and_stay_disarmed(flight):

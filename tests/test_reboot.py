@@ -5,6 +5,9 @@ arm; the reboot is ACKed ACCEPTED before the restart, and the restarted vehicle 
 the ground at its start, time 0, disarmed, its parameters kept and its faults cleared. Armed
 (on the ground or flying) the reboot is DENIED with the reason. The companion's side and the
 real ground tools: tests/test_e2e_mavproxy.py (crash, `reboot`, arm and take off again).
+
+The same vehicle takes DO_CHANGE_SPEED (MAVSDK's Action.set_current_speed) and DO_SET_HOME as
+commands, read as the mission items of the same parameters are.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from qafttc_mav.autopilot.common import Landed
 from qafttc_mav.autopilot.modes import Mode
 from qafttc_mav.orchestration.supervision import free_udp_port
 from qafttc_mav.params import load_vehicle_config
+from qafttc_mav.sitl.streams import ned_to_global
 from qafttc_mav.statevec import IX, IY, IZ
 
 from recording_link import Recorder
@@ -44,14 +48,19 @@ def sitl():
     s.off.close()
 
 
-def reboot(s, link, param1=1.0, others=0.0):
-    """PREFLIGHT_REBOOT_SHUTDOWN from a GCS (255/190) as MAVProxy sends it (MAVSDK's
-    ``Action.reboot`` sets param2-4, ``others``, to 1 too); its ACK's result."""
+def command(s, link, cmd, *params):
+    """A COMMAND_LONG from a GCS (255/190) with param1..7 (missing ones 0); its ACK's result."""
     gcs = M.MAVLink(None, srcSystem=255, srcComponent=190)
-    cmd = gcs.command_long_encode(1, 1, M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, param1,
-                                  others, others, others, 0, 0, 0)
-    s.commands.handle(link, M.MAVLink(None).parse_buffer(cmd.pack(gcs))[0])
+    p = list(params) + [0.0] * (7 - len(params))
+    msg = gcs.command_long_encode(1, 1, cmd, 0, *p)
+    s.commands.handle(link, M.MAVLink(None).parse_buffer(msg.pack(gcs))[0])
     return link.acks()[-1]
+
+
+def reboot(s, link, param1=1.0, others=0.0):
+    """PREFLIGHT_REBOOT_SHUTDOWN as MAVProxy sends it (MAVSDK's ``Action.reboot`` sets
+    param2-4, ``others``, to 1 too); its ACK's result."""
+    return command(s, link, M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, param1, others, others, others)
 
 
 def crash(s):
@@ -139,3 +148,38 @@ def test_mavsdk_reboot_on_the_ground_is_accepted(sitl):
     s.nav.landed = Landed.ON_GROUND
     assert reboot(s, link, 1.0, others=1.0) == M.MAV_RESULT_ACCEPTED
     assert s.k == 0 and not s.nav.armed and s.said[-1].startswith("Rebooted")
+
+
+# ------------------------------------------------------------------ DO_ commands
+def test_change_speed_as_a_command_sets_the_cruise_speed(sitl):
+    s, link = sitl, Recorder()
+    m = s.nav.mission
+    assert command(s, link, M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.6, -1) == M.MAV_RESULT_ACCEPTED
+    assert m.cruise_mps == pytest.approx(0.6) and m.speed_xy(s.nav) == pytest.approx(0.6)
+    assert command(s, link, M.MAV_CMD_DO_CHANGE_SPEED, 2, 0.3) == M.MAV_RESULT_ACCEPTED
+    assert m.vertical_mps == pytest.approx(0.3)
+    assert command(s, link, M.MAV_CMD_DO_CHANGE_SPEED, 1, 5.0) == M.MAV_RESULT_ACCEPTED
+    assert m.cruise_mps == pytest.approx(s.nav.settings.max_speed_xy_mps)   # the shaping
+    assert "clamped" in s.nav.events[-1]                  # the navigator's STATUSTEXT
+    assert command(s, link, M.MAV_CMD_DO_CHANGE_SPEED, 1, -1.0) == M.MAV_RESULT_ACCEPTED
+    assert m.cruise_mps == pytest.approx(s.nav.settings.max_speed_xy_mps)   # -1: no change
+    assert command(s, link, M.MAV_CMD_DO_CHANGE_SPEED, 1, -2.0) == M.MAV_RESULT_ACCEPTED
+    assert m.cruise_mps is None                                            # -2: the default
+    for bad in ((7, 0.5), (1, -3.0), (1, math.nan)):
+        assert command(s, link, M.MAV_CMD_DO_CHANGE_SPEED, *bad) == M.MAV_RESULT_DENIED
+    assert m.cruise_mps is None and "speed" in s.said[-1]
+
+
+def test_set_home_as_a_command_moves_rtl_s_home(sitl):
+    s, link = sitl, Recorder()
+    here = s.nav.view
+    assert command(s, link, M.MAV_CMD_DO_SET_HOME, 1) == M.MAV_RESULT_ACCEPTED
+    assert s.nav.mission.home == pytest.approx((here.north, here.east))
+    lat, lon, _ = ned_to_global(s.vcfg.home, 2.0, -1.0, 0.0)
+    assert command(s, link, M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat, lon, 30.0) == \
+        M.MAV_RESULT_ACCEPTED
+    assert s.nav.mission.home == pytest.approx((2.0, -1.0), abs=0.5)   # float32 degrees
+    far = ned_to_global(s.vcfg.home, 5000.0, 0.0, 0.0)
+    assert command(s, link, M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, far[0], far[1], 30.0) == \
+        M.MAV_RESULT_DENIED                                   # outside the geofence
+    assert s.nav.mission.home == pytest.approx((2.0, -1.0), abs=0.5)   # float32 degrees

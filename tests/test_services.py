@@ -314,5 +314,5 @@ def test_commands_ack_truthfully():
     assert v.nav.target[2] == pytest.approx(-1.5)
     assert cmd(M.MAV_CMD_DO_SET_MODE, 1, 0, 0) == M.MAV_RESULT_DENIED       # STABILIZE
     assert cmd(M.MAV_CMD_DO_SET_MODE, math.nan, 4) == M.MAV_RESULT_DENIED   # NaN base mode
-    assert cmd(M.MAV_CMD_DO_CHANGE_SPEED, 1, 2) == M.MAV_RESULT_UNSUPPORTED
+    assert cmd(M.MAV_CMD_DO_SET_RELAY, 1, 2) == M.MAV_RESULT_UNSUPPORTED
     assert cmd(M.MAV_CMD_REQUEST_MESSAGE, 9999) == M.MAV_RESULT_UNSUPPORTED

@@ -211,7 +211,9 @@ class Mission:
         s = nav.settings.max_speed_z_mps
         return s if self.vertical_mps is None else min(self.vertical_mps, s)
 
-    def _change_speed(self, nav: Navigator, it: NavItem) -> None:
+    def change_speed(self, nav: Navigator, it: NavItem) -> None:
+        """A CHANGE_SPEED item, or the command (MAVSDK's Action.set_current_speed): the cruise
+        (or vertical) speed of the legs from now on, clamped to the reference shaping."""
         limit = nav.settings.max_speed_z_mps if it.vertical else nav.settings.max_speed_xy_mps
         what = "vertical speed" if it.vertical else "cruise speed"
         v = it.speed_mps
@@ -223,6 +225,13 @@ class Mission:
         else:
             self.cruise_mps = v
         log.info("mission item %d: %s %s", it.seq, what, "default" if v is None else f"{v:g} m/s")
+
+    def set_home(self, nav: Navigator, it: NavItem) -> None:
+        """A SET_HOME item, or the command: RTL's home from now on (None: where the vehicle is)."""
+        v = nav.view
+        self.home = (v.north if it.north is None else it.north,
+                     v.east if it.east is None else it.east)
+        nav.say(f"Home set to N {self.home[0]:.2f} E {self.home[1]:.2f} m")
 
     # ------------------------------------------------------------------ items
     def start(self, nav: Navigator) -> None:
@@ -306,12 +315,9 @@ class Mission:
             log.info("mission item %d: DO_JUMP repeats done", it.seq)
         else:
             if it.kind == ItemKind.CHANGE_SPEED:
-                self._change_speed(nav, it)
+                self.change_speed(nav, it)
             elif it.kind == ItemKind.SET_HOME:
-                v = nav.view
-                self.home = (v.north if it.north is None else it.north,
-                             v.east if it.east is None else it.east)
-                nav.say(f"Mission: home set to N {self.home[0]:.2f} E {self.home[1]:.2f} m")
+                self.set_home(nav, it)
             else:
                 log.info("mission item %d: %s skipped (no such hardware)", it.seq,
                          it.label or "item")

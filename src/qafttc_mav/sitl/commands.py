@@ -15,10 +15,14 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as M
 
+from functools import partial
+
+from ..autopilot.common import check_target
+from ..autopilot.mission import ItemKind
 from ..autopilot.modes import Mode, decode_do_set_mode
 from ..autopilot.navigator import Refused
 from ..scenario import PLANTS
-from .mission_items import ABS, REL
+from .mission_items import ABS, REL, BadItem, RawItem, to_nav_item
 from .streams import global_to_ned
 
 log = logging.getLogger(__name__)
@@ -78,6 +82,8 @@ class CommandService:
             M.MAV_CMD_MISSION_START: self._mission_start,
             M.MAV_CMD_DO_SET_MISSION_CURRENT: self._mission_current,
             M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self._reboot,
+            M.MAV_CMD_DO_CHANGE_SPEED: self._as_item,
+            M.MAV_CMD_DO_SET_HOME: self._as_item,
             M.MAV_CMD_USER_1: self._hold_clock,
             M.MAV_CMD_USER_2: self._reset_flight,
         }
@@ -183,6 +189,25 @@ class CommandService:
         yaw = None if math.isnan(c.params[3]) else c.params[3]   # NaN: keep the heading
         nav.reposition(north, east, alt, yaw)
         return M.MAV_RESULT_ACCEPTED
+
+    def _as_item(self, link, c: Cmd):
+        """DO_CHANGE_SPEED (MAVSDK's Action.set_current_speed) and DO_SET_HOME as commands: read
+        as the mission item of the same parameters would be (mission_items.to_nav_item; a bad one
+        is DENIED with the item's reason) and applied at once, as PX4 does."""
+        frame = c.frame if c.frame is not None else M.MAV_FRAME_GLOBAL
+        lat, lon = (c.lat or 0.0), (c.lon or 0.0)
+        raw = RawItem(0, frame, c.command, 0, 1, tuple(c.params), int(round(lat * 1e7)),
+                      int(round(lon * 1e7)), c.alt)
+        try:
+            it = to_nav_item(raw, self.v.vcfg.home, partial(check_target, self.v.nav.settings))
+        except BadItem as exc:
+            raise Refused(str(exc).replace("mission item 0: ", "")) from exc
+        nav = self.v.nav
+        if it.kind == ItemKind.CHANGE_SPEED:
+            nav.mission.change_speed(nav, it)
+        elif it.kind == ItemKind.SET_HOME:
+            nav.mission.set_home(nav, it)
+        return M.MAV_RESULT_ACCEPTED            # SKIP: a speed of -1, "no change"
 
     def _mission_start(self, link, c: Cmd):
         first = c.params[0]
