@@ -23,6 +23,7 @@ Run alone:  .venv/bin/python -m pytest tests/test_e2e_flood.py -s
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import random
@@ -197,6 +198,12 @@ def test_1e5_hostile_datagrams_at_every_port_of_a_hovering_pair(pair):
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     worst, last_pos, longest_gap = 0.0, time.monotonic(), 0.0
+    # the gaps are stamped when this process reads its socket, so a pause of this process (a
+    # garbage collection of the suite's 800 MB heap) reads as a stall of the vehicle: in the
+    # full suite 0.53 and 0.60 s were seen, alone 0.11 s. No collection while it sends.
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     t0 = time.monotonic()
     waits = 0
     try:
@@ -219,6 +226,8 @@ def test_1e5_hostile_datagrams_at_every_port_of_a_hovering_pair(pair):
                 assert s.proc.poll() is None and c.proc.poll() is None, "a process died"
     finally:
         sock.close()
+        gc.enable()
+        gc.unfreeze()
     wall = time.monotonic() - t0
     # the hover after the flood, then every counter has been written (once a second)
     for t, p in _positions(gcs, 2.5):
