@@ -15,14 +15,11 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as M
 
-from functools import partial
-
-from ..autopilot.common import check_target
 from ..autopilot.mission import ItemKind
 from ..autopilot.modes import Mode, decode_do_set_mode
 from ..autopilot.navigator import Refused
 from ..scenario import PLANTS
-from .mission_items import ABS, REL, BadItem, RawItem, to_nav_item
+from .mission_items import ABS, REL, BadItem, RawItem
 from .streams import global_to_ned
 
 log = logging.getLogger(__name__)
@@ -192,14 +189,14 @@ class CommandService:
 
     def _as_item(self, link, c: Cmd):
         """DO_CHANGE_SPEED (MAVSDK's Action.set_current_speed) and DO_SET_HOME as commands: read
-        as the mission item of the same parameters would be (mission_items.to_nav_item; a bad one
+        as the mission item of the same parameters would be (MissionService.nav_item; a bad one
         is DENIED with the item's reason) and applied at once, as PX4 does."""
         frame = c.frame if c.frame is not None else M.MAV_FRAME_GLOBAL
         lat, lon = (c.lat or 0.0), (c.lon or 0.0)
         raw = RawItem(0, frame, c.command, 0, 1, tuple(c.params), int(round(lat * 1e7)),
                       int(round(lon * 1e7)), c.alt)
         try:
-            it = to_nav_item(raw, self.v.vcfg.home, partial(check_target, self.v.nav.settings))
+            it = self.v.missions.nav_item(raw)
         except BadItem as exc:
             raise Refused(str(exc).replace("mission item 0: ", "")) from exc
         nav = self.v.nav

@@ -126,7 +126,7 @@ class MissionService:
                       int(msg.autocontinue), (msg.param1, msg.param2, msg.param3, msg.param4),
                       x, y, float(msg.z))
         try:
-            nav = to_nav_item(raw, self.v.vcfg.home, partial(check_target, self.v.nav.settings))
+            nav = self.nav_item(raw)
         except BadItem as exc:
             return self._refuse(link, msg, exc)
         up["got"].append(raw)
@@ -143,6 +143,11 @@ class MissionService:
         self._replace(up["got"], up["nav"])
         self._ack(link, msg, M.MAV_MISSION_ACCEPTED)
         self.v.say(f"Mission of {len(self.items)} items accepted", M.MAV_SEVERITY_INFO)
+
+    def nav_item(self, raw: RawItem):
+        """The NavItem of an item as uploaded, checked against this vehicle's home and geofence
+        (mission_items.to_nav_item; raises BadItem). Commands read as items use it too."""
+        return to_nav_item(raw, self.v.vcfg.home, partial(check_target, self.v.nav.settings))
 
     def _refuse(self, link, msg, exc: BadItem) -> None:
         """The upload ends with the MISSION_ACK naming the problem; the old mission stays."""
