@@ -245,7 +245,7 @@ def test_seed_summary_tree():
     assert set(s["max_overshoot_m"]) == {"x", "y", "z"}
     table = format_table(m)
     assert "seeds 5..6 (2)" in table and "1/2" in table and "1 null" in table
-    assert "worst" in table and "detect delay" in table
+    assert "worst" in table and "detection delay (s)" in table
 
 
 def test_single_seed_table_shows_the_new_figures():
@@ -253,7 +253,8 @@ def test_single_seed_table_shows_the_new_figures():
     m = {"scenario": "s", "seed": 0,
          "controllers": {"afttcs": controller_metrics(make_run(onsets=onsets), None)}}
     table = format_table(m)
-    for label in ("false detections", "max overshoot z", "err max>2s", "detect delay"):
+    for label in ("false detections", "max overshoot z (m)", "worst estimate error after 2 s",
+                  "detection delay (s)", "rms error psi (rad)"):
         assert label in table
 
 

@@ -310,26 +310,30 @@ def seeds_metrics(name: str, per_seed: list[dict]) -> dict:
 
 # ------------------------------------------------------------------ tables
 def _fault_tag(f: dict) -> str:
-    return f"m{f['motor']} {f['loe']:.2f} @{f['t_s']:.1f}s"
+    return f"motor {f['motor']} LOE {f['loe']:.2f} at {f['t_s']:.1f} s:"
 
 
 def _rows(first: dict) -> list[tuple[str, tuple]]:
     """(label, key path) of every figure in a controller's metrics, in table order."""
-    rows = [(f"rms error {a}", ("rms_error_m", a)) for a in ("x", "y", "z", "psi_rad")]
-    rows += [("crashed", ("crashed",)), ("false alarm max", ("false_alarm_max",)),
+    rows = [(f"rms error {a} (m)", ("rms_error_m", a)) for a in AXES]
+    rows += [("rms error psi (rad)", ("rms_error_m", "psi_rad"))]
+    rows += [("crashed", ("crashed",)),
+             ("false alarm max (LOE of a healthy motor)", ("false_alarm_max",)),
              ("false detections", ("false_detections",))]
-    rows += [(f"max overshoot {a}", ("max_overshoot_m", a)) for a in AXES]
-    rows += [("final error (last 2 s)", ("final_error_m",)),
-             ("thrust margin (last 2 s)", ("thrust_margin",)),
+    rows += [(f"max overshoot {a} (m)", ("max_overshoot_m", a)) for a in AXES]
+    rows += [("final error, last 2 s (m)", ("final_error_m",)),
+             ("thrust margin, last 2 s (hover / max)", ("thrust_margin",)),
              ("LOE estimate min", ("gamma_hat_min",)), ("LOE estimate max", ("gamma_hat_max",))]
     for i, f in enumerate(first["faults"]):
         tag = _fault_tag(f)
-        rows += [(f"{tag} err 2s", ("faults", i, "estimate_abs_error", "after_2s")),
-                 (f"{tag} err 5s", ("faults", i, "estimate_abs_error", "after_5s")),
-                 (f"{tag} err max>2s", ("faults", i, "estimate_abs_error", "max_after_2s")),
-                 (f"{tag} time to within 0.05", ("faults", i, "time_to_within_0p05_s")),
-                 (f"{tag} detect delay s", ("faults", i, "detection_delay_s"))]
-        rows += [(f"{tag} peak dev {a}", ("faults", i, "peak_deviation_m", a)) for a in AXES]
+        rows += [(f"{tag} estimate error 2 s after", ("faults", i, "estimate_abs_error", "after_2s")),
+                 (f"{tag} estimate error 5 s after", ("faults", i, "estimate_abs_error", "after_5s")),
+                 (f"{tag} worst estimate error after 2 s",
+                  ("faults", i, "estimate_abs_error", "max_after_2s")),
+                 (f"{tag} time to within 0.05 (s)", ("faults", i, "time_to_within_0p05_s")),
+                 (f"{tag} detection delay (s)", ("faults", i, "detection_delay_s"))]
+        rows += [(f"{tag} peak deviation {a} (m)", ("faults", i, "peak_deviation_m", a))
+                 for a in AXES]
     return rows
 
 
