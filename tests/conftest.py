@@ -4,17 +4,28 @@ that writes small scenario YAMLs to tmp_path (the paper scenarios are 100 s: too
 from __future__ import annotations
 
 import dataclasses
+import os
 from pathlib import Path
 
 import pytest
 import yaml
 
 from qafttc_mav.afttcs.controller import load_controller_config
+from qafttc_mav.orchestration.supervision import PORT_SHARE_ENV
 from qafttc_mav.params import load_vehicle_config
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
 SRC = REPO / "src" / "qafttc_mav"
+
+
+def pytest_configure(config):
+    """Under pytest-xdist (the README's test command: two workers), worker i of n and every
+    process it starts hand out only UDP ports p with p % n == i: two workers never give the
+    same free port to two of their processes."""
+    worker, count = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if worker and count:
+        os.environ[PORT_SHARE_ENV] = f"{int(worker.removeprefix('gw'))}/{int(count)}"
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -36,6 +36,9 @@ from pymavlink.dialects.v10 import common as M1
 from e2e_helpers import (M, MavClient, ProcessGroup, corrupt_crc, free_udp_port, read_log,
                          rss_kb, start_companion, start_sitl, udp_sockets, wait_sitl_heartbeat)
 
+# run after the parallel part of the suite, alone (the vehicle keeps its 50 Hz while this process floods it): README, "Tests"
+pytestmark = pytest.mark.alone
+
 TOTAL = 100_000
 # per port: datagrams of each class (the GCS port gets the odd 1,000 more)
 PLAN = {
@@ -252,7 +255,13 @@ def test_1e5_hostile_datagrams_at_every_port_of_a_hovering_pair(pair):
     for k in PLAN:
         assert counted[k] == expected(k), (k, counted[k], expected(k))
     assert worst <= 0.1, f"the hover moved {worst:.3f} m"
-    assert longest_gap < 0.5, f"telemetry stalled for {longest_gap:.2f} s"
+    # a stall of the vehicle's loop or of the companion's commands: the vehicle's own failsafe
+    # (SIM_FS_TMO, 0.5 s without a command) would have taken over and logged it
+    flood_log = read_log(s.log_path).splitlines()[lines0["sitl"]:]
+    assert not [ln for ln in flood_log if "failsafe:" in ln], "the vehicle's failsafe took over"
+    # the gap as this process saw it: its own pauses (a busy machine, 4000 sends a second of
+    # its own) are in it, so the bound is the companion-loss timeout's double, not the timeout
+    assert longest_gap < 1.0, f"telemetry stalled for {longest_gap:.2f} s"
     assert max(rss.values()) <= 5 * 1024, f"RSS grew {rss} kB"
     assert sum(lines.values()) <= 200, f"{lines} log lines"
     # still answering, still flying on the companion

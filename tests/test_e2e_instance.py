@@ -13,6 +13,9 @@ import pytest
 from e2e_helpers import M, PY, MavClient, pid_str, read_tlog, run_cli, write_scenario
 from qafttc_mav.mavlink.ports import instance_ports
 
+# run after the parallel part of the suite, alone (the fixed ports of PX4 instance i and 14550): README, "Tests"
+pytestmark = pytest.mark.alone
+
 INSTANCE = 37
 SYSID = 1 + INSTANCE
 OTHER_GCS = (246, 1)            # the watching GCS: not the driver's 255/190

@@ -9,6 +9,9 @@ import pytest
 
 from e2e_helpers import proc_alive, proc_children, wait_for
 
+# run after the parallel part of the suite, alone (processes stop within bounds after a signal): README, "Tests"
+pytestmark = pytest.mark.alone
+
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])

@@ -14,6 +14,9 @@ import pytest
 from e2e_helpers import (M, MavClient, ProcessGroup, free_udp_port, pid_str, start_companion,
                          start_sitl, wait_sitl_heartbeat)
 
+# run after the parallel part of the suite, alone (speed factors and failsafe delays in real time): README, "Tests"
+pytestmark = pytest.mark.alone
+
 
 def _fly(tmp_path, speed: float):
     """SITL + companion in real time at ``speed``; yields (sitl, companion, gcs client)."""

@@ -28,6 +28,9 @@ from e2e_helpers import (LOCAL, PY, M, MavClient, ProcessGroup, free_udp_port, p
                          wait_sitl_heartbeat)
 from qafttc_mav.mavlink.signing import now_ts
 
+# run after the parallel part of the suite, alone (a restarted process accepted within a bound of seconds): README, "Tests"
+pytestmark = pytest.mark.alone
+
 TEXT = "uptime-test"
 UPTIME_S = float(os.environ.get("QAFTTC_TEST_UPTIME_S", "75"))  # (shorter: debugging)
 
@@ -144,7 +147,9 @@ def test_after_75_s_a_new_gcs_a_restarted_companion_and_a_restarted_sitl_are_acc
         late = SignedClient(key, remote=(LOCAL, p.g))
         t0 = time.monotonic()
         late.send(late.tx.param_request_read_encode(1, 1, b"SIM_MOT1_LOE", -1))
-        late.wait_type("PARAM_VALUE", 1.0)
+        # refused, it is never answered (the failure this guards against); the bound leaves a
+        # loaded 2-core machine its margin (one of 696 tests in CI took more than 1 s)
+        late.wait_type("PARAM_VALUE", 3.0)
         join_s = time.monotonic() - t0
         late.collect(1.0)
         print(f"UPTIME {up:.0f} s: a new GCS answered in {join_s * 1000:.0f} ms; it verified "

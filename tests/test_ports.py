@@ -69,9 +69,29 @@ def test_free_udp_port_never_hands_out_the_same_port_twice_in_a_row(monkeypatch)
         def close(self):
             pass
 
+    monkeypatch.delenv(supervision.PORT_SHARE_ENV, raising=False)
     monkeypatch.setattr(supervision, "_HANDED_OUT", [])
     monkeypatch.setattr(supervision.socket, "socket", FakeSocket)
     assert [supervision.free_udp_port(), supervision.free_udp_port()] == [47001, 47002]
+
+
+@pytest.mark.parametrize("share", ["0/2", "1/2", "2/3"])
+def test_parallel_workers_hand_out_disjoint_ports(monkeypatch, share):
+    """QAFTTC_PORT_SHARE=i/n (set for each pytest-xdist worker, inherited by what it starts):
+    only ports p with p % n == i, so two workers never hand out one port."""
+    from qafttc_mav.orchestration import supervision
+    i, n = (int(a) for a in share.split("/"))
+    monkeypatch.setenv(supervision.PORT_SHARE_ENV, share)
+    monkeypatch.setattr(supervision, "_HANDED_OUT", [])
+    ports = [supervision.free_udp_port() for _ in range(40)]
+    assert len(set(ports)) == 40 and all(p % n == i for p in ports)
+
+
+@pytest.mark.parametrize("bad", ["", "x", "1/0", "1/2/3"])
+def test_an_unusable_port_share_is_no_share(monkeypatch, bad):
+    from qafttc_mav.orchestration import supervision
+    monkeypatch.setenv(supervision.PORT_SHARE_ENV, bad)
+    assert supervision._port_share() == (0, 1)
 
 
 def test_free_udp_ports_are_distinct_and_bindable():

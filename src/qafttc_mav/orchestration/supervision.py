@@ -30,18 +30,35 @@ _HANDED_OUT_KEEP = 64
 _HANDED_OUT_LOCK = threading.Lock()
 
 
+PORT_SHARE_ENV = "QAFTTC_PORT_SHARE"
+
+
+def _port_share() -> tuple[int, int]:
+    """(i, n) of ``QAFTTC_PORT_SHARE=i/n``: this process and its children hand out only ports p
+    with p % n == i, so that n parallel test workers (and the processes they start) never hand
+    out the same port; (0, 1) when unset."""
+    v = os.environ.get(PORT_SHARE_ENV, "")
+    try:
+        i, n = (int(a) for a in v.split("/"))
+    except ValueError:
+        return 0, 1
+    return (i % n, n) if n > 0 else (0, 1)
+
+
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that nothing is bound to now and that this process has not handed
     out among its last 64. The kernel may give the same free port to two bind(0) calls in a row,
     and the two processes it was meant for then collide ("Address already in use", seen once in
-    CI: a SITL and a companion given the same port)."""
+    CI: a SITL and a companion given the same port). Within ``QAFTTC_PORT_SHARE`` if it is set
+    (:func:`_port_share`)."""
+    share, n = _port_share()
     with _HANDED_OUT_LOCK:
         for _ in range(1000):
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
             s.close()
-            if port not in _HANDED_OUT:
+            if port % n == share and port not in _HANDED_OUT:
                 _HANDED_OUT.append(port)
                 del _HANDED_OUT[:-_HANDED_OUT_KEEP]
                 return port
