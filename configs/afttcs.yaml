@@ -39,7 +39,7 @@ fdd:                              # where the ATSKF knows its input model is wro
 rbfnn:                            # eq. 37-40, 43
   input_index: [5, 7, 9, 11]      # z', phi', theta', psi'
   input_scale: [1.0, 1.0, 1.0, 1.0]
-  output_index: [7, 9, 11, 12, 13, 14, 15]   # rotational-acceleration and thrust rows (where delta A acts)
+  output_index: [7, 9, 12, 13, 14, 15]   # roll, pitch acceleration and thrust rows (psi'': it cost yaw, README)
   centers_per_input: 3
   width: 1.0
   tau: 0.5

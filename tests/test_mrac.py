@@ -156,10 +156,14 @@ def test_compensation_exact_form():
     cfg = CompensationConfig(gamma_max=0.8, deadband=0.03)
     u = np.array([0.03, 0.03, 0.03, 0.03])
     g = np.array([0.25, 0.02, 0.95, -0.1])
-    out = compensate(u, g, cfg)
+    out = compensate(u, g, 0.0, cfg)                 # no common deficit
     np.testing.assert_allclose(out, [0.03 / 0.75, 0.03, 0.03 / 0.2, 0.03])
     # the faulty motor then delivers the nominal input (eq. 8)
     assert (1 - 0.25) * out[0] == pytest.approx(0.03, rel=1e-12)
+    # a common deficit 0.2 under the same estimates: every motor delivers the nominal input
+    g = 1 - (1 - 0.2) * (1 - np.array([0.25, 0.0, 0.0, 0.0]))
+    out = compensate(u, g, 0.2, cfg)
+    np.testing.assert_allclose((1 - g) * out, 0.03, rtol=1e-12)
 
 
 # -- eq. 37-40, 43 -----------------------------------------------------------------------------

@@ -150,6 +150,30 @@ def test_eq51_clips_gamma_hat_in_the_compiled_law(vcfg, ccfg):
     gmax = k[K.gamma_max]
     for g in (gmax, 0.95, 1.0, 1.3, 5.0):
         u = np.full(4, 0.2 * p.pwm_input_max)
-        limited(u, np.array([g, 0.0, 0.03, -0.5]), k)
+        limited(u, np.array([g, 0.0, 0.03, -0.5]), 0.0, k)
         assert u[0] == pytest.approx(min(0.2 * p.pwm_input_max / (1 - gmax), p.pwm_input_max))
         assert u[1] == u[2] == u[3] == pytest.approx(0.2 * p.pwm_input_max)   # deadband, < 0
+
+
+def test_eq51_compensates_a_common_deficit_equally_and_a_fault_on_top_of_it(vcfg, ccfg):
+    """A payload read as gamma-hat 0.30..0.33 on the four motors: every motor commanded
+    u / (1 - c), c = 0.305 the common deficit (the mean of the two smallest); their spread below
+    the deadband moves no motor against another. A motor at 0.5 on top of the same deficit: its
+    relative loss 0.28 compensated as well."""
+    from qafttc_mav.afttcs.kernels import common_mode, limited
+    from qafttc_mav.afttcs.state import K
+    p = vcfg.vehicle
+    ctrl = TrackingController(p, ccfg, "afttcs", Plant(vcfg).measure())
+    k = ctrl.consts.view("scal")
+    u0 = 0.2 * p.pwm_input_max
+    g = np.array([0.30, 0.32, 0.31, 0.33])
+    c = common_mode(g, 0.0, k[K.detect])
+    assert c == pytest.approx(0.305)
+    u = np.full(4, u0)
+    limited(u, g, c, k)
+    assert u == pytest.approx(np.full(4, u0 / (1 - 0.305)))
+    g = np.array([0.5, 0.30, 0.31, 0.31])
+    u = np.full(4, u0)
+    limited(u, g, 0.305, k)
+    assert u[0] == pytest.approx(u0 / 0.5)                       # (1 - c)(1 - l) = 1 - 0.5
+    assert u[1:] == pytest.approx(np.full(3, u0 / (1 - 0.305)))

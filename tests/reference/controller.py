@@ -138,12 +138,17 @@ class RBFNN:
 
 
 
-def compensate(u_nominal: np.ndarray, gamma_hat: np.ndarray, cfg: CompensationConfig) -> np.ndarray:
-    """Eq. 51 in exact form: u = u_nom / (1 - gamma-hat)."""
-    g = np.minimum(gamma_hat, cfg.gamma_max)
-    g[g < cfg.deadband] = 0.0          # also catches negative estimates
+def compensate(u_nominal: np.ndarray, gamma_hat: np.ndarray, common: float,
+               cfg: CompensationConfig) -> np.ndarray:
+    """Eq. 51 in exact form on the monitor's reading: u = u_nom / ((1 - c)(1 - l_i)), c the
+    common deficit, l_i the relative loss, each 0 below the deadband, the total at most
+    gamma_max (kernels.limited)."""
+    c = min(max(common, 0.0), cfg.gamma_max)
+    c = 0.0 if c < cfg.deadband else c
+    loss = np.maximum(1.0 - (1.0 - gamma_hat) / max(1.0 - common, 1e-9), 0.0)
+    loss[loss < cfg.deadband] = 0.0
+    g = np.minimum(1.0 - (1.0 - c) * (1.0 - loss), cfg.gamma_max)
     return u_nominal / (1.0 - g)
-
 
 
 class ReferenceController:
@@ -385,7 +390,8 @@ class ReferenceController:
     def _limited(self, u: np.ndarray, gamma_hat: np.ndarray) -> np.ndarray:
         """Eq. 51 (where the controller compensates), then the input limits."""
         if self.features.compensation:
-            u = compensate(u, gamma_hat, self.cfg.compensation)
+            common = common_mode(gamma_hat, self.common, self.cfg.detect_threshold)
+            u = compensate(u, gamma_hat, common, self.cfg.compensation)
         return np.minimum(np.maximum(u, 0.0), self.p.pwm_input_max)
 
     def _detections(self, loss: np.ndarray, c: float) -> tuple:

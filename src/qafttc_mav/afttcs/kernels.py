@@ -21,6 +21,7 @@ from numba import njit
 from ..layout import mat, vec
 from ..model.rigid_body import body_accel
 from ..statevec import IPHI, IPSI, ITH
+from .atskf_kernel import GAMMA_HI, GAMMA_LO
 from .state import CT, K, M, ST, N_CLIPPED, ACTIVE, APPLIED
 
 OUT_INDEX = (0, 2, 4, 10)          # statevec.OUTPUT_INDEX: x, y, z, psi
@@ -190,17 +191,50 @@ def shape_reference(r_cmd, r_shaped, r_step, ramping, xm_w):
 
 
 @njit(cache=True)
-def limited(u, gamma_hat, k):
-    """Eq. 51 (u / (1 - gamma-hat), gamma-hat clipped to gamma_max, below the deadband 0) where
-    the controller compensates, then the input limits [0, u_max]; in place."""
+def common_mode(gamma_hat, held, th):
+    """The thrust deficit common to every motor. While the estimates lie within ``th`` of each
+    other (no motor can be diagnosed weaker than another), the mean of the two smallest (a fault
+    on one or two motors that is still growing leaves two motors that carry only the common
+    part); once they spread further, a fault is there and the deficit is ``held`` as it was
+    before it (a fault on three motors is not read as a common deficit)."""
+    a, b = np.inf, np.inf
+    hi = -np.inf
+    for g in gamma_hat:
+        hi = max(hi, g)
+        if g < a:
+            a, b = g, a
+        elif g < b:
+            b = g
+    if hi - a > th:
+        return held
+    return min(max(0.5 * (a + b), GAMMA_LO), GAMMA_HI)
+
+
+@njit(cache=True)
+def limited(u, gamma_hat, common, k):
+    """Eq. 51 where the controller compensates, then the input limits [0, u_max]; in place.
+    gamma-hat is read as the fault monitor reads it (period.monitor): the thrust deficit
+    ``common`` to every motor (:func:`common_mode`) and each motor's loss relative to it,
+    l_i = max(0, 1 - (1 - gamma-hat_i) / (1 - common)); each counts as 0 below the deadband,
+    and the motor is commanded u / ((1 - c)(1 - l_i)), its total loss 1 - (1 - c)(1 - l_i) at most
+    gamma_max. A common deficit is compensated equally on every motor: the estimates' spread
+    below the deadband moves no motor against another (a yaw torque: docs/design-choices.md,
+    "Eq. 51")."""
+    if k[K.compensation] == 0.0:
+        for i in range(4):
+            u[i] = min(max(u[i], 0.0), k[K.u_max])
+        return
+    gmax, band = k[K.gamma_max], k[K.deadband]
+    c = min(max(common, 0.0), gmax)
+    if c < band:
+        c = 0.0
+    rest = max(1.0 - common, 1e-9)
     for i in range(4):
-        v = u[i]
-        if k[K.compensation] != 0.0:
-            g = min(gamma_hat[i], k[K.gamma_max])
-            if g < k[K.deadband]:
-                g = 0.0
-            v = v / (1.0 - g)
-        u[i] = min(max(v, 0.0), k[K.u_max])
+        loss = max(1.0 - (1.0 - gamma_hat[i]) / rest, 0.0)
+        if loss < band:
+            loss = 0.0
+        g = min(1.0 - (1.0 - c) * (1.0 - loss), gmax)
+        u[i] = min(max(u[i] / (1.0 - g), 0.0), k[K.u_max])
 
 
 @njit(cache=True)
@@ -273,7 +307,7 @@ def law(S, LS, C, LC, xa, r_cmd, gamma_hat, first):
     term = np.zeros(n)
     if k[K.rbfnn] != 0.0:
         term, applied = rbfnn_step(x, ea, C, LC, mat(S, LS, ST.W), n, active)
-    limited(u, gamma_hat, k)
+    limited(u, gamma_hat, common_mode(gamma_hat, vec(S, LS, ST.common)[0], k[K.detect]), k)
     xm_next = Amd @ xm + mat(C, LC, CT.Bmd) @ term   # its integral states stay 0 (design.py)
     if integral:
         saturated = False

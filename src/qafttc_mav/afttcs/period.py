@@ -35,8 +35,8 @@ from numba import njit
 
 from ..layout import mat, vec
 from ..statevec import IPSI, IZ
-from .atskf_kernel import GAMMA_HI, GAMMA_LO, atskf_predict, atskf_step
-from .kernels import heading_model, law, limited, model_terms, tracking_error, wrap
+from .atskf_kernel import atskf_predict, atskf_step
+from .kernels import common_mode, heading_model, law, limited, model_terms, tracking_error, wrap
 from .state import CT, K, O, ST, N_PERIODS
 
 
@@ -69,26 +69,6 @@ def estimate(S, LS, C, LC, y, u, known, last, c, s, learn):
 
 
 THRUST_SETTLE_S = 1.0        # a common thrust deficit is announced after this long above threshold
-
-
-@njit(cache=True)
-def common_mode(gamma_hat, held, th):
-    """The thrust deficit common to every motor. While the estimates lie within ``th`` of each
-    other (no motor can be diagnosed weaker than another), the mean of the two smallest (a fault
-    on one or two motors that is still growing leaves two motors that carry only the common
-    part); once they spread further, a fault is there and the deficit is ``held`` as it was
-    before it (a fault on three motors is not read as a common deficit)."""
-    a, b = np.inf, np.inf
-    hi = -np.inf
-    for g in gamma_hat:
-        hi = max(hi, g)
-        if g < a:
-            a, b = g, a
-        elif g < b:
-            b = g
-    if hi - a > th:
-        return held
-    return min(max(0.5 * (a + b), GAMMA_LO), GAMMA_HI)
 
 
 @njit(cache=True)
@@ -197,6 +177,7 @@ def plan(S, LS, C, LC, u, r_cmd, n, rows):
     K1, e1 = mat(S, LS, ST.K1), vec(S, LS, ST.e1)
     n_x = mat(C, LC, CT.Amd).shape[0]
     u = u.copy()
+    common = common_mode(gam, vec(S, LS, ST.common)[0], k[K.detect])
     for j in range(n):
         c, s = np.cos(xa[IPSI]), np.sin(xa[IPSI])
         A = heading_model(Ad, c, s)
@@ -214,5 +195,5 @@ def plan(S, LS, C, LC, u, r_cmd, n, rows):
             rs[i] += min(max(want, -r_step[i]), r_step[i])
         x = tracking_error(xa, e1, rs, n_x, k[K.integral] != 0.0)
         u = k[K.u0] + K1 @ x                       # eq. 34
-        limited(u, gam, k)                         # eq. 51, limits
+        limited(u, gam, common, k)                 # eq. 51, limits
         rows[j, :] = u
