@@ -143,9 +143,9 @@ def compensate(u_nominal: np.ndarray, gamma_hat: np.ndarray, common: float,
     """Eq. 51 in exact form on the monitor's reading: u = u_nom / ((1 - c)(1 - l_i)), c the
     common deficit, l_i the relative loss, each 0 below the deadband, the total at most
     gamma_max (kernels.limited)."""
-    c = min(max(common, 0.0), cfg.gamma_max)
-    c = 0.0 if c < cfg.deadband else c
-    loss = np.maximum(1.0 - (1.0 - gamma_hat) / max(1.0 - common, 1e-9), 0.0)
+    c = min(max(common, 0.0), cfg.gamma_max)           # below the deadband or negative: 0
+    c = c if c >= cfg.deadband else 0.0
+    loss = np.maximum(1.0 - (1.0 - gamma_hat) / (1.0 - c), 0.0)
     loss[loss < cfg.deadband] = 0.0
     g = np.minimum(1.0 - (1.0 - c) * (1.0 - loss), cfg.gamma_max)
     return u_nominal / (1.0 - g)

@@ -214,8 +214,9 @@ def common_mode(gamma_hat, held, th):
 def limited(u, gamma_hat, common, k):
     """Eq. 51 where the controller compensates, then the input limits [0, u_max]; in place.
     gamma-hat is read as the fault monitor reads it (period.monitor): the thrust deficit
-    ``common`` to every motor (:func:`common_mode`) and each motor's loss relative to it,
-    l_i = max(0, 1 - (1 - gamma-hat_i) / (1 - common)); each counts as 0 below the deadband,
+    ``common`` to every motor (:func:`common_mode`; c = 0 when it is below the deadband or
+    negative) and each motor's loss relative to c, l_i = max(0, 1 - (1 - gamma-hat_i) / (1 - c));
+    l_i counts as 0 below the deadband,
     and the motor is commanded u / ((1 - c)(1 - l_i)), its total loss 1 - (1 - c)(1 - l_i) at most
     gamma_max. A common deficit is compensated equally on every motor: the estimates' spread
     below the deadband moves no motor against another (a yaw torque: docs/design-choices.md,
@@ -225,10 +226,13 @@ def limited(u, gamma_hat, common, k):
             u[i] = min(max(u[i], 0.0), k[K.u_max])
         return
     gmax, band = k[K.gamma_max], k[K.deadband]
+    # a common part below the deadband or negative (motors stronger than the model) is not
+    # compensated, and the losses are then each motor's own, as the filter gives them: read
+    # relative to a negative part, +-0.05 on the yaw pairs was a loss of 0.095 on two motors
     c = min(max(common, 0.0), gmax)
     if c < band:
         c = 0.0
-    rest = max(1.0 - common, 1e-9)
+    rest = 1.0 - c
     for i in range(4):
         loss = max(1.0 - (1.0 - gamma_hat[i]) / rest, 0.0)
         if loss < band:
