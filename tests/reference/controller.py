@@ -145,7 +145,7 @@ def compensate(u_nominal: np.ndarray, gamma_hat: np.ndarray, common: float,
     gamma_max (kernels.limited)."""
     c = min(max(common, 0.0), cfg.gamma_max)           # below the deadband or negative: 0
     c = c if c >= cfg.deadband else 0.0
-    loss = np.maximum(1.0 - (1.0 - gamma_hat) / (1.0 - c), 0.0)
+    loss = relative_loss(gamma_hat, c)
     loss[loss < cfg.deadband] = 0.0
     g = np.minimum(1.0 - (1.0 - c) * (1.0 - loss), cfg.gamma_max)
     return u_nominal / (1.0 - g)

@@ -211,6 +211,14 @@ def common_mode(gamma_hat, held, th):
 
 
 @njit(cache=True)
+def relative_loss(g, c):
+    """A motor's loss relative to the thrust deficit ``c`` common to every motor,
+    max(0, 1 - (1 - g) / (1 - c)): what is left of its estimate ``g`` once the common part is
+    taken out (``g`` itself when c >= 1: nothing is left to compare with)."""
+    return g if c >= 1.0 else max(1.0 - (1.0 - g) / (1.0 - c), 0.0)
+
+
+@njit(cache=True)
 def limited(u, gamma_hat, common, k):
     """Eq. 51 where the controller compensates, then the input limits [0, u_max]; in place.
     gamma-hat is read as the fault monitor reads it (period.monitor): the thrust deficit
@@ -221,10 +229,7 @@ def limited(u, gamma_hat, common, k):
     gamma_max. A common deficit is compensated equally on every motor: the estimates' spread
     below the deadband moves no motor against another (a yaw torque: docs/design-choices.md,
     "Eq. 51")."""
-    if k[K.compensation] == 0.0:
-        for i in range(4):
-            u[i] = min(max(u[i], 0.0), k[K.u_max])
-        return
+    compensate = k[K.compensation] != 0.0
     gmax, band = k[K.gamma_max], k[K.deadband]
     # a common part below the deadband or negative (motors stronger than the model) is not
     # compensated, and the losses are then each motor's own, as the filter gives them: read
@@ -232,12 +237,13 @@ def limited(u, gamma_hat, common, k):
     c = min(max(common, 0.0), gmax)
     if c < band:
         c = 0.0
-    rest = 1.0 - c
     for i in range(4):
-        loss = max(1.0 - (1.0 - gamma_hat[i]) / rest, 0.0)
-        if loss < band:
-            loss = 0.0
-        g = min(1.0 - (1.0 - c) * (1.0 - loss), gmax)
+        g = 0.0
+        if compensate:
+            loss = relative_loss(gamma_hat[i], c)
+            if loss < band:
+                loss = 0.0
+            g = min(1.0 - (1.0 - c) * (1.0 - loss), gmax)
         u[i] = min(max(u[i] / (1.0 - g), 0.0), k[K.u_max])
 
 
@@ -279,11 +285,12 @@ def integrate(e, xm_w, e1, ramping, saturated, c, s, k):
 
 
 @njit(cache=True)
-def law(S, LS, C, LC, xa, r_cmd, gamma_hat, first):
+def law(S, LS, C, LC, xa, r_cmd, gamma_hat, common, first):
     """One period of the tracking law at the estimate ``xa`` towards ``r_cmd``: shaping, the
-    tracking error, eq. 41/34, the RBFNN's term (eq. 37-40, 43), eq. 51 and the limits, one
-    period of the reference model (eq. 37, 32 without the RBFNN) and of the integral (eq. 30).
-    Updates the law's slots; returns (u, |e|)."""
+    tracking error, eq. 41/34, the RBFNN's term (eq. 37-40, 43), eq. 51 (with ``common``, the
+    common thrust deficit of :func:`common_mode`) and the limits, one period of the reference
+    model (eq. 37, 32 without the RBFNN) and of the integral (eq. 30). Updates the law's slots;
+    returns (u, |e|)."""
     k = vec(C, LC, CT.scal)
     Amd = mat(C, LC, CT.Amd)
     n = Amd.shape[0]
@@ -311,7 +318,7 @@ def law(S, LS, C, LC, xa, r_cmd, gamma_hat, first):
     term = np.zeros(n)
     if k[K.rbfnn] != 0.0:
         term, applied = rbfnn_step(x, ea, C, LC, mat(S, LS, ST.W), n, active)
-    limited(u, gamma_hat, common_mode(gamma_hat, vec(S, LS, ST.common)[0], k[K.detect]), k)
+    limited(u, gamma_hat, common, k)
     xm_next = Amd @ xm + mat(C, LC, CT.Bmd) @ term   # its integral states stay 0 (design.py)
     if integral:
         saturated = False

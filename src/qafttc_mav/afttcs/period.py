@@ -36,7 +36,8 @@ from numba import njit
 from ..layout import mat, vec
 from ..statevec import IPSI, IZ
 from .atskf_kernel import atskf_predict, atskf_step
-from .kernels import common_mode, heading_model, law, limited, model_terms, tracking_error, wrap
+from .kernels import (common_mode, heading_model, law, limited, model_terms, relative_loss,
+                      tracking_error, wrap)
 from .state import CT, K, O, ST, N_PERIODS
 
 
@@ -72,11 +73,11 @@ THRUST_SETTLE_S = 1.0        # a common thrust deficit is announced after this l
 
 
 @njit(cache=True)
-def monitor(S, LS, k, out, LO):
+def monitor(S, LS, k, out, LO, c):
     """The fault monitor of this period. The filter's gamma-hat (in ``out``'s gamma_hat on entry)
-    is read as a thrust deficit common to every motor, c (:func:`common_mode`, held in the
-    state's common[0]: payload, thrust gain, battery sag) and each motor's loss relative to it,
-    max(0, 1 - (1 - gamma-hat_i) / (1 - c)): a fault is a motor weaker than the others. The losses replace gamma_hat in
+    is read as a thrust deficit common to every motor, ``c`` (:func:`common_mode` of this period,
+    held in the state's common[0]: payload, thrust gain, battery sag) and each motor's loss
+    relative to it (kernels.relative_loss): a fault is a motor weaker than the others. The losses replace gamma_hat in
     ``out`` (the FDD's per-motor estimate: telemetry, record), the hover thrust it leaves as a
     fraction of the maximum, u0 / (u_max (1 - c)), goes to its thrust_margin. ``out``'s events
     entry per motor is 1 (detected, or detected again), -1 (cleared) or 0; its fifth entry is 1
@@ -88,11 +89,9 @@ def monitor(S, LS, k, out, LO):
     loss = vec(out, LO, O.gamma_hat)
     th = k[K.detect]
     common = vec(S, LS, ST.common)
-    c = common_mode(loss, common[0], th)
     common[0] = c
     for i in range(4):
-        if c < 1.0:
-            loss[i] = max(1.0 - (1.0 - loss[i]) / (1.0 - c), 0.0)
+        loss[i] = relative_loss(loss[i], c)
     margin = vec(out, LO, O.thrust_margin)
     margin[0] = k[K.u0] / (k[K.u_max] * max(1.0 - c, 1e-9))
     for i in range(4):
@@ -144,7 +143,9 @@ def period(S, LS, C, LC, y_meas, r_cmd, inputs, n_inputs, known, out, LO):
     out[:] = 0.0
     gh = vec(out, LO, O.gamma_hat)
     gh[:] = vec(S, LS, ST.gamma)
-    u, e_norm = law(S, LS, C, LC, xa, r_cmd, gh, first)
+    # this period's common thrust deficit: eq. 51 compensates it, the monitor reports it
+    common = common_mode(gh, vec(S, LS, ST.common)[0], k[K.detect])
+    u, e_norm = law(S, LS, C, LC, xa, r_cmd, gh, common, first)
     u_prev[:] = u
     count[N_PERIODS] += 1.0
     vec(out, LO, O.u)[:] = u
@@ -155,7 +156,7 @@ def period(S, LS, C, LC, y_meas, r_cmd, inputs, n_inputs, known, out, LO):
         xabs[i] += k[K.F0]
     vec(out, LO, O.e_norm)[0] = e_norm
     if k[K.fdd] != 0.0:
-        monitor(S, LS, k, out, LO)
+        monitor(S, LS, k, out, LO, common)
 
 
 @njit(cache=True)
