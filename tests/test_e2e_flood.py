@@ -36,7 +36,7 @@ from pymavlink.dialects.v10 import common as M1
 from e2e_helpers import (M, MavClient, ProcessGroup, corrupt_crc, free_udp_port, read_log,
                          rss_kb, start_companion, start_sitl, udp_sockets, wait_sitl_heartbeat)
 
-# run after the parallel part of the suite, alone (the vehicle keeps its 50 Hz while this process floods it): README, "Tests"
+# run after the parallel part of the suite, alone (the vehicle keeps its 50 Hz while this process floods it): README, "Quick start"
 pytestmark = pytest.mark.alone
 
 TOTAL = 100_000
@@ -241,7 +241,8 @@ def test_1e5_hostile_datagrams_at_every_port_of_a_hovering_pair(pair):
     after = {**read_counters(sitl_c), **{"companion": read_counters(comp_c)["companion"]}}
     rss = {"sitl": rss_kb(s.proc.pid) - rss0["sitl"],
            "companion": rss_kb(c.proc.pid) - rss0["companion"]}
-    lines = {"sitl": len(read_log(s.log_path).splitlines()) - lines0["sitl"],
+    sitl_log = read_log(s.log_path).splitlines()
+    lines = {"sitl": len(sitl_log) - lines0["sitl"],
              "companion": len(read_log(c.log_path).splitlines()) - lines0["companion"]}
     kernel_drops = {k: kernel1[a[1]][1] - kernel0[a[1]][1] for k, a in ports.items()}
     counted = {k: delta(after[k], before[k], expected(k)) for k in PLAN}
@@ -257,8 +258,8 @@ def test_1e5_hostile_datagrams_at_every_port_of_a_hovering_pair(pair):
     assert worst <= 0.1, f"the hover moved {worst:.3f} m"
     # a stall of the vehicle's loop or of the companion's commands: the vehicle's own failsafe
     # (SIM_FS_TMO, 0.5 s without a command) would have taken over and logged it
-    flood_log = read_log(s.log_path).splitlines()[lines0["sitl"]:]
-    assert not [ln for ln in flood_log if "failsafe:" in ln], "the vehicle's failsafe took over"
+    assert not [ln for ln in sitl_log[lines0["sitl"]:] if "failsafe:" in ln], \
+        "the vehicle's failsafe took over"
     # the gap as this process saw it: its own pauses (a busy machine, 4000 sends a second of
     # its own) are in it, so the bound is the companion-loss timeout's double, not the timeout
     assert longest_gap < 1.0, f"telemetry stalled for {longest_gap:.2f} s"

@@ -13,7 +13,7 @@ import pytest
 from e2e_helpers import M, PY, MavClient, pid_str, read_tlog, run_cli, write_scenario
 from qafttc_mav.mavlink.ports import instance_ports
 
-# run after the parallel part of the suite, alone (the fixed ports of PX4 instance i and 14550): README, "Tests"
+# run after the parallel part of the suite, alone (the fixed ports of PX4 instance i and 14550): README, "Quick start"
 pytestmark = pytest.mark.alone
 
 INSTANCE = 37

@@ -9,7 +9,7 @@ import pytest
 
 from e2e_helpers import proc_alive, proc_children, wait_for
 
-# run after the parallel part of the suite, alone (processes stop within bounds after a signal): README, "Tests"
+# run after the parallel part of the suite, alone (processes stop within bounds after a signal): README, "Quick start"
 pytestmark = pytest.mark.alone
 
 

@@ -36,7 +36,7 @@ from e2e_helpers import (LOCAL, START_TIMEOUT_S, MavClient, ProcessGroup, free_u
                          wait_sitl_heartbeat)
 from lossy_proxy import LossyProxy, parse_addr
 
-# run after the parallel part of the suite, alone (hover accuracy through a link that delays in real time): README, "Tests"
+# run after the parallel part of the suite, alone (hover accuracy through a link that delays in real time): README, "Quick start"
 pytestmark = pytest.mark.alone
 
 SEEDS = [int(s) for s in os.environ.get("QAFTTC_LOSSY_SEEDS", "0").split(",") if s.strip()]

@@ -14,7 +14,7 @@ import pytest
 from e2e_helpers import (M, MavClient, ProcessGroup, free_udp_port, pid_str, start_companion,
                          start_sitl, wait_sitl_heartbeat)
 
-# run after the parallel part of the suite, alone (speed factors and failsafe delays in real time): README, "Tests"
+# run after the parallel part of the suite, alone (speed factors and failsafe delays in real time): README, "Quick start"
 pytestmark = pytest.mark.alone
 
 

@@ -23,7 +23,7 @@ import pytest
 from e2e_helpers import (M, MavClient, ProcessGroup, free_udp_port, pid_str, start_companion,
                          start_sitl, wait_sitl_heartbeat)
 
-# run after the parallel part of the suite, alone (back at the hover point within 5 s of a restart (issue 9)): README, "Tests"
+# run after the parallel part of the suite, alone (back at the hover point within 5 s of a restart (issue 9)): README, "Quick start"
 pytestmark = pytest.mark.alone
 
 TARGET = (1.0, 0.0, -2.5)          # NED

@@ -28,7 +28,7 @@ from e2e_helpers import (LOCAL, PY, M, MavClient, ProcessGroup, free_udp_port, p
                          wait_sitl_heartbeat)
 from qafttc_mav.mavlink.signing import now_ts
 
-# run after the parallel part of the suite, alone (a restarted process accepted within a bound of seconds): README, "Tests"
+# run after the parallel part of the suite, alone (a restarted process accepted within a bound of seconds): README, "Quick start"
 pytestmark = pytest.mark.alone
 
 TEXT = "uptime-test"

@@ -16,7 +16,7 @@ from e2e_helpers import (PY, MavClient, ProcessGroup, proc_alive, proc_children,
                          start_companion, start_sitl, wait_for, wait_sitl_heartbeat, write_scenario)
 from qafttc_mav import cli
 
-# run after the parallel part of the suite, alone (every command stops within 1 s): README, "Tests"
+# run after the parallel part of the suite, alone (every command stops within 1 s): README, "Quick start"
 pytestmark = pytest.mark.alone
 
 STOP_WITHIN_S = 1.0

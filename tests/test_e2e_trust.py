@@ -19,7 +19,7 @@ import pytest
 from e2e_helpers import (PY, M, MavClient, ProcessGroup, free_udp_port, pid_str, read_log,
                          start_companion, start_sitl, wait_for, wait_sitl_heartbeat)
 
-# run after the parallel part of the suite, alone (heartbeat counts and stream rates in real time): README, "Tests"
+# run after the parallel part of the suite, alone (heartbeat counts and stream rates in real time): README, "Quick start"
 pytestmark = pytest.mark.alone
 
 HOLD = (0.0, 0.0, -1.0)          # hover.yaml's start, NED
