@@ -45,6 +45,10 @@ if not MAVPROXY.exists() or TMUX is None:
 from e2e_helpers import (COMPANION_COMPID, LOCAL, PY, ProcessGroup,  # noqa: E402
                          free_udp_port, pid_str, run_cli)
 
+# run after the parallel part of the suite, alone (the companion's commands through a key rotation
+# without a pause of 0.25 s): README, "Quick start"
+pytestmark = pytest.mark.alone
+
 RIGHT, WRONG, EVIL, NEW = "qafttc-right", "qafttc-wrong", "qafttc-evil", "qafttc-rotated"
 NO_EFFECT_S = 3.0          # how long a refused command gets to show an effect anyway
 
