@@ -36,15 +36,21 @@ fdd:                              # where the ATSKF knows its input model is wro
   uncertainty: 0.4                # relative uncertainty of the entries delta A scales (scenario 1: 40 %)
   q_thrust_missing: 1.0           # Q^x of every thrust in a period whose applied input is unknown
   ground_height_m: 0.03           # measured height at or below this: in ground contact, gamma-hat not learned
-rbfnn:                            # eq. 37-40, 43
+rbfnn:                            # eq. 37-40; weights learned by the ATSKF (afttcs/rbfnn.py)
   input_index: [5, 7, 9, 11]      # z', phi', theta', psi'
   input_scale: [1.0, 1.0, 1.0, 1.0]
-  output_index: [7, 9, 12, 13, 14, 15]   # roll, pitch acceleration and thrust rows (psi'': it cost yaw, README)
-  centers_per_input: 3
-  width: 1.0
-  tau: 0.5
+  # the rows where the model error is identifiable from what is measured: x, x', y, y', z, phi,
+  # theta, psi (not the thrust-driven rows: docs/design-choices.md, "RBFNN (eq. 37-40)")
+  output_index: [0, 1, 2, 3, 4, 6, 8, 10]
+  centers_per_input: 1            # one centre: the paper's delta A is constant over the flight
+  width: 2.0
+  p0_weight: 0.1                  # prior variance of a weight (a relative model error of 0.3)
+  motor_lag: false                # a second weight on thrust-driven rows (not identifiable)
+  # eq. 37: off. On, scenario 1 (10 seeds) RMS x 0.3368 / y 0.2599 against 0.3425 / 0.2631
+  # off, but overshoot x 0.122 / y 0.107 against 0.063 / 0.056 (mrac 0.067 / 0.061): README
+  modify_reference: false
   w_max: 5.0
-  threshold: 0.02
+  threshold: 0.02                 # Remark 3, with modify_reference
 compensation:                     # eq. 51
   gamma_max: 0.8
   deadband: 0.06

@@ -1,6 +1,8 @@
 """The compiled kernels against their reference implementations (tests/reference/: plain
 Python and numpy)."""
 
+import dataclasses
+
 import numpy as np
 
 from qafttc_mav.afttcs.controller import TrackingController, design
@@ -45,13 +47,16 @@ def test_plant_kernel_detects_the_same_crash(vcfg):
 
 
 def test_controller_kernels_match_numpy_reference(vcfg, ccfg):
+    """With eq. 37 on (``modify_reference``; the period test flies the shipped setting)."""
     p = vcfg.vehicle
+    ccfg = dataclasses.replace(ccfg, rbfnn=dataclasses.replace(ccfg.rbfnn, modify_reference=True))
     d = design(p, ccfg, "afttcs")
     plant = Plant(vcfg, delta_a=-0.3, seed=1)
     y0 = plant.measure()
     fast = TrackingController(p, ccfg, "afttcs", y0, d=d)
     ref = ReferenceController(p, ccfg, "afttcs", y0, d=d)
     worst = 0.0
+    applied = 0
     for k in range(1500):
         if k == 300:
             plant.set_loe(1, 0.3)
@@ -60,10 +65,14 @@ def test_controller_kernels_match_numpy_reference(vcfg, ccfg):
         a, b = fast.step(y, r), ref.step(y, r)
         worst = max(worst, np.abs(a.u - b[0]).max(), np.abs(a.gamma_hat - b[1]).max(),
                     np.abs(fast.law.xm - ref.xm).max(), np.abs(fast.law.K1 - ref.gains.K1).max(),
-                    np.abs(fast.law.W - ref.rbfnn.W).max())
+                    np.abs(fast.law.W - ref.filter.gamma[4:]).max(),
+                    np.abs(fast.law.dhat - ref.rbfnn.dhat).max())
+        assert a.rbfnn_applied == b[4]
+        applied += int(b[4])
         plant.step(a.u)
+    assert applied > 100                   # eq. 37 acted
     # the comparison exercised learning: the network's weights and the gains moved
-    assert np.abs(ref.rbfnn.W).max() > 1e-6
+    assert np.abs(ref.filter.gamma[4:]).max() > 1e-3
     assert np.abs(ref.gains.K1 - ref.gains.K1_nom).max() > 1e-9
     assert worst < 1e-10                   # same algebra, summation order may differ
 

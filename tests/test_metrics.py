@@ -337,7 +337,8 @@ def test_simulate_hover_two_seeds(tmp_path):
     for kind, s in m["summary"].items():
         assert set(s) == {"rms_error_m", "crashed", "faults", "false_alarm_max",
                           "false_detections", "max_overshoot_m", "final_error_m",
-                          "thrust_margin", "gamma_hat_min", "gamma_hat_max"}
+                          "thrust_margin", "gamma_hat_min", "gamma_hat_max",
+                          "uncertainty_fit_ratio"}
         assert set(s["final_error_m"]) == leaf and s["final_error_m"]["n"] == 2
         assert all(set(v) == leaf for v in s["rms_error_m"].values())
         assert set(s["crashed"]) == {"count", "any", "n"} and s["crashed"]["n"] == 2

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -168,20 +170,31 @@ def test_compensation_exact_form():
 
 # -- eq. 37-40, 43 -----------------------------------------------------------------------------
 
-def test_rbfnn_projection_and_threshold(ccfg):
-    cfg = ccfg.rbfnn
-    net = RBFNN(cfg, NX)
-    x = np.zeros(NX)
-    assert net.hidden(x).max() == pytest.approx(1.0)        # a centre sits at the origin
-    np.testing.assert_array_equal(net.modification(x), 0.0)  # W = 0: below the threshold
-    assert not net.applied
+def test_rbfnn_regressors_represent_delta_a_exactly_and_the_threshold_gates_eq_37(vcfg, ccfg):
+    """On the linear model, delta A x = delta_a A x on every output row: with every weight
+    delta_a and the motor model at the true thrusts, Delta-hat = delta_a ((A_d - I) x)/dt on
+    those rows (the discretised drift); below Remark 3's threshold eq. 37 gets nothing."""
+    p = vcfg.vehicle
+    d = design(p, ccfg, "afttcs")
+    net = RBFNN(ccfg.rbfnn, d, p)
+    assert net.n_weights == len(ccfg.rbfnn.output_index)      # one centre, drift terms only
     rng = np.random.default_rng(6)
-    P = np.eye(NX)
-    for _ in range(200):
-        net.output(rng.standard_normal(NX) * 0.5)
-        net.update(rng.standard_normal(NX) * 100.0, P, 0.02)
-        assert np.linalg.norm(net.W) <= cfg.w_max * (1 + 1e-12)
-    out = net.modification(x)
-    assert net.applied
-    nz = np.nonzero(out)[0]
-    assert set(nz) <= set(cfg.output_index)
+    rows = list(ccfg.rbfnn.output_index)
+    for _ in range(20):
+        x = rng.standard_normal(NA) * 0.3
+        net.f_model = x[12:16].copy()
+        G = net.G(x, d.Ad, np.zeros(4))
+        h = net.hidden(x)[0]
+        want = -0.4 * ((d.Ad @ x - x)[rows]) / p.dt_s
+        np.testing.assert_allclose(G @ np.full(net.n_weights, -0.4) / h, want, rtol=1e-12,
+                                   atol=1e-12)
+    net.dhat = np.full(len(rows), 2.0 * ccfg.rbfnn.threshold)
+    assert not ccfg.rbfnn.modify_reference                     # the shipped setting: eq. 37 off
+    np.testing.assert_array_equal(net.modification(NX), 0.0)
+    net = RBFNN(dataclasses.replace(ccfg.rbfnn, modify_reference=True), d, p)
+    net.dhat = np.full(len(rows), 0.5 * ccfg.rbfnn.threshold)
+    np.testing.assert_array_equal(net.modification(NX), 0.0)
+    assert not net.applied
+    net.dhat[1] = 2.0 * ccfg.rbfnn.threshold
+    out = net.modification(NX)
+    assert net.applied and set(np.flatnonzero(out)) <= set(rows)

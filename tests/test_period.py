@@ -74,8 +74,11 @@ def test_the_compiled_period_is_the_reference_through_losses_faults_and_a_turn(v
           f"difference {worst:.2e}, events {[(e.motor, e.kind) for e in events]}")
     assert worst < 1e-9                 # the same algebra; summation order may differ
     for a, b in ((ctrl.law.K1, ref.gains.K1), (ctrl.law.xm, ref.xm), (ctrl.law.e1, ref.e1),
-                 (ctrl.estimator.Px, ref.filter.Px), (ctrl.estimator.gamma, ref.filter.gamma)):
+                 (ctrl.estimator.Px, ref.filter.Px), (ctrl.estimator.bias, ref.filter.gamma)):
         np.testing.assert_allclose(a, b, atol=1e-9, rtol=0)
+    if kind == "afttcs":                        # the RBFNN learned, and gave the same Delta-hat
+        np.testing.assert_allclose(ctrl.law.dhat, ref.rbfnn.dhat, atol=1e-9, rtol=0)
+        assert np.abs(ctrl.law.W).max() > 1e-3
     assert plant.x[10] > np.pi + 0.05           # the flight went through +/-pi ...
     if tight:                                   # ... the projection clipped the gains ...
         assert ctrl.law.bound_hits == ref.gains.bound_hits > 0
@@ -113,6 +116,25 @@ def test_the_fault_estimate_is_projected_onto_its_range_in_its_covariance_metric
     assert moved > 100                  # the metric matters: most cases are not the clip
 
 
+def test_the_rbfnn_weights_beside_gamma_are_free_and_move_with_its_projection():
+    """With the RBFNN's weights in the bias vector (p = 4 + weights), project_box bounds only
+    the four faults: the weights are the minimum of the same cost (scipy's BVLS with them
+    unbounded), so a fault held at a bound moves a correlated weight."""
+    from qafttc_mav.afttcs.atskf_kernel import GAMMA_HI, GAMMA_LO, project_box
+    rng = np.random.default_rng(21)
+    moved = 0
+    for _ in range(100):
+        M = rng.standard_normal((9, 9))
+        Pg = M @ M.T * 1e-3 + 1e-6 * np.eye(9)
+        g = np.concatenate([rng.uniform(GAMMA_LO - 0.6, GAMMA_HI + 0.6, 4),
+                            rng.uniform(-3.0, 3.0, 5)])
+        got, want = project_box(g.copy(), Pg), reference_projection(g.copy(), Pg)
+        assert np.all((got[:4] >= GAMMA_LO) & (got[:4] <= GAMMA_HI))
+        np.testing.assert_allclose(got, want, atol=1e-7)
+        moved += int(np.any(np.abs(got[4:] - g[4:]) > 1e-3))
+    assert moved > 30
+
+
 def test_the_parts_are_views_of_the_state_buffer(vcfg, ccfg):
     p = vcfg.vehicle
     plant = Plant(vcfg)
@@ -120,7 +142,7 @@ def test_the_parts_are_views_of_the_state_buffer(vcfg, ccfg):
     info = ctrl.step(plant.measure(), np.array([0.0, 0.0, 1.0, 0.0]))
     info = ctrl.step(plant.measure(), np.array([0.0, 0.0, 1.0, 0.0]))
     for arr in (ctrl.estimator.Px, ctrl.estimator.gamma, ctrl.estimator.x, ctrl.law.xm,
-                ctrl.law.K1, ctrl.law.W, ctrl.monitor.detected):
+                ctrl.law.K1, ctrl.law.W, ctrl.law.dhat, ctrl.monitor.detected):
         assert np.shares_memory(arr, ctrl.state.data)
     assert np.array_equal(info.gamma_hat, relative_loss(ctrl.estimator.gamma,
                                                          ctrl.monitor.common[0]))

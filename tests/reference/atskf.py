@@ -10,17 +10,21 @@ from scipy.linalg import cholesky, solve_triangular
 from scipy.optimize import lsq_linear
 
 from qafttc_mav.afttcs.atskf import ATSKFConfig
-from qafttc_mav.afttcs.atskf_kernel import GAMMA_HI, GAMMA_LO
+from qafttc_mav.afttcs.atskf_kernel import GAMMA_HI, GAMMA_LO, N_GAMMA
 
 
 def project_box(g: np.ndarray, Pg: np.ndarray) -> np.ndarray:
-    """argmin (gamma - g)^T Pg^-1 (gamma - g) over [GAMMA_LO, GAMMA_HI]^p (estimate
-    projection), as a bounded least-squares problem: with Pg = L L^T it is
-    min |L^-1 gamma - L^-1 g|^2."""
-    if np.all((g >= GAMMA_LO) & (g <= GAMMA_HI)):
+    """argmin (gamma - g)^T Pg^-1 (gamma - g) with the first N_GAMMA entries (the faults) in
+    [GAMMA_LO, GAMMA_HI] and the rest (the RBFNN's weights) free (estimate projection), as a
+    bounded least-squares problem: with Pg = L L^T it is min |L^-1 gamma - L^-1 g|^2."""
+    b = min(len(g), N_GAMMA)
+    if np.all((g[:b] >= GAMMA_LO) & (g[:b] <= GAMMA_HI)):
         return g
+    lo = np.full(len(g), -np.inf)
+    hi = np.full(len(g), np.inf)
+    lo[:b], hi[:b] = GAMMA_LO, GAMMA_HI
     Linv = solve_triangular(cholesky(Pg, lower=True), np.eye(len(g)), lower=True)
-    return lsq_linear(Linv, Linv @ g, bounds=(GAMMA_LO, GAMMA_HI), method="bvls", tol=1e-14).x
+    return lsq_linear(Linv, Linv @ g, bounds=(lo, hi), method="bvls", tol=1e-14).x
 
 
 def adapted_eigen(P_gamma: np.ndarray, alpha_min: float, alpha_max: float):
@@ -42,10 +46,14 @@ class ATSKF:
     (filterpy habit) the residual ``r``, its covariance ``S`` (the fault filter's innovation
     covariance H P H^T + S-bar) and the gains ``K_x``, ``K_gamma``."""
 
-    def __init__(self, A, B, C, cfg: ATSKFConfig, x0=None, gamma0=None):
+    def __init__(self, A, B, C, cfg: ATSKFConfig, x0=None, gamma0=None, n_extra=0,
+                 p0_extra=0.0):
+        """``n_extra`` bias entries after the faults (the RBFNN's weights), initial variance
+        ``p0_extra``."""
         self.bounded = True             # eq. 17's estimate projected onto its range (the product's)
         self.A, self.B, self.C = (np.ascontiguousarray(m, dtype=float) for m in (A, B, C))
         n, p = self.B.shape
+        p += n_extra
         self.n, self.p = n, p
         self.cfg = cfg
         self.Q = np.diag(cfg.q_state) if len(cfg.q_state) == n else np.eye(n) * cfg.q_state[0]
@@ -54,7 +62,7 @@ class ATSKF:
         self.x_bar = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
         self.gamma = np.zeros(p) if gamma0 is None else np.array(gamma0, dtype=float)
         self.Px = cfg.p0_state * np.eye(n)
-        self.Pg = cfg.p0_gamma * np.eye(p)
+        self.Pg = np.diag([cfg.p0_gamma] * (p - n_extra) + [p0_extra] * n_extra)
         self.V = np.zeros((n, p))
         self.r = np.zeros(self.C.shape[0])
         self.S = np.zeros((self.C.shape[0],) * 2)

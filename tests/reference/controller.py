@@ -6,7 +6,6 @@ reference/atskf.py, eq. 41 and 34 (:class:`AdaptiveGains`), the RBFNN (:class:`R
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
@@ -17,7 +16,7 @@ from qafttc_mav.afttcs.heading import PAIRS_X, rotate, scheduled, to_heading, wr
 from qafttc_mav.afttcs.mrac import AdaptationConfig
 from qafttc_mav.afttcs.atskf_kernel import GAMMA_HI, GAMMA_LO
 from qafttc_mav.afttcs.period import THRUST_SETTLE_S
-from qafttc_mav.afttcs.rbfnn import RBFNNConfig
+from qafttc_mav.afttcs.rbfnn import RBFNNConfig, rbf_grid, regressor_table
 from qafttc_mav.events import Detection
 from qafttc_mav.model.linear import fault_input_matrix
 from qafttc_mav.statevec import (IF, IPHI, IPHID, IPSI, IPSID, ITH, ITHD, IX, IXD, IY, IYD, IZ,
@@ -95,47 +94,64 @@ class AdaptiveGains:
 
 
 class RBFNN:
-    def __init__(self, cfg: RBFNNConfig, n_state: int):
+    """Eq. 38-40 with the weights as bias entries of the ATSKF (afttcs/rbfnn.py): the regressor
+    columns of E_k, Delta-hat, the nominal motor model whose thrusts the regressors use, and
+    eq. 37's term (Remark 3's threshold) from the last period's Delta-hat."""
+
+    def __init__(self, cfg: RBFNNConfig, d, p):
         self.cfg = cfg
-        self.n_state = n_state
-        grid = np.linspace(-1.0, 1.0, cfg.centers_per_input) if cfg.centers_per_input > 1 else [0.0]
-        self.centers = np.array(list(itertools.product(grid, repeat=len(cfg.input_index))))
+        self.d, self.dt, self.u0 = d, p.dt_s, p.hover_input
+        self.tau = 1.0 / p.motor_bandwidth_radps
+        self.centers = rbf_grid(cfg)
         self.in_idx = np.array(cfg.input_index, dtype=int)
         self.in_scale = np.array(cfg.input_scale)
         self.out_idx = np.array(cfg.output_index, dtype=int)
-        self.W = np.zeros((len(self.centers), len(self.out_idx)))    # W-hat, eq. 40
-        self._inv2b2 = 1.0 / (2.0 * cfg.width ** 2)
-        self._cc = (self.centers ** 2).sum(axis=1)          # |c_j|^2 for eq. 38
-        self.h = np.zeros(len(self.centers))
+        self.table = regressor_table(cfg, d.A0).astype(int)
+        self.n_weights = len(self.table)
+        self.f_model = np.zeros(4)
+        self.dhat = np.zeros(len(self.out_idx))
         self.applied = False
 
     def hidden(self, x: np.ndarray) -> np.ndarray:
         """Eq. 38."""
         s = x[self.in_idx] / self.in_scale
-        d2 = self._cc - 2.0 * (self.centers @ s) + s @ s      # |s - c_j|^2 expanded
-        return np.exp(-np.maximum(d2, 0.0) * self._inv2b2)
+        return np.exp(-np.sum((self.centers - s) ** 2, axis=1) / (2.0 * self.cfg.width ** 2))
 
-    def output(self, x: np.ndarray) -> np.ndarray:
-        """Eq. 40: delta-A-hat x as a full-size state vector."""
-        self.h = self.hidden(x)
-        out = np.zeros(self.n_state)
-        out[self.out_idx] = self.W.T @ self.h
+    def motor_rate(self, u: np.ndarray, gamma: np.ndarray) -> np.ndarray:
+        """The nominal motors' thrust rate over the period (period.motor_rate)."""
+        a, b = np.diag(self.d.Ad[IF, IF]), np.diag(self.d.Bd[IF])
+        g = np.clip(gamma[:4], 0.0, 1.0)
+        return (a * self.f_model + b * ((1.0 - g) * u - self.u0) - self.f_model) / self.dt
+
+    def G(self, xa: np.ndarray, A: np.ndarray, f_rate: np.ndarray) -> np.ndarray:
+        """Delta-hat = G W (kernels.rbfnn_terms)."""
+        h = self.hidden(xa)
+        xr = xa.copy()
+        xr[IF] = self.f_model
+        drift = ((A @ xr)[self.out_idx] - xr[self.out_idx]) / self.dt
+        lag = (A[self.out_idx][:, IF] @ f_rate) * self.tau / self.dt
+        G = np.zeros((len(self.out_idx), self.n_weights))
+        for w, (j, b, t) in enumerate(self.table):
+            G[b, w] = h[j] * (drift[b] if t == 0 else lag[b])
+        return G
+
+    def columns(self, G: np.ndarray) -> np.ndarray:
+        """The weights' columns of E_k (kernels.rbfnn_columns)."""
+        E = np.zeros((NA, self.n_weights))
+        for b, ob in enumerate(self.out_idx):
+            E[ob] += self.dt * G[b]
+            if ob < 12 and ob % 2 == 1:
+                E[ob - 1] += 0.5 * self.dt ** 2 * G[b]
+        return E
+
+    def modification(self, n_state: int) -> np.ndarray:
+        """Eq. 37's term from the last Delta-hat, zero below Remark 3's threshold."""
+        out = np.zeros(n_state)
+        self.applied = bool(self.cfg.modify_reference
+                            and np.abs(self.dhat).max() > self.cfg.threshold)
+        if self.applied:
+            out[self.out_idx] = self.dhat
         return out
-
-    def modification(self, x: np.ndarray) -> np.ndarray:
-        """The term added to the reference model (eq. 37), zero below the Remark 3 threshold."""
-        out = self.output(x)
-        self.applied = bool(np.abs(out).max() > self.cfg.threshold)
-        return out if self.applied else np.zeros(self.n_state)
-
-    def update(self, e: np.ndarray, P: np.ndarray, dt: float) -> None:
-        """Eq. 43 (uses the hidden layer of the last ``output`` call), with projection."""
-        Pe = (P @ e)[self.out_idx]
-        self.W -= dt * self.cfg.tau * np.outer(self.h, Pe)
-        norm = np.linalg.norm(self.W)
-        if norm > self.cfg.w_max:
-            self.W *= self.cfg.w_max / norm
-
 
 
 def compensate(u_nominal: np.ndarray, gamma_hat: np.ndarray, common: float,
@@ -163,10 +179,12 @@ class ReferenceController:
         self.gains = AdaptiveGains(self.d.K1, self.d.B, self.d.P, cfg.adaptation, n_adapt=NA)
         self.n = self.d.Am.shape[0]
         self.pairs = PAIRS_X if self.features.integral else PAIRS_X[:2]
-        self.rbfnn = RBFNN(cfg.rbfnn, self.n) if self.features.rbfnn else None
+        self.rbfnn = RBFNN(cfg.rbfnn, self.d, p) if self.features.rbfnn else None
         x0 = np.zeros(NA)
         x0[:NP] = y0
-        self.filter = ATSKF(self.d.Ad, self.d.Bd, self.d.Cy, cfg.atskf, x0=x0)
+        nw = self.rbfnn.n_weights if self.rbfnn is not None else 0
+        self.filter = ATSKF(self.d.Ad, self.d.Bd, self.d.Cy, cfg.atskf, x0=x0, n_extra=nw,
+                            p0_extra=cfg.rbfnn.p0_weight)
         self._xa = self.filter.x
         self._q0 = np.array(cfg.atskf.q_state)
         self.e1 = np.zeros(NY)
@@ -190,9 +208,13 @@ class ReferenceController:
         y = self._unwrap_heading(y)
         self._estimate(y, applied)                                   # eq. 12-29
         xa = self._xa = self.filter.x                                # eq. 28
-        gamma_hat = self.filter.gamma.copy()
+        gamma_hat = self.filter.gamma[:4].copy()
         u, e_norm = self._law(xa, r, gamma_hat)                      # eq. 30-44, 37-40, 51
         self.u_prev = u
+        if self.rbfnn is not None:       # the model error predicted over this period (eq. 40)
+            A = scheduled(self.d.Ad, math.cos(xa[IPSI]), math.sin(xa[IPSI]))
+            G = self.rbfnn.G(xa, A, self.rbfnn.motor_rate(u, self.filter.gamma))
+            self.rbfnn.dhat = G @ self.filter.gamma[4:]
         self.steps += 1
         x_abs = xa.copy()
         x_abs[IF] += self.F0
@@ -220,15 +242,27 @@ class ReferenceController:
             xa = self.filter.x          # A_k and the heading of the last estimate throughout
             Q, f = self._model_terms(xa, u, known, c, s)
             E = fault_input_matrix(self.d.Bd, u)                     # eq. 10
+            if self.rbfnn is not None:                               # the weights' columns
+                f_rate = self.rbfnn.motor_rate(u, self.filter.gamma)
+                E = np.hstack([E, self.rbfnn.columns(self.rbfnn.G(xa, A, f_rate))])
             if j < last:
                 self.filter.predict(u - self.u0, E, A, Q, f)
             else:
                 self.filter.step(u - self.u0, y, E, A, Q, f,
                                  learn=y[IZ] > self.cfg.fdd.ground_height_m and u.min() > 0.0)
+            if self.rbfnn is not None:
+                self.rbfnn.f_model = self.rbfnn.f_model + self.dt * f_rate
+                w = self.filter.gamma[4:]
+                norm = np.linalg.norm(w)
+                if norm > self.cfg.rbfnn.w_max:
+                    self.filter.gamma = np.concatenate(
+                        [self.filter.gamma[:4], w * self.cfg.rbfnn.w_max / norm])
 
     def predicted_inputs(self, u, r, n):
         xa = np.array(self.filter.x, dtype=float)
-        gam = np.array(self.filter.gamma, dtype=float)
+        gam_all = np.array(self.filter.gamma, dtype=float)
+        gam = gam_all[:4]
+        f_model = self.rbfnn.f_model.copy() if self.rbfnn is not None else None
         r = np.asarray(r, dtype=float)
         rs = np.array(self.r_shaped if self.r_shaped is not None else r, dtype=float)
         u = np.array(u, dtype=float)
@@ -237,13 +271,20 @@ class ReferenceController:
         for _ in range(n):
             c, s = math.cos(xa[IPSI]), math.sin(xa[IPSI])
             _, f = self._model_terms(xa, u, True, c, s)
-            xa = scheduled(self.d.Ad, c, s) @ xa + self.d.Bd @ (u - self.u0) + \
-                fault_input_matrix(self.d.Bd, u) @ gam + f
+            A = scheduled(self.d.Ad, c, s)
+            nxt = A @ xa + self.d.Bd @ (u - self.u0) + fault_input_matrix(self.d.Bd, u) @ gam + f
+            if self.rbfnn is not None:
+                f_rate = self.rbfnn.motor_rate(u, gam_all)
+                nxt = nxt + self.rbfnn.columns(self.rbfnn.G(xa, A, f_rate)) @ gam_all[4:]
+                self.rbfnn.f_model = self.rbfnn.f_model + self.dt * f_rate
+            xa = nxt
             rs = rs + self._shaping_step(r, rs)[1]
             x = self._tracking_error(xa, rs, math.cos(xa[IPSI]), math.sin(xa[IPSI]))
             u = self._limited(self.gains.control(x, self.u0), gam)
             out.append(u)
         self.unmodelled = saved
+        if self.rbfnn is not None:
+            self.rbfnn.f_model = f_model
         return out
 
     def _law(self, xa: np.ndarray, r: np.ndarray, gamma_hat: np.ndarray):
@@ -263,10 +304,8 @@ class ReferenceController:
         self.gains.update(ea, x, self.dt)                            # eq. 41
         u = self.gains.control(x, self.u0)                           # eq. 34
         term = np.zeros(self.n)
-        if self.rbfnn is not None:                                   # eq. 37-40, 43
-            term = self.rbfnn.modification(x)
-            if self.gains.active:                                    # same dead zone as eq. 41
-                self.rbfnn.update(ea, self.d.P, self.dt)
+        if self.rbfnn is not None:                                   # eq. 37
+            term = self.rbfnn.modification(self.n)
         u = self._limited(u, gamma_hat)                              # eq. 51, limits
         # eq. 37 (32 without the RBFNN) in error coordinates: r is constant over the period
         xm_next = self.d.Amd @ xm + self.d.Bmd_mod @ term            # integral states stay 0

@@ -33,6 +33,7 @@ JACOBI_SWEEPS = 30           # 4 x 4: converges in 4-6 sweeps
 # twice the model's, uncertainty.SCALE_RANGE); the FDD reads a fault relative to the common part
 # (period.monitor), so a fault on a stronger-than-modelled vehicle is still a loss in [0, 1]
 GAMMA_LO, GAMMA_HI = -1.0, 1.0
+N_GAMMA = 4                  # the faults' entries of the bias vector; the RBFNN's weights follow
 
 
 @njit(cache=True, fastmath=FMA)
@@ -155,21 +156,26 @@ def add_sparse_product(out, A, nz, cnt, X):
 
 
 @njit(cache=True, fastmath=FMA)
-def project_box(g, Pg):
+def project_box(g_all, Pg_all):
     """The constrained estimate of eq. 17: the gamma in [GAMMA_LO, GAMMA_HI]^p nearest to ``g``
     in the metric of its covariance, argmin (gamma - g)^T Pg^-1 (gamma - g) (estimate projection, Simon,
     "Kalman filtering with state constraints: a survey of linear and nonlinear algorithms",
     IET Control Theory Appl. 4(8), 2010, section 2.3). ``g`` itself when it is inside; else the
     one active set (each motor free, at 0 or at 1: 3^p of them, 81 for 4 motors) whose
     solution meets the Karush-Kuhn-Tucker conditions, exact for this strictly convex problem.
-    A motor held at a bound moves the others by their correlation: not a clip."""
+    A motor held at a bound moves the others by their correlation: not a clip. Entries after the
+    first N_GAMMA (the RBFNN's weights, rbfnn.py) are unconstrained: they move by their
+    correlation with gamma's correction, g_w + P_wg P_gg^-1 (gamma - g_gamma), which is the
+    minimum over them of the same cost."""
+    g = np.ascontiguousarray(g_all[:N_GAMMA])
+    Pg = np.ascontiguousarray(Pg_all[:N_GAMMA, :N_GAMMA])
     p = g.shape[0]
     inside = True
     for i in range(p):
         if g[i] < GAMMA_LO or g[i] > GAMMA_HI:
             inside = False
     if inside:
-        return g
+        return g_all
     W = cholesky_solve(Pg, np.eye(p))
     best = np.empty(p)
     for i in range(p):
@@ -227,7 +233,20 @@ def project_box(g, Pg):
                 best_cost = cost
                 for i in range(p):
                     best[i] = min(max(x[i], GAMMA_LO), GAMMA_HI)
-    return best
+    out = g_all.copy()
+    out[:p] = best
+    n_all = g_all.shape[0]
+    if n_all > p:
+        d = np.empty((p, 1))
+        for i in range(p):
+            d[i, 0] = best[i] - g[i]
+        z = cholesky_solve(Pg, d)                  # P_gg^-1 (gamma - g_gamma)
+        for i in range(p, n_all):
+            v = 0.0
+            for j in range(p):
+                v += Pg_all[i, j] * z[j, 0]
+            out[i] += v
+    return out
 
 
 @njit(cache=True, fastmath=FMA)

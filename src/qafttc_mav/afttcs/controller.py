@@ -30,7 +30,7 @@ from .config import ControllerConfig, load_controller_config
 from .design import CONTROLLER_FEATURES, CONTROLLER_KINDS, Design, Features, design
 from .mrac import gain_bounds
 from .period import period, plan
-from .rbfnn import rbf_grid
+from .rbfnn import rbf_grid, regressor_table
 from .state import ACTIVE, APPLIED, CONSTANTS, K, N_CLIPPED, N_PERIODS, STATE, output_layout
 
 __all__ = ["TrackingController", "StepInfo", "ControllerConfig", "load_controller_config",
@@ -49,22 +49,32 @@ class StepInfo:
     rbfnn_applied: bool
     events: tuple[Detection, ...]  # the fault monitor's detections and clearings
     thrust_margin: float | None = None   # hover thrust over the maximum, as the FDD estimates it
+    delta_hat: np.ndarray | None = None  # the RBFNN's model error on its output rows (None: no RBFNN)
+
+
+def _weights(d: Design, cfg: ControllerConfig) -> np.ndarray:
+    """The RBFNN's weight table (rbfnn.regressor_table; none without the RBFNN)."""
+    if not d.features.rbfnn:
+        return np.zeros((0, 3))
+    return regressor_table(cfg.rbfnn, d.A0)
 
 
 def _state_buffer(d: Design, cfg: ControllerConfig, y0: np.ndarray):
     """The controller's state (state.STATE) at its start: the filter's initial estimate from
-    the first measurement, its initial covariances, the designed gains."""
+    the first measurement, its initial covariances (the bias vector: the four faults, then the
+    RBFNN's weights), the designed gains."""
     n = d.Am.shape[0]
-    n_centers = cfg.rbfnn.centers_per_input ** len(cfg.rbfnn.input_index)
+    nw = len(_weights(d, cfg))
+    p = 4 + nw
     buf = STATE.layout({
-        "x_bar": NA, "gamma": 4, "Px": (NA, NA), "Pg": (4, 4), "V": (NA, 4), "res": NP,
-        "res_cov": (NP, NP), "K_x": (NA, NP), "K_gamma": (4, NP), "xa": NA, "unmodelled": 4,
+        "x_bar": NA, "gamma": p, "Px": (NA, NA), "Pg": (p, p), "V": (NA, p), "res": NP,
+        "res_cov": (NP, NP), "K_x": (NA, NP), "K_gamma": (p, NP), "xa": NA, "unmodelled": 4,
         "xm": n, "e1": NY, "r_shaped": NY, "ramping": NY, "K1": d.K1.shape,
-        "W": (n_centers, len(cfg.rbfnn.output_index)), "detected": 4, "announced": 4,
+        "dhat": len(cfg.rbfnn.output_index), "f_model": 4, "detected": 4, "announced": 4,
         "common": 2, "u_prev": 4, "count": 4}).new()
     buf.view("x_bar")[:NP] = y0
     buf.view("Px")[...] = cfg.atskf.p0_state * np.eye(NA)
-    buf.view("Pg")[...] = cfg.atskf.p0_gamma * np.eye(4)
+    buf.view("Pg")[...] = np.diag([cfg.atskf.p0_gamma] * 4 + [cfg.rbfnn.p0_weight] * nw)
     buf.view("xa")[...] = buf.view("x_bar") + buf.view("V") @ buf.view("gamma")   # eq. 28
     buf.view("K1")[...] = d.K1
     return buf
@@ -84,10 +94,11 @@ def _constants(p: VehicleParams, cfg: ControllerConfig, d: Design, kind: str):
         "q_gamma": ac.q_gamma, "adaptive": ac.adaptive, "alpha_min": ac.alpha_min,
         "alpha_max": ac.alpha_max, "u0": p.hover_input, "rate": cfg.adaptation.rate_k1,
         "dead_zone": cfg.adaptation.dead_zone, "dt": p.dt_s, "n_adapt": NA,
-        "inv2b2": 1.0 / (2.0 * nc.width ** 2), "tau": nc.tau, "w_max": nc.w_max,
+        "inv2b2": 1.0 / (2.0 * nc.width ** 2), "w_max": nc.w_max,
         "threshold": nc.threshold, "gamma_max": cc.gamma_max, "deadband": cc.deadband,
         "u_max": p.pwm_input_max, "limit": cfg.integral_limit, "settle": cfg.integral_model_settled,
         "integral": d.features.integral, "rbfnn": d.features.rbfnn,
+        "modify": d.features.rbfnn and nc.modify_reference,
         "compensation": d.features.compensation, "F0": p.hover_thrust_n,
         "detect": cfg.detect_threshold, "clear": cfg.clear_threshold, "fdd": kind != "mrac",
         "ground": fc.ground_height_m}
@@ -98,6 +109,7 @@ def _constants(p: VehicleParams, cfg: ControllerConfig, d: Design, kind: str):
         "in_idx": np.array(nc.input_index, dtype=float),
         "in_scale": np.array(nc.input_scale), "out_idx": np.array(nc.output_index, dtype=float),
         "Amd": d.Amd, "Bmd": d.Bmd_mod, "r_step": np.array(cfg.reference_rate_limit) * p.dt_s,
+        "reg": _weights(d, cfg),
         "scal": np.array([float(scal[name]) for name in K._fields])}
     buf = CONSTANTS.layout({name: np.shape(values[name]) for name in CONSTANTS.names}).new()
     for name in CONSTANTS.names:
@@ -126,18 +138,22 @@ class Estimator(_Views):
     def __init__(self, state):
         super().__init__(state)
         self.x = state.view("xa")
+        self.bias = self.gamma                 # the bias vector: gamma, then the RBFNN's weights
+        self.gamma = self.bias[:4]
 
 
 class TrackingLaw(_Views):
     """The tracking law's state (eq. 30-44, 37-40): the adapted gains K1 (eq. 41), the RBFNN's
-    weights W (eq. 43), the reference model xm (eq. 32/37), the integral e1 (eq. 30), the
-    shaped reference and which of its axes still ramp."""
+    Delta-hat (``dhat``) and weights ``W`` (the ATSKF's bias entries after gamma: rbfnn.py), the
+    reference model xm (eq. 32/37), the integral e1 (eq. 30), the shaped reference and which of
+    its axes still ramp."""
 
-    SLOTS = ("K1", "W", "xm", "e1", "r_shaped", "ramping")
+    SLOTS = ("K1", "dhat", "xm", "e1", "r_shaped", "ramping")
 
     def __init__(self, state):
         super().__init__(state)
         self._count = state.view("count")
+        self.W = state.view("gamma")[4:]
 
     @property
     def bound_hits(self) -> int:
@@ -202,7 +218,7 @@ class TrackingController:
         self.features = self.d.features
         self.state = _state_buffer(self.d, cfg, np.asarray(y0, dtype=float))
         self.consts = _constants(p, cfg, self.d, kind)
-        self.out = output_layout().new()
+        self.out = output_layout(len(cfg.rbfnn.output_index)).new()
         self.estimator = Estimator(self.state)
         self.law = TrackingLaw(self.state)
         self.monitor = FaultMonitor(self.state)
@@ -267,7 +283,8 @@ class TrackingController:
         if self.kind == "mrac":          # the normal controller has no FDD: no estimates out
             return StepInfo(u, None, x_abs, e_norm, False, ())
         return StepInfo(u, o.view("gamma_hat").copy(), x_abs, e_norm,
-                        self.law.rbfnn_applied, events, float(o.view("thrust_margin")[0]))
+                        self.law.rbfnn_applied, events, float(o.view("thrust_margin")[0]),
+                        o.view("dhat").copy() if self.features.rbfnn else None)
 
     def predicted_inputs(self, u: np.ndarray, r: np.ndarray, n: int) -> list[np.ndarray]:
         """The inputs for the ``n`` periods after this one's, if no state came (Predictor)."""

@@ -5,7 +5,7 @@ flies. The same equations in numpy are the reference the tests compare with
 - :func:`heading_model`: A_k at the heading (afttcs/heading.py explains T A T^T);
 - :func:`model_terms`: the FDD's Q^x_k raises and eq. 1's remainder f_k (FDDConfig);
 - :func:`mrac_step`: eq. 41 (dead zone, projection) and eq. 34;
-- :func:`rbfnn_step`: eq. 38-40 and eq. 43 (Remark 3's threshold and projection);
+- :func:`rbfnn_terms`, :func:`rbfnn_columns`: eq. 38-40 as the ATSKF's regressors (rbfnn.py);
 - :func:`law`: one period of the tracking law: reference shaping, the heading-frame tracking
   error, eq. 41/34, the RBFNN term, eq. 51 and the input limits, eq. 37 (32) for the reference
   model and eq. 30's integral of the model-following error with its anti-wind-up.
@@ -122,37 +122,64 @@ def mrac_step(e, x, P, BtP, K1, lo, hi, rate, dead_zone, dt, u0, n_adapt):
 
 
 @njit(cache=True)
-def rbfnn_step(x, e, C, LC, W, n, learn):
-    """Eq. 38-40 (the reference-model term, zero below Remark 3's threshold) and, if ``learn``,
-    eq. 43 with projection (W in place). Returns (term, applied)."""
+def rbfnn_terms(xa, f_model, f_rate, A, C, LC, G):
+    """Eq. 38-40 at the estimate ``xa``: G (outputs x weights, in place) such that
+    Delta-hat = G W-hat, W-hat the weights (the ATSKF's bias entries after gamma). Weight
+    w = (centre j, output b, term t) of the table CT.reg has G[b, w] = h_j phi_bt, on output row
+    b: t = 0 its drift ((A - I) x)_b / dt with the thrusts of ``f_model`` in x (the nominal
+    motors' response to the inputs, not the estimate), t = 1 the same thrust terms of A applied
+    to the model's thrust rate ``f_rate`` times 1 / omega (a motor slower or faster than the
+    model's, to first order: rbfnn.py)."""
     k = vec(C, LC, CT.scal)
+    dt = k[K.dt]
+    tau = 1.0 / vec(C, LC, CT.fdd)[M.w]
     centers, cc = mat(C, LC, CT.centers), vec(C, LC, CT.cc)
     in_idx = vec(C, LC, CT.in_idx).astype(np.int64)
     in_scale = vec(C, LC, CT.in_scale)
     out_idx = vec(C, LC, CT.out_idx).astype(np.int64)
+    reg = mat(C, LC, CT.reg)
     ni = in_idx.shape[0]
     s = np.empty(ni)
     for i in range(ni):
-        s[i] = x[in_idx[i]] / in_scale[i]
+        s[i] = xa[in_idx[i]] / in_scale[i]
     d2 = cc - 2.0 * (centers @ s) + s @ s
     h = np.exp(-np.maximum(d2, 0.0) * k[K.inv2b2])
-    outv = W.T @ h
-    applied = np.abs(outv).max() > k[K.threshold]
-    term = np.zeros(n)
-    if applied:
-        for i in range(out_idx.shape[0]):
-            term[out_idx[i]] = outv[i]
-    if learn:
-        Pe = mat(C, LC, CT.P) @ e
-        nh, no = W.shape
-        for a in range(nh):
-            ha = k[K.dt] * k[K.tau] * h[a]
-            for b in range(no):
-                W[a, b] -= ha * Pe[out_idx[b]]
-        norm = np.sqrt((W * W).sum())
-        if norm > k[K.w_max]:
-            W *= k[K.w_max] / norm
-    return term, applied
+    no = out_idx.shape[0]
+    drift = np.empty(no)
+    lag = np.empty(no)
+    n = A.shape[0]
+    xr = xa.copy()
+    for i in range(4):
+        xr[12 + i] = f_model[i]
+    for b in range(no):
+        ob = out_idx[b]
+        v = -xr[ob]
+        for c in range(n):
+            v += A[ob, c] * xr[c]
+        drift[b] = v / dt
+        w = 0.0
+        for i in range(4):
+            w += A[ob, 12 + i] * f_rate[i]
+        lag[b] = w * tau / dt
+    G[:, :] = 0.0
+    for w in range(reg.shape[0]):
+        j, b, t = int(reg[w, 0]), int(reg[w, 1]), int(reg[w, 2])
+        G[b, w] = h[j] * (drift[b] if t == 0 else lag[b])
+
+
+@njit(cache=True)
+def rbfnn_columns(G, C, LC, E, first):
+    """The weights' columns of E_k (from column ``first``, zero on entry): dt G on each output
+    row, and for a rate row (odd, below 12) dt^2/2 G added on the angle or position before it (a
+    period's constant acceleration)."""
+    dt = vec(C, LC, CT.scal)[K.dt]
+    out_idx = vec(C, LC, CT.out_idx).astype(np.int64)
+    for b in range(out_idx.shape[0]):
+        ob = out_idx[b]
+        for w in range(G.shape[1]):
+            E[ob, first + w] += dt * G[b, w]
+            if ob < 12 and ob % 2 == 1:
+                E[ob - 1, first + w] += 0.5 * dt * dt * G[b, w]
 
 
 @njit(cache=True)
@@ -287,7 +314,7 @@ def integrate(e, xm_w, e1, ramping, saturated, c, s, k):
 @njit(cache=True)
 def law(S, LS, C, LC, xa, r_cmd, gamma_hat, common, first):
     """One period of the tracking law at the estimate ``xa`` towards ``r_cmd``: shaping, the
-    tracking error, eq. 41/34, the RBFNN's term (eq. 37-40, 43), eq. 51 (with ``common``, the
+    tracking error, eq. 41/34, the RBFNN's term (eq. 37, its Delta-hat in ST.dhat), eq. 51 (with ``common``, the
     common thrust deficit of :func:`common_mode`) and the limits, one period of the reference
     model (eq. 37, 32 without the RBFNN) and of the integral (eq. 30). Updates the law's slots;
     returns (u, |e|)."""
@@ -316,8 +343,13 @@ def law(S, LS, C, LC, xa, r_cmd, gamma_hat, common, first):
                                    int(k[K.n_adapt]))
     applied = False
     term = np.zeros(n)
-    if k[K.rbfnn] != 0.0:
-        term, applied = rbfnn_step(x, ea, C, LC, mat(S, LS, ST.W), n, active)
+    if k[K.modify] != 0.0:                      # eq. 37 with Remark 3's threshold
+        dhat = vec(S, LS, ST.dhat)
+        out_idx = vec(C, LC, CT.out_idx)
+        applied = np.abs(dhat).max() > k[K.threshold]
+        if applied:
+            for b in range(out_idx.shape[0]):
+                term[int(out_idx[b])] = dhat[b]
     limited(u, gamma_hat, common, k)
     xm_next = Amd @ xm + mat(C, LC, CT.Bmd) @ term   # its integral states stay 0 (design.py)
     if integral:

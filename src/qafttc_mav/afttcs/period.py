@@ -35,9 +35,9 @@ from numba import njit
 
 from ..layout import mat, vec
 from ..statevec import IPSI, IZ
-from .atskf_kernel import atskf_predict, atskf_step
-from .kernels import (common_mode, heading_model, law, limited, model_terms, relative_loss,
-                      tracking_error, wrap)
+from .atskf_kernel import N_GAMMA, atskf_predict, atskf_step
+from .kernels import (common_mode, heading_model, law, limited, model_terms, rbfnn_columns,
+                      rbfnn_terms, relative_loss, tracking_error, wrap)
 from .state import CT, K, O, ST, N_PERIODS
 
 
@@ -55,18 +55,73 @@ def estimate(S, LS, C, LC, y, u, known, last, c, s, learn):
     Q, f = model_terms(xa, gamma, u, vec(S, LS, ST.unmodelled), known, c, s, vec(C, LC, CT.q0),
                        vec(C, LC, CT.fdd))
     n, nu = Bd.shape
-    E = np.empty((n, nu))
-    for i in range(n):
-        for j in range(nu):
-            E[i, j] = -Bd[i, j] * u[j]
     du = np.empty(nu)
     for j in range(nu):
         du[j] = u[j] - k[K.u0]
+    p = gamma.shape[0]
+    f_model, f_rate = vec(S, LS, ST.f_model), np.zeros(4)
+    if p > N_GAMMA:
+        motor_rate(f_model, u, gamma, C, LC, f_rate)
+    E = bias_matrix(xa, f_model, f_rate, u, A, C, LC, p)
     if last:
         atskf_step(S, LS, C, LC, A, Q, f, du, y, E, learn)
     else:
         atskf_predict(S, LS, C, LC, A, Q, f, du, E)
+    if p > N_GAMMA:
+        f_model += k[K.dt] * f_rate
+        norm = np.sqrt((gamma[N_GAMMA:] ** 2).sum())   # the weights' bound (Remark 3)
+        if norm > k[K.w_max]:
+            gamma[N_GAMMA:] *= k[K.w_max] / norm
     xa[:] = vec(S, LS, ST.x_bar) + mat(S, LS, ST.V) @ gamma      # eq. 28
+
+
+@njit(cache=True)
+def motor_rate(f_model, u, gamma, C, LC, f_rate):
+    """The nominal motors' thrust rate over one period (eq. 5 discretised: the thrust rows of
+    A_d, B_d), driven by the input ``u`` as the fault estimate says each motor delivers it,
+    (1 - gamma-hat) u, from the thrusts ``f_model`` (deviations from F0): the model whose thrusts
+    the RBFNN's regressors use (rbfnn.py). Into ``f_rate``; f_model + dt f_rate is the next."""
+    Ad, Bd = mat(C, LC, CT.Ad), mat(C, LC, CT.Bd)
+    k = vec(C, LC, CT.scal)
+    for i in range(4):
+        g = min(max(gamma[i], 0.0), 1.0)
+        nxt = Ad[12 + i, 12 + i] * f_model[i] + Bd[12 + i, i] * ((1.0 - g) * u[i] - k[K.u0])
+        f_rate[i] = (nxt - f_model[i]) / k[K.dt]
+
+
+@njit(cache=True)
+def bias_matrix(xa, f_model, f_rate, u, A, C, LC, p):
+    """E_k of the bias vector: eq. 10's -B U_k for the four faults, then the RBFNN's regressor
+    columns for its weights (kernels.rbfnn_terms, rbfnn_columns) at the estimate ``xa`` with
+    the motor model's thrusts ``f_model`` and their rate ``f_rate`` over the period."""
+    Bd = mat(C, LC, CT.Bd)
+    n, nu = Bd.shape
+    E = np.zeros((n, p))
+    for i in range(n):
+        for j in range(nu):
+            E[i, j] = -Bd[i, j] * u[j]
+    if p > N_GAMMA:
+        G = np.empty((vec(C, LC, CT.out_idx).shape[0], p - N_GAMMA))
+        rbfnn_terms(xa, f_model, f_rate, A, C, LC, G)
+        rbfnn_columns(G, C, LC, E, N_GAMMA)
+    return E
+
+
+@njit(cache=True)
+def model_error(S, LS, C, LC, xa, u, dhat):
+    """The RBFNN's Delta-hat (eq. 40) over the period with the input ``u`` (total) from the
+    estimate ``xa``, on its output rows, into ``dhat``."""
+    gamma = vec(S, LS, ST.gamma)
+    p = gamma.shape[0]
+    dhat[:] = 0.0
+    if p == N_GAMMA:
+        return
+    A = heading_model(mat(C, LC, CT.Ad), np.cos(xa[IPSI]), np.sin(xa[IPSI]))
+    f_model, f_rate = vec(S, LS, ST.f_model), np.empty(4)
+    motor_rate(f_model, u, gamma, C, LC, f_rate)
+    G = np.empty((dhat.shape[0], p - N_GAMMA))
+    rbfnn_terms(xa, f_model, f_rate, A, C, LC, G)
+    dhat[:] = G @ gamma[N_GAMMA:]
 
 
 THRUST_SETTLE_S = 1.0        # a common thrust deficit is announced after this long above threshold
@@ -142,11 +197,16 @@ def period(S, LS, C, LC, y_meas, r_cmd, inputs, n_inputs, known, out, LO):
             guess = u.copy()
     out[:] = 0.0
     gh = vec(out, LO, O.gamma_hat)
-    gh[:] = vec(S, LS, ST.gamma)
+    gh[:] = vec(S, LS, ST.gamma)[:N_GAMMA]
     # this period's common thrust deficit: eq. 51 compensates it, the monitor reports it
     common = common_mode(gh, vec(S, LS, ST.common)[0], k[K.detect])
     u, e_norm = law(S, LS, C, LC, xa, r_cmd, gh, common, first)
     u_prev[:] = u
+    # the model error the filter will predict over this period (this estimate, this command);
+    # the next period's law adds it to the reference model (eq. 37)
+    dhat = vec(S, LS, ST.dhat)
+    model_error(S, LS, C, LC, xa, u, dhat)
+    vec(out, LO, O.dhat)[:] = dhat
     count[N_PERIODS] += 1.0
     vec(out, LO, O.u)[:] = u
     xabs = vec(out, LO, O.x_abs)
@@ -164,14 +224,16 @@ def plan(S, LS, C, LC, u, r_cmd, n, rows):
     """The inputs the law would command over the next ``n`` periods if no state came, after a
     period that commanded ``u`` towards ``r_cmd``, into ``rows``: the estimate carried forward
     with the filter's own model (A_k at the predicted heading, B_d, E gamma-hat with gamma-hat
-    held, eq. 1's remainder f_k), each period driven by the input before it, the shaped
+    and the RBFNN's weights held, eq. 1's remainder f_k), each period driven by the input before it, the shaped
     reference moved on towards ``r_cmd``; at each predicted state eq. 34 with the present gains
     and integral, then eq. 51 and the limits. Nothing of the controller changes (a copy of the
     thrust-rate counters is used)."""
     k = vec(C, LC, CT.scal)
     Ad, Bd = mat(C, LC, CT.Ad), mat(C, LC, CT.Bd)
     xa = vec(S, LS, ST.xa).copy()
-    gam = vec(S, LS, ST.gamma).copy()
+    gam_all = vec(S, LS, ST.gamma).copy()
+    gam = gam_all[:N_GAMMA].copy()
+    p = gam_all.shape[0]
     rs = vec(S, LS, ST.r_shaped).copy()
     r_step = vec(C, LC, CT.r_step)
     unmodelled = vec(S, LS, ST.unmodelled).copy()
@@ -179,15 +241,22 @@ def plan(S, LS, C, LC, u, r_cmd, n, rows):
     n_x = mat(C, LC, CT.Amd).shape[0]
     u = u.copy()
     common = common_mode(gam, vec(S, LS, ST.common)[0], k[K.detect])
+    f_model = vec(S, LS, ST.f_model).copy()
     for j in range(n):
         c, s = np.cos(xa[IPSI]), np.sin(xa[IPSI])
         A = heading_model(Ad, c, s)
         _, f = model_terms(xa, gam, u, unmodelled, True, c, s, vec(C, LC, CT.q0),
                            vec(C, LC, CT.fdd))
         nxt = A @ xa + Bd @ (u - k[K.u0]) + f
-        for i in range(16):
-            for m in range(4):
-                nxt[i] -= Bd[i, m] * u[m] * gam[m]
+        if p == N_GAMMA:
+            for i in range(16):
+                for m in range(4):
+                    nxt[i] -= Bd[i, m] * u[m] * gam[m]
+        else:                                      # the faults and the RBFNN's model error
+            f_rate = np.empty(4)
+            motor_rate(f_model, u, gam_all, C, LC, f_rate)
+            nxt += bias_matrix(xa, f_model, f_rate, u, A, C, LC, p) @ gam_all
+            f_model += k[K.dt] * f_rate
         xa = nxt
         for i in range(4):                         # the shaping of kernels.shape_reference
             want = r_cmd[i] - rs[i]

@@ -1,21 +1,32 @@
-"""RBF neural network that estimates the model uncertainty delta A x and modifies the reference
-model: eq. 37 (modified reference model), eq. 38-40 (network), eq. 43 (weight law), Remark 3.
+"""RBF neural network that estimates the model uncertainty and modifies the reference model:
+eq. 37 (modified reference model), eq. 38-40 (network), Remark 3; its weights are learned by the
+ATSKF (the paper's section 4.3: the learned model error enters the filter's prediction), not by
+eq. 43 (docs/design-choices.md, "RBFNN (eq. 37-40): what it learns and how").
 
-Reading of the paper (its eq. 43 shapes do not close as printed: docs/design-choices.md):
 - Hidden layer, eq. 38: h_j = exp(-|s - c_j|^2 / (2 b^2)) on a scaled sub-vector s of the state
-  (``input_index`` / ``input_scale``); the centres are a grid over [-1, 1] per input.
-- Output, eq. 40: delta-A-hat x = W-hat^T h(x), a vector of the full state size whose non-zero
-  rows are ``output_index`` (the rows where the uncertainty can act: accelerations and thrusts).
-- Eq. 37: the reference model becomes x_m' = A_m x_m + B_m r + delta-A-hat x, so that the model
-  error e = x_m - x no longer carries the unmatched part of delta A x.
-- Eq. 43 in the error sign used here (e = x_m - x, e' = A_M e + W-tilde^T h + ...):
-  W-hat' = -tau h(x) (P e)^T restricted to the output rows, which cancels the cross term of
-  V = e^T P e + tr(W-tilde^T W-tilde)/tau.
-- Remark 3: projection keeps |W-hat|_F <= w_max, and the reference model is modified only while
-  |delta-A-hat x|_inf exceeds ``threshold`` (the network keeps learning below it).
+  estimate (``input_index`` / ``input_scale``); the centres are a grid over [-1, 1] per input.
+- Output, eq. 40, on each row b of ``output_index``: Delta-hat_b = sum_j h_j sum_t W_jbt
+  phi_bt, the regressors phi_bt being the nominal model's own terms on that row: its drift
+  ((A - I) x)_b / dt, and where B acts on the row (the thrusts), its whole nominal rate
+  ((A - I) x + B du)_b / dt. The paper's delta A x = delta_a A x is then W = delta_a on the drift
+  (the linear plant), and the nonlinear plant's slower motor ((1 + delta_a) omega, its DC gain
+  kept) W = delta_a on the rate: each realisation is representable. The rate, not the input
+  term, because the input term is close to minus the drift whenever the motors settle (the two
+  weights were then determined only as a difference and ran to +-1); the rate is zero in
+  a steady state, so a fault (a steady thrust deficit) is not representable and stays gamma's.
+  The hidden layer lets W vary with the operating point.
+- Learning: the weights are parameters of the ATSKF's bias vector beside gamma (atskf_kernel:
+  p = 4 + the number of weights), their column of E_k dt h_j phi_bt on row b; a Kalman filter on a
+  model linear in its parameters is recursive least squares, with forgetting by eq. 15's
+  eigenvalue floor (the same as gamma's), and the cross-covariance with the thrust states that the filter propagates is what keeps the error
+  from being absorbed by them. |W|_F <= ``w_max`` (a projection, Remark 3).
+- Eq. 37 (``modify_reference``): the reference model becomes x_m' = A_m x_m + B_m r + Delta-hat
+  while |Delta-hat|_inf exceeds ``threshold`` (Remark 3). Off in configs/afttcs.yaml: with a
+  Delta-hat that is right, the modified model is the slower uncertain plant and overshoots
+  (README, "Results").
 
-The network itself, each period, is compiled: afttcs/kernels.rbfnn_step; its numpy form is
-tests/reference/controller.py.
+The network's terms, each period, are compiled: afttcs/kernels.rbfnn_regressors; its numpy
+form is tests/reference/controller.py.
 """
 
 from __future__ import annotations
@@ -26,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-MAX_CENTERS = 4096           # a grid of centres the 50 Hz step can afford (the default: 3^4 = 81)
+MAX_WEIGHTS = 48             # the ATSKF's bias vector grows by this many at most (cost ~ p^3)
 
 
 @dataclass(frozen=True)
@@ -36,7 +47,9 @@ class RBFNNConfig:
     output_index: tuple[int, ...]
     centers_per_input: int
     width: float                 # b_j (in scaled input units)
-    tau: float                   # eq. 43 scale parameter
+    p0_weight: float             # their initial variance
+    motor_lag: bool              # a second weight per thrust-driven row: the motors' lag
+    modify_reference: bool       # eq. 37: Delta-hat added to the reference model
     w_max: float                 # projection bound on |W-hat|_F
     threshold: float             # Remark 3's delta-A-bar on |delta-A-hat x|_inf
 
@@ -47,19 +60,34 @@ class RBFNNConfig:
             raise ValueError("input_scale", "entries must be > 0")
         if self.centers_per_input < 1:
             raise ValueError("centers_per_input", "must be >= 1")
-        n = self.centers_per_input ** len(self.input_index)
-        if n > MAX_CENTERS:
-            raise ValueError("centers_per_input", f"gives {self.centers_per_input}^"
-                             f"{len(self.input_index)} = {n} centres, more than {MAX_CENTERS}")
-        for n in ("width", "w_max"):
+        if any(not 0 <= i < 16 for i in self.output_index) or \
+                len(set(self.output_index)) != len(self.output_index):
+            raise ValueError("output_index", "must be distinct state rows 0..15")
+        n = self.centers_per_input ** len(self.input_index) * 2 * len(self.output_index)
+        if n > MAX_WEIGHTS:
+            raise ValueError("centers_per_input", f"gives up to {n} weights "
+                             f"(centres x 2 x outputs), more than {MAX_WEIGHTS}")
+        for n in ("width", "w_max", "p0_weight"):
             if getattr(self, n) <= 0:
                 raise ValueError(n, "must be > 0")
-        for n in ("tau", "threshold"):
-            if getattr(self, n) < 0:
-                raise ValueError(n, "must be >= 0")
+        if self.threshold < 0:
+            raise ValueError("threshold", "must be >= 0")
 
 
 def rbf_grid(cfg: RBFNNConfig) -> np.ndarray:
     """The centres c_j of eq. 38: a grid over [-1, 1] per (scaled) input, one row per centre."""
     grid = np.linspace(-1.0, 1.0, cfg.centers_per_input) if cfg.centers_per_input > 1 else [0.0]
     return np.array(list(itertools.product(grid, repeat=len(cfg.input_index))))
+
+
+def regressor_table(cfg: RBFNNConfig, A: np.ndarray) -> np.ndarray:
+    """The network's weights, one row each: (centre j, output position b, term t), t = 0 the
+    drift, 1 the motors' lag (only on a row the thrusts drive in the continuous-time A). The
+    weights' order in the ATSKF's bias vector after gamma."""
+    rows = []
+    for j in range(len(rbf_grid(cfg))):
+        for b, ob in enumerate(cfg.output_index):
+            rows.append((j, b, 0))
+            if cfg.motor_lag and np.any(A[ob, 12:16] != 0.0):
+                rows.append((j, b, 1))
+    return np.array(rows, dtype=float).reshape(-1, 3)

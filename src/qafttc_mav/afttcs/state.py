@@ -7,7 +7,9 @@ Python objects (controller.py) keep views of the same slots. Which object owns w
 - the estimator (eq. 12-29): x_bar, gamma, Px, Pg, V, res, res_cov, K_x, K_gamma (the filter,
   with its residual, its covariance and the gains after each cycle, as filterpy keeps them),
   xa (eq. 28's estimate after the last period) and unmodelled (the FDD's model terms);
-- the tracking law (eq. 30-44, 37-40, 51): xm, e1, r_shaped, ramping, K1, W;
+- the tracking law (eq. 30-44, 37-40, 51): xm, e1, r_shaped, ramping, K1, dhat (the RBFNN's
+  Delta-hat after the last period; its weights are gamma's entries after the four faults:
+  rbfnn.py);
 - the fault monitor: detected, announced (per motor), common (the thrust deficit common to all
   motors, and its announcement's counter);
 - the period itself: u_prev (the last command), count (periods flown, projection hits, and the
@@ -20,18 +22,18 @@ from ..layout import Slots, fields
 from ..model.rigid_body import BODY
 
 STATE = Slots("ST", "x_bar gamma Px Pg V res res_cov K_x K_gamma xa unmodelled "
-                    "xm e1 r_shaped ramping K1 W detected announced common u_prev count")
+                    "xm e1 r_shaped ramping K1 dhat f_model detected announced common u_prev count")
 ST = STATE.ids
 # count's entries
 N_PERIODS, N_CLIPPED, ACTIVE, APPLIED = range(4)
 
 CONSTANTS = Slots("CT", "Ad Bd R q0 fdd P BtP lo hi centers cc in_idx in_scale out_idx Amd "
-                        "Bmd r_step scal")
+                        "Bmd r_step reg scal")
 CT = CONSTANTS.ids
 
 # the scalars slot (CT.scal), entry by entry
-K = fields("K", "q_gamma adaptive alpha_min alpha_max u0 rate dead_zone dt n_adapt inv2b2 tau "
-                "w_max threshold gamma_max deadband u_max limit settle integral rbfnn "
+K = fields("K", "q_gamma adaptive alpha_min alpha_max u0 rate dead_zone dt n_adapt inv2b2 "
+                "w_max threshold gamma_max deadband u_max limit settle integral rbfnn modify "
                 "compensation F0 detect clear fdd ground")
 
 # the nominal parameters of the FDD's model terms (CT.fdd; kernels.model_terms): eq. 1's body
@@ -40,10 +42,10 @@ M = fields("M", BODY._fields + ("w", "kw", "fd_lo", "fd_hi", "F0", "dt", "unc", 
                                 "q_unmodelled", "q_missing"))
 
 # the output of one period (period.period)
-OUTPUT = Slots("O", "u gamma_hat x_abs e_norm events n_events thrust_margin")
+OUTPUT = Slots("O", "u gamma_hat x_abs e_norm events n_events thrust_margin dhat")
 O = OUTPUT.ids
 
 
-def output_layout():
+def output_layout(n_dhat: int):
     return OUTPUT.layout({"u": 4, "gamma_hat": 4, "x_abs": 16, "e_norm": 1, "events": 5,
-                          "n_events": 1, "thrust_margin": 1})
+                          "n_events": 1, "thrust_margin": 1, "dhat": n_dhat})

@@ -95,6 +95,29 @@ def thrust_margin(run: RunLog) -> float | None:
 AIRBORNE_M = 0.1          # "after take-off": from the first step the vehicle is above this
 
 
+def uncertainty_fit_ratio(run: RunLog) -> float | None:
+    """RMS |Delta-hat - Delta| / RMS |Delta| over the second half of the flight (the network's
+    output rows; Delta: model/model_error.py), on periods flown above AIRBORNE_M before any
+    crash. Null without a network, without the truth (MAVLink runs), or with no such period."""
+    dh, dt_ = run.delta_hat, run.delta_true
+    if dh is None or dt_ is None or dh.shape != dt_.shape or not dh.shape[1] \
+            or not np.isfinite(dh).any():
+        return None
+    n = len(run.t)
+    k = np.arange(n)
+    z = run.x[:, IZ]
+    up = np.zeros(n, dtype=bool)
+    up[:-1] = (z[:-1] > AIRBORNE_M) & (z[1:] > AIRBORNE_M)
+    keep = (k >= n // 2) & up & np.isfinite(dh).all(axis=1) & np.isfinite(dt_).all(axis=1)
+    if run.crashed and run.crash_time_s is not None:
+        keep &= run.t < run.crash_time_s
+    if not keep.any():
+        return None
+    den = float(np.sqrt(np.mean(np.sum(dt_[keep] ** 2, axis=1))))
+    num = float(np.sqrt(np.mean(np.sum((dh[keep] - dt_[keep]) ** 2, axis=1))))
+    return _num(num / den) if den > 0.0 else None
+
+
 def gamma_hat_range(run: RunLog) -> tuple[float | None, float | None]:
     """The smallest and largest LOE estimate over all motors and every step from take-off on
     (null without estimates, or if it never took off)."""
@@ -234,6 +257,7 @@ def controller_metrics(run: RunLog, twin: RunLog | None) -> dict:
         "thrust_margin": thrust_margin(run),
         "gamma_hat_min": gamma_hat_range(run)[0],
         "gamma_hat_max": gamma_hat_range(run)[1],
+        "uncertainty_fit_ratio": uncertainty_fit_ratio(run),
     }
 
 
@@ -323,7 +347,8 @@ def _rows(first: dict) -> list[tuple[str, tuple]]:
     rows += [(f"max overshoot {a} (m)", ("max_overshoot_m", a)) for a in AXES]
     rows += [("final error, last 2 s (m)", ("final_error_m",)),
              ("thrust margin, last 2 s (hover / max)", ("thrust_margin",)),
-             ("LOE estimate min", ("gamma_hat_min",)), ("LOE estimate max", ("gamma_hat_max",))]
+             ("LOE estimate min", ("gamma_hat_min",)), ("LOE estimate max", ("gamma_hat_max",)),
+             ("RBFNN fit (model error; 0 exact, 1 none)", ("uncertainty_fit_ratio",))]
     for i, f in enumerate(first["faults"]):
         tag = _fault_tag(f)
         rows += [(f"{tag} estimate error 2 s after", ("faults", i, "estimate_abs_error", "after_2s")),

@@ -12,7 +12,8 @@ A row holds the case's axes, the controller and, from the flight and its fault-f
 - ``false_detections``, ``false_alarm_max`` (as metrics.json);
 - ``peak_deviation_m`` (largest distance to the twin in the 10 s after onset) and per axis;
 - ``rms_x_m`` .. ``rms_psi_rad``, ``max_overshoot_{x,y,z}_m``, ``final_error_m``,
-  ``thrust_margin``, ``gamma_hat_min`` and ``gamma_hat_max`` (as metrics.json);
+  ``thrust_margin``, ``gamma_hat_min``, ``gamma_hat_max`` and ``uncertainty_fit_ratio`` (as
+  metrics.json);
 - the uncertainty it flew: ``plant``, ``mass_scale``, ``thrust_gain_scale`` (the mean of the
   four motors'), ``inertia_scale`` (Campaign.case_axes);
 - ``error``: the exception's text for a task that raised (its other results null).
@@ -47,7 +48,7 @@ RESULT_COLUMNS = ("crashed", "crash_time_s", "detection_delay_s", "isolated",
                   "peak_deviation_m", "peak_deviation_x_m", "peak_deviation_y_m",
                   "peak_deviation_z_m", "rms_x_m", "rms_y_m", "rms_z_m", "rms_psi_rad",
                   "max_overshoot_x_m", "max_overshoot_y_m", "max_overshoot_z_m", "final_error_m",
-                  "thrust_margin", "gamma_hat_min", "gamma_hat_max",
+                  "thrust_margin", "gamma_hat_min", "gamma_hat_max", "uncertainty_fit_ratio",
                   "flight_s", "error")
 AXIS_COLUMNS = ("motor", "n_motors", "loe", "onset_s", "delta_a", "seed", "plant", "mass_scale",
                 "thrust_gain_scale", "inertia_scale")
@@ -197,6 +198,7 @@ def row_of(case: Case, controller: str, run: RunLog, twin: RunLog | None,
         "final_error_m": _f(cm["final_error_m"]),
         "thrust_margin": _f(cm["thrust_margin"]), "gamma_hat_min": _f(cm["gamma_hat_min"]),
         "gamma_hat_max": _f(cm["gamma_hat_max"]),
+        "uncertainty_fit_ratio": _f(cm["uncertainty_fit_ratio"]),
         "flight_s": float(run.t[-1] + (run.t[1] - run.t[0])) if len(run.t) > 1 else 0.0,
         "error": None,
     }

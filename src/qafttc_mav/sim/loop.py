@@ -35,20 +35,21 @@ STRETCH = 500          # periods at most in one call
 
 
 @njit(cache=True)
-def fly_stretch(k0, k1, dt, r, noise, plant, plant_consts, ctrl, rec, with_gamma_hat, res):
+def fly_stretch(k0, k1, dt, r, noise, plant, plant_consts, ctrl, rec, with_gamma_hat, with_delta,
+                res):
     """Periods k0 .. k1-1 at the reference ``r``. ``plant`` is the plant's (x, gamma,
     u_applied), updated in place; ``plant_consts`` (umax, parameters, coupling, h, substeps,
     rigid, crashed) the rest of control_period's arguments, ``rigid`` the rigid-body plant's own
     state (vehicle/rigid_plant.py, updated in place: its period flies) or empty (the nonlinear
     plant's); ``ctrl`` the controller's buffers
     (state, its table, constants, theirs, output, its table: period.period's); ``rec`` the
-    record's (t, r, x, u, gamma, gamma-hat, thrust margin) arrays, whose rows k0.. are written. Writes the
+    record's (t, r, x, u, gamma, gamma-hat, thrust margin, Delta-hat) arrays, whose rows k0.. are written. Writes the
     results vector ``res`` (R_*: the next period, the plant's event and value from
     control_period, on_ground)."""
     x, gamma, u_applied = plant
     umax, P, hc, h, n_sub, rigid, crashed = plant_consts
     S, LS, C, LC, out, LO = ctrl
-    rec_t, rec_r, rec_x, rec_u, rec_gamma, rec_gamma_hat, rec_margin = rec
+    rec_t, rec_r, rec_x, rec_u, rec_gamma, rec_gamma_hat, rec_margin, rec_dhat = rec
     inputs = np.empty((1, 4))
     known = np.ones(1)
     u = vec(out, LO, O.u)
@@ -65,6 +66,8 @@ def fly_stretch(k0, k1, dt, r, noise, plant, plant_consts, ctrl, rec, with_gamma
         if with_gamma_hat:
             rec_gamma_hat[k] = vec(out, LO, O.gamma_hat)
             rec_margin[k] = vec(out, LO, O.thrust_margin)[0]
+        if rec_dhat.shape[1] and with_delta:
+            rec_dhat[k] = vec(out, LO, O.dhat)
         if rigid.shape[0] == 0:
             event, value, on_ground = control_period(x, u, gamma, umax, u_applied, P, hc, h,
                                                      n_sub, crashed)

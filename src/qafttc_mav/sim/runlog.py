@@ -28,6 +28,11 @@ class RunLog:
     detections: list[FddEvent] = field(default_factory=list)
     # (N,) hover thrust over the maximum as the FDD estimates it (NaN for mrac; None: not recorded)
     thrust_margin: np.ndarray | None = None
+    # (N, rows) the RBFNN's model error Delta-hat on its output rows for the period from t (NaN
+    # without a network) and the truth's (model/model_error.py); None: not recorded (MAVLink
+    # runs: the wire carries no true thrust)
+    delta_hat: np.ndarray | None = None
+    delta_true: np.ndarray | None = None
 
     @property
     def pwm_us(self) -> np.ndarray:
@@ -37,7 +42,7 @@ class RunLog:
 class RunRecorder:
     """Collects rows step by step, then freezes them into a RunLog."""
 
-    def __init__(self, controller: str, n_steps: int, pwm_max: float):
+    def __init__(self, controller: str, n_steps: int, pwm_max: float, n_delta: int = 0):
         self.controller = controller
         self.pwm_max = pwm_max
         self.t = np.zeros(n_steps)
@@ -47,9 +52,10 @@ class RunRecorder:
         self.gamma = np.zeros((n_steps, 4))
         self.gamma_hat = np.full((n_steps, 4), np.nan)
         self.thrust_margin = np.full(n_steps, np.nan)
+        self.delta_hat = np.full((n_steps, n_delta), np.nan)
         self.k = 0
 
-    def add(self, t, r, x, u, gamma, gamma_hat, thrust_margin=None) -> None:
+    def add(self, t, r, x, u, gamma, gamma_hat, thrust_margin=None, delta_hat=None) -> None:
         k = self.k
         self.t[k] = t
         self.r[k] = r
@@ -60,13 +66,16 @@ class RunRecorder:
             self.gamma_hat[k] = gamma_hat
         if thrust_margin is not None:
             self.thrust_margin[k] = thrust_margin
+        if delta_hat is not None:
+            self.delta_hat[k] = delta_hat
         self.k += 1
 
     def finish(self, crashed=False, crash_time_s=None, crash_reason="", fault_onsets=(),
-               detections=()) -> RunLog:
+               detections=(), delta_true=None) -> RunLog:
         k = self.k
         return RunLog(self.controller, self.t[:k], self.r[:k], self.x[:k], self.u[:k],
                       self.gamma[:k], self.gamma_hat[:k], crashed, crash_time_s, crash_reason,
                       list(fault_onsets), self.pwm_max, detections=list(detections),
-                      thrust_margin=self.thrust_margin[:k])
+                      thrust_margin=self.thrust_margin[:k], delta_hat=self.delta_hat[:k],
+                      delta_true=delta_true)
 

@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from ..afttcs.controller import ControllerConfig, Design, TrackingController, design
+from ..model.model_error import model_error_truth
 from ..params import VehicleConfig
 from ..scenario import Scenario
 from ..statevec import VehicleState
@@ -52,7 +53,9 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
                   initial=VehicleState.hover(scenario.initial_position_m,
                                              p.hover_thrust_n))
     n_steps = int(round(scenario.duration_s / p.dt_s))
-    rec = RunRecorder(kind, n_steps, p.pwm_input_max)
+    d = d if d is not None else design(p, ccfg, kind)
+    rows = ccfg.rbfnn.output_index
+    rec = RunRecorder(kind, n_steps, p.pwm_input_max, len(rows))
     noise = plant.noise(n_steps)                  # what plant.measure() would draw, step by step
     plant_args = plant.stretch_args() if compiled_loop else None
     ctrl = None
@@ -86,8 +89,8 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
             fly_stretch(k, max(end, k + 1), p.dt_s, r, noise,
                         (plant.x, plant.gamma, plant.u_applied), (*plant_args, plant.crashed),
                         ctrl_args, (rec.t, rec.r, rec.x, rec.u, rec.gamma, rec.gamma_hat,
-                                     rec.thrust_margin),
-                        kind != "mrac", res)
+                                     rec.thrust_margin, rec.delta_hat),
+                        kind != "mrac", d.features.rbfnn, res)
             k_next = int(res[R_K])
             rec.k = k_next
             _add_detections(detections, (k_next - 1) * p.dt_s, ctrl.after_stretch())
@@ -99,7 +102,8 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
                 ctrl = TrackingController(p, ccfg, kind, y, d=d)
             info = ctrl.step(y, r, [plant.u_applied] if k else None)  # the input it applied
             _add_detections(detections, t, info.events)
-            rec.add(t, r, plant.x, info.u, plant.gamma, info.gamma_hat, info.thrust_margin)
+            rec.add(t, r, plant.x, info.u, plant.gamma, info.gamma_hat, info.thrust_margin,
+                    info.delta_hat)
             plant.step(info.u)
             k_next = k + 1
         if plant.crashed and crash_t is None:
@@ -108,8 +112,10 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
             for m in range(-(-k // PROGRESS_EVERY) * PROGRESS_EVERY, k_next, PROGRESS_EVERY):
                 progress(m / n_steps)
         k = k_next
-    return Flight(rec.finish(plant.crashed, crash_t, plant.crash_reason, onsets, detections),
-                  plant, ctrl)
+    truth = model_error_truth(rec.x[:rec.k], rec.u[:rec.k], rec.gamma[:rec.k], d.Ad, d.Bd,
+                              p.hover_input, p.hover_thrust_n, rows, p.dt_s)
+    return Flight(rec.finish(plant.crashed, crash_t, plant.crash_reason, onsets, detections,
+                             truth), plant, ctrl)
 
 
 def _add_detections(detections: list, t: float, events) -> None:
