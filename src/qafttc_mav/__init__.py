@@ -5,7 +5,7 @@ Layout (the controller side never imports :mod:`qafttc_mav.vehicle`):
 - :mod:`qafttc_mav.params`   -- physical parameters (frozen dataclasses from YAML), shared data
 - :mod:`qafttc_mav.vehicle`  -- the truth model: nonlinear dynamics, motors, faults, plant
 - :mod:`qafttc_mav.model`    -- linear models of the paper (eq. 3-4, 7, 9-12, 30-31)
-- :mod:`qafttc_mav.afttcs`   -- ATSKF (eq. 12-29), MRAC (30-34, 41-44), RBFNN (37-40, 43),
+- :mod:`qafttc_mav.afttcs`   -- ATSKF (eq. 12-29), MRAC (30-34, 41-44), RBFNN (37-40, learned by the ATSKF),
   fault compensation (50-51), controllers ``afttcs`` and ``mrac``
 - :mod:`qafttc_mav.scenario` -- scenario configs (references, faults, uncertainty)
 - :mod:`qafttc_mav.sim`      -- in-process closed loop (``qafttc-mav simulate``)

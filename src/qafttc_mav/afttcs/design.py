@@ -25,7 +25,7 @@ class Features:
     """The paper's three additions to conventional MRAC."""
 
     integral: bool        # eq. 30: the integral of the tracking error as a state
-    rbfnn: bool           # eq. 37-40, 43: reference model modified by the RBFNN
+    rbfnn: bool           # eq. 37-40: the RBFNN's model error (in the ATSKF; eq. 37 if configured)
     compensation: bool    # eq. 50-51: u / (1 - gamma-hat)
 
 
