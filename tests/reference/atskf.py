@@ -167,7 +167,22 @@ class ATSKF:
         self._selection()                       # caches whether Q^gamma is q I
         Pg_kk = self.Pg
         # fault filter prediction, eq. 14-15
-        if self.cfg.adaptive and self._qg_scalar is not None:
+        if self.p > N_GAMMA and self._qg_scalar is not None:
+            # the faults' block as below, the RBFNN's weights' variances floored alike
+            # (atskf_kernel._prediction)
+            q = N_GAMMA
+            Pg_pred = Pg_kk.copy()
+            if self.cfg.adaptive:
+                Pg_pred[:q, :q] = adapt_covariance(Pg_kk[:q, :q], self.cfg.alpha_min,
+                                                   self.cfg.alpha_max)
+                d = np.diag(Pg_kk)[q:]
+                low = d <= self.cfg.alpha_max
+                d2 = np.where(low, self.cfg.alpha_min + d * (self.cfg.alpha_max - self.cfg.alpha_min)
+                              / self.cfg.alpha_max, d)
+                Pg_pred[q:, q:] += np.diag(d2 - d)
+            Pg_pred = Pg_pred + self._qg_scalar * np.eye(self.p)
+            Pg_pred_inv = np.linalg.inv(Pg_pred)
+        elif self.cfg.adaptive and self._qg_scalar is not None:
             # P_pred = E diag(alpha' + q) E^T: its inverse comes with it
             alpha, vecs = adapted_eigen(Pg_kk, self.cfg.alpha_min, self.cfg.alpha_max)
             alpha = alpha + self._qg_scalar

@@ -262,24 +262,39 @@ def _prediction(A, B, Q, k, x_bar, gamma, Px, Pg, V, u, E, f):
             if A[i, j] != 0.0:
                 nz[i, cnt[i]] = j
                 cnt[i] += 1
-    # eq. 15 (eigenvalue floor) and the inverse of P^gamma_{k+1|k}
-    alpha, vecs = eigh_jacobi(Pg)
+    # eq. 15 (eigenvalue floor) and the inverse of P^gamma_{k+1|k}: on the faults' block; the
+    # RBFNN's weights after it get the same floor on their variances (a raise of the diagonal,
+    # which keeps the whole positive definite) and the inverse is then a Cholesky solve: an
+    # eigen-decomposition of the whole (12 x 12 with 8 weights) cost 27 us a period, 4 x 4 3 us
+    q = min(p, N_GAMMA)
+    alpha, vecs = eigh_jacobi(np.ascontiguousarray(Pg[:q, :q]))
     adaptive, amin, amax = k[K.adaptive] != 0.0, k[K.alpha_min], k[K.alpha_max]
-    for i in range(p):
+    for i in range(q):
         if adaptive and alpha[i] <= amax:
             alpha[i] = amin + alpha[i] * (amax - amin) / amax
         alpha[i] += k[K.q_gamma]
     Pg_pred = np.zeros((p, p))
     Pg_pred_inv = np.zeros((p, p))
-    for i in range(p):
-        for j in range(p):
+    for i in range(q):
+        for j in range(q):
             a_, b_ = 0.0, 0.0
-            for c in range(p):
+            for c in range(q):
                 vv = vecs[i, c] * vecs[j, c]
                 a_ += vv * alpha[c]
                 b_ += vv / alpha[c]
             Pg_pred[i, j] = a_
             Pg_pred_inv[i, j] = b_
+    if p > q:
+        for i in range(p):
+            for j in range(p):
+                if i >= q or j >= q:
+                    Pg_pred[i, j] = Pg[i, j]
+        for i in range(q, p):
+            d = Pg[i, i]
+            if adaptive and d <= amax:
+                d = amin + d * (amax - amin) / amax
+            Pg_pred[i, i] = d + k[K.q_gamma]
+        Pg_pred_inv = cholesky_solve(Pg_pred, np.eye(p))
     # eq. 24-25: W = A V + E, V_pred = W Pg Pg_pred^-1
     W = E.copy()
     add_sparse_product(W, A, nz, cnt, V)

@@ -18,7 +18,7 @@ eq. 43 (docs/design-choices.md, "RBFNN (eq. 37-40): what it learns and how").
 - Learning: the weights are parameters of the ATSKF's bias vector beside gamma (atskf_kernel:
   p = 4 + the number of weights), their column of E_k dt h_j phi_bt on row b; a Kalman filter on a
   model linear in its parameters is recursive least squares, with forgetting by eq. 15's
-  eigenvalue floor (the same as gamma's), and the cross-covariance with the thrust states that the filter propagates is what keeps the error
+  floor on their variances (atskf_kernel._prediction), and the cross-covariance with the thrust states that the filter propagates is what keeps the error
   from being absorbed by them. |W|_F <= ``w_max`` (a projection, Remark 3).
 - Eq. 37 (``modify_reference``): the reference model becomes x_m' = A_m x_m + B_m r + Delta-hat
   while |Delta-hat|_inf exceeds ``threshold`` (Remark 3). Off in configs/afttcs.yaml: with a
