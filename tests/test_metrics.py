@@ -256,6 +256,11 @@ def test_single_seed_table_shows_the_new_figures():
     for label in ("false detections", "max overshoot z (m)", "worst estimate error after 2 s",
                   "detection delay (s)", "rms error psi (rad)"):
         assert label in table
+    # the RBFNN's fit: shown when a controller has one, not as a row of "-" (MAVLink runs)
+    assert m["controllers"]["afttcs"]["uncertainty_fit_ratio"] is None
+    assert "RBFNN fit" not in table
+    m["controllers"]["afttcs"]["uncertainty_fit_ratio"] = 0.05
+    assert "RBFNN fit" in format_table(m)
 
 
 # ------------------------------------------------------------------ Recorder (MAVLink runs)

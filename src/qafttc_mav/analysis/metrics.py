@@ -362,6 +362,20 @@ def _rows(first: dict) -> list[tuple[str, tuple]]:
     return rows
 
 
+FIT_PATH = ("uncertainty_fit_ratio",)
+
+
+def _present(rows: list, ctrls: dict) -> list:
+    """``rows`` without the RBFNN's fit when no controller has one (no network, or a MAVLink
+    run: null there)."""
+    def has(c):
+        v = _get(c, FIT_PATH)
+        return v.get("mean") is not None if isinstance(v, dict) else v is not None
+    if any(has(c) for c in ctrls.values()):
+        return rows
+    return [r for r in rows if r[1] != FIT_PATH]
+
+
 def _get(tree, path):
     for p in path:
         if isinstance(p, int):
@@ -393,7 +407,7 @@ def format_table(metrics: dict) -> str:
         return lines[0]
     w = max(12, *(len(k) + 2 for k in ctrls))
     first = next(iter(ctrls.values()))
-    rows = _rows(first)
+    rows = _present(_rows(first), ctrls)
     lw = max(len(label) for label, _ in rows) + 2
     lines.append(f"{'':{lw}s}" + "".join(f"{k:>{w}s}" for k in ctrls))
     for label, path in rows:
@@ -423,7 +437,7 @@ def format_summary_table(metrics: dict) -> str:
         return lines[0]
     w = 10
     first = next(iter(summ.values()))
-    rows = _rows(first)
+    rows = _present(_rows(first), summ)
     lw = max(len(label) for label, _ in rows) + 2
     lines.append(f"{'':{lw}s}" + "".join(f"{k:>{3 * w}s}" for k in summ))
     lines.append(f"{'':{lw}s}" + f"{'mean':>{w}s}{'std':>{w}s}{'worst':>{w}s}" * len(summ))
