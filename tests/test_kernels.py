@@ -106,3 +106,29 @@ def test_cholesky_solve_matches_numpy_and_refuses_an_indefinite_matrix():
     np.testing.assert_allclose(cholesky_solve(S, B), np.linalg.solve(S, B), rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match="positive definite"):
         cholesky_solve(-S, B)
+
+
+def test_the_motor_lag_weights_match_the_reference(vcfg, ccfg):
+    """``rbfnn.motor_lag`` (off in configs/afttcs.yaml: not identifiable, docs/design-choices.md)
+    adds a lag weight on each thrust-driven output row: the compiled period and the numpy
+    reference give the same weights, Delta-hat and inputs with it, on phi'' and theta''."""
+    p = vcfg.vehicle
+    ccfg = dataclasses.replace(ccfg, rbfnn=dataclasses.replace(
+        ccfg.rbfnn, output_index=(1, 3, 7, 9), motor_lag=True))
+    d = design(p, ccfg, "afttcs")
+    plant = Plant(vcfg, delta_a=-0.3, seed=2)
+    y0 = plant.measure()
+    fast = TrackingController(p, ccfg, "afttcs", y0, d=d)
+    ref = ReferenceController(p, ccfg, "afttcs", y0, d=d)
+    assert fast.law.W.shape == (6,)                # 1, 3: drift; 7, 9: drift and lag
+    worst = 0.0
+    for k in range(600):
+        r = np.array([1.0 if k > 50 else 0.0, 0.5 if k > 200 else 0.0, 1.0, 0.0])
+        y = plant.measure()
+        a, b = fast.step(y, r), ref.step(y, r)
+        worst = max(worst, np.abs(a.u - b[0]).max(),
+                    np.abs(fast.law.W - ref.filter.gamma[4:]).max(),
+                    np.abs(fast.law.dhat - ref.rbfnn.dhat).max())
+        plant.step(a.u)
+    assert np.abs(ref.filter.gamma[[7, 9]]).max() > 1e-4      # the lag weights moved
+    assert worst < 1e-10
