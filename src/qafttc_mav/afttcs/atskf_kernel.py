@@ -237,15 +237,13 @@ def project_box(g_all, Pg_all):
     out[:p] = best
     n_all = g_all.shape[0]
     if n_all > p:
-        d = np.empty((p, 1))
+        z = np.zeros(p)                            # P_gg^-1 (gamma - g_gamma), W = P_gg^-1
         for i in range(p):
-            d[i, 0] = best[i] - g[i]
-        z = cholesky_solve(Pg, d)                  # P_gg^-1 (gamma - g_gamma)
-        for i in range(p, n_all):
-            v = 0.0
             for j in range(p):
-                v += Pg_all[i, j] * z[j, 0]
-            out[i] += v
+                z[i] += W[i, j] * (best[j] - g[j])
+        for i in range(p, n_all):
+            for j in range(p):
+                out[i] += Pg_all[i, j] * z[j]
     return out
 
 

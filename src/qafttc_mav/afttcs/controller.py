@@ -29,6 +29,7 @@ from ..statevec import NA, NP, NY
 from .config import ControllerConfig, load_controller_config
 from .design import CONTROLLER_FEATURES, CONTROLLER_KINDS, Design, Features, design
 from .mrac import gain_bounds
+from .atskf_kernel import N_GAMMA
 from .period import period, plan
 from .rbfnn import rbf_grid, regressor_table
 from .state import ACTIVE, APPLIED, CONSTANTS, K, N_CLIPPED, N_PERIODS, STATE, output_layout
@@ -65,7 +66,7 @@ def _state_buffer(d: Design, cfg: ControllerConfig, y0: np.ndarray):
     RBFNN's weights), the designed gains."""
     n = d.Am.shape[0]
     nw = len(_weights(d, cfg))
-    p = 4 + nw
+    p = N_GAMMA + nw
     buf = STATE.layout({
         "x_bar": NA, "gamma": p, "Px": (NA, NA), "Pg": (p, p), "V": (NA, p), "res": NP,
         "res_cov": (NP, NP), "K_x": (NA, NP), "K_gamma": (p, NP), "xa": NA, "unmodelled": 4,
@@ -74,7 +75,7 @@ def _state_buffer(d: Design, cfg: ControllerConfig, y0: np.ndarray):
         "common": 2, "u_prev": 4, "count": 4}).new()
     buf.view("x_bar")[:NP] = y0
     buf.view("Px")[...] = cfg.atskf.p0_state * np.eye(NA)
-    buf.view("Pg")[...] = np.diag([cfg.atskf.p0_gamma] * 4 + [cfg.rbfnn.p0_weight] * nw)
+    buf.view("Pg")[...] = np.diag([cfg.atskf.p0_gamma] * N_GAMMA + [cfg.rbfnn.p0_weight] * nw)
     buf.view("xa")[...] = buf.view("x_bar") + buf.view("V") @ buf.view("gamma")   # eq. 28
     buf.view("K1")[...] = d.K1
     return buf
@@ -139,7 +140,7 @@ class Estimator(_Views):
         super().__init__(state)
         self.x = state.view("xa")
         self.bias = self.gamma                 # the bias vector: gamma, then the RBFNN's weights
-        self.gamma = self.bias[:4]
+        self.gamma = self.bias[:N_GAMMA]
 
 
 class TrackingLaw(_Views):
@@ -153,7 +154,7 @@ class TrackingLaw(_Views):
     def __init__(self, state):
         super().__init__(state)
         self._count = state.view("count")
-        self.W = state.view("gamma")[4:]
+        self.W = state.view("gamma")[N_GAMMA:]
 
     @property
     def bound_hits(self) -> int:

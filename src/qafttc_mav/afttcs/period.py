@@ -58,16 +58,13 @@ def estimate(S, LS, C, LC, y, u, known, last, c, s, learn):
     du = np.empty(nu)
     for j in range(nu):
         du[j] = u[j] - k[K.u0]
-    p = gamma.shape[0]
     f_model, f_rate = vec(S, LS, ST.f_model), np.zeros(4)
-    if p > N_GAMMA:
-        motor_rate(f_model, u, gamma, C, LC, f_rate)
-    E = bias_matrix(xa, f_model, f_rate, u, A, C, LC, p)
+    E = bias_matrix(xa, f_model, u, gamma, A, C, LC, f_rate)
     if last:
         atskf_step(S, LS, C, LC, A, Q, f, du, y, E, learn)
     else:
         atskf_predict(S, LS, C, LC, A, Q, f, du, E)
-    if p > N_GAMMA:
+    if gamma.shape[0] > N_GAMMA:
         f_model += k[K.dt] * f_rate
         norm = np.sqrt((gamma[N_GAMMA:] ** 2).sum())   # the weights' bound (Remark 3)
         if norm > k[K.w_max]:
@@ -90,20 +87,30 @@ def motor_rate(f_model, u, gamma, C, LC, f_rate):
 
 
 @njit(cache=True)
-def bias_matrix(xa, f_model, f_rate, u, A, C, LC, p):
-    """E_k of the bias vector: eq. 10's -B U_k for the four faults, then the RBFNN's regressor
-    columns for its weights (kernels.rbfnn_terms, rbfnn_columns) at the estimate ``xa`` with
-    the motor model's thrusts ``f_model`` and their rate ``f_rate`` over the period."""
+def weight_terms(xa, f_model, u, gamma, A, C, LC, f_rate):
+    """The RBFNN's G (kernels.rbfnn_terms: Delta-hat = G W-hat) over a period with the input
+    ``u`` from the estimate ``xa`` and the motor model's thrusts ``f_model``; the model's rate
+    over the period into ``f_rate`` (:func:`motor_rate`)."""
+    motor_rate(f_model, u, gamma, C, LC, f_rate)
+    G = np.empty((vec(C, LC, CT.out_idx).shape[0], gamma.shape[0] - N_GAMMA))
+    rbfnn_terms(xa, f_model, f_rate, A, C, LC, G)
+    return G
+
+
+@njit(cache=True)
+def bias_matrix(xa, f_model, u, gamma, A, C, LC, f_rate):
+    """E_k of the bias vector ``gamma``: eq. 10's -B U_k for the four faults, then, with the
+    RBFNN, its weights' columns (kernels.rbfnn_columns of :func:`weight_terms`; the motor
+    model's rate into ``f_rate``)."""
     Bd = mat(C, LC, CT.Bd)
     n, nu = Bd.shape
+    p = gamma.shape[0]
     E = np.zeros((n, p))
     for i in range(n):
         for j in range(nu):
             E[i, j] = -Bd[i, j] * u[j]
     if p > N_GAMMA:
-        G = np.empty((vec(C, LC, CT.out_idx).shape[0], p - N_GAMMA))
-        rbfnn_terms(xa, f_model, f_rate, A, C, LC, G)
-        rbfnn_columns(G, C, LC, E, N_GAMMA)
+        rbfnn_columns(weight_terms(xa, f_model, u, gamma, A, C, LC, f_rate), C, LC, E, N_GAMMA)
     return E
 
 
@@ -112,15 +119,11 @@ def model_error(S, LS, C, LC, xa, u, dhat):
     """The RBFNN's Delta-hat (eq. 40) over the period with the input ``u`` (total) from the
     estimate ``xa``, on its output rows, into ``dhat``."""
     gamma = vec(S, LS, ST.gamma)
-    p = gamma.shape[0]
     dhat[:] = 0.0
-    if p == N_GAMMA:
+    if gamma.shape[0] == N_GAMMA:
         return
     A = heading_model(mat(C, LC, CT.Ad), np.cos(xa[IPSI]), np.sin(xa[IPSI]))
-    f_model, f_rate = vec(S, LS, ST.f_model), np.empty(4)
-    motor_rate(f_model, u, gamma, C, LC, f_rate)
-    G = np.empty((dhat.shape[0], p - N_GAMMA))
-    rbfnn_terms(xa, f_model, f_rate, A, C, LC, G)
+    G = weight_terms(xa, vec(S, LS, ST.f_model), u, gamma, A, C, LC, np.empty(4))
     dhat[:] = G @ gamma[N_GAMMA:]
 
 
@@ -233,7 +236,6 @@ def plan(S, LS, C, LC, u, r_cmd, n, rows):
     xa = vec(S, LS, ST.xa).copy()
     gam_all = vec(S, LS, ST.gamma).copy()
     gam = gam_all[:N_GAMMA].copy()
-    p = gam_all.shape[0]
     rs = vec(S, LS, ST.r_shaped).copy()
     r_step = vec(C, LC, CT.r_step)
     unmodelled = vec(S, LS, ST.unmodelled).copy()
@@ -247,17 +249,10 @@ def plan(S, LS, C, LC, u, r_cmd, n, rows):
         A = heading_model(Ad, c, s)
         _, f = model_terms(xa, gam, u, unmodelled, True, c, s, vec(C, LC, CT.q0),
                            vec(C, LC, CT.fdd))
-        nxt = A @ xa + Bd @ (u - k[K.u0]) + f
-        if p == N_GAMMA:
-            for i in range(16):
-                for m in range(4):
-                    nxt[i] -= Bd[i, m] * u[m] * gam[m]
-        else:                                      # the faults and the RBFNN's model error
-            f_rate = np.empty(4)
-            motor_rate(f_model, u, gam_all, C, LC, f_rate)
-            nxt += bias_matrix(xa, f_model, f_rate, u, A, C, LC, p) @ gam_all
-            f_model += k[K.dt] * f_rate
-        xa = nxt
+        f_rate = np.zeros(4)                       # the faults and the RBFNN's model error
+        xa = A @ xa + Bd @ (u - k[K.u0]) + f + bias_matrix(xa, f_model, u, gam_all, A, C, LC,
+                                                             f_rate) @ gam_all
+        f_model += k[K.dt] * f_rate
         for i in range(4):                         # the shaping of kernels.shape_reference
             want = r_cmd[i] - rs[i]
             if i == 3:

@@ -7,26 +7,24 @@ eq. 43 (docs/design-choices.md, "RBFNN (eq. 37-40): what it learns and how").
   estimate (``input_index`` / ``input_scale``); the centres are a grid over [-1, 1] per input.
 - Output, eq. 40, on each row b of ``output_index``: Delta-hat_b = sum_j h_j sum_t W_jbt
   phi_bt, the regressors phi_bt being the nominal model's own terms on that row: its drift
-  ((A - I) x)_b / dt, and where B acts on the row (the thrusts), its whole nominal rate
-  ((A - I) x + B du)_b / dt. The paper's delta A x = delta_a A x is then W = delta_a on the drift
-  (the linear plant), and the nonlinear plant's slower motor ((1 + delta_a) omega, its DC gain
-  kept) W = delta_a on the rate: each realisation is representable. The rate, not the input
-  term, because the input term is close to minus the drift whenever the motors settle (the two
-  weights were then determined only as a difference and ran to +-1); the rate is zero in
-  a steady state, so a fault (a steady thrust deficit) is not representable and stays gamma's.
-  The hidden layer lets W vary with the operating point.
+  ((A - I) x)_b / dt, with the thrusts of a nominal motor model driven by the inputs (not the
+  filter's estimate, whose noise is the innovation's), and with ``motor_lag`` on a row the
+  thrusts drive a second term, the same thrust entries of A on the model's thrust rate times
+  1 / omega (a motor slower or faster than the model's, to first order). The paper's
+  delta A x = delta_a A x is then every drift weight = delta_a. The hidden layer lets W vary
+  with the operating point.
 - Learning: the weights are parameters of the ATSKF's bias vector beside gamma (atskf_kernel:
-  p = 4 + the number of weights), their column of E_k dt h_j phi_bt on row b; a Kalman filter on a
-  model linear in its parameters is recursive least squares, with forgetting by eq. 15's
-  floor on their variances (atskf_kernel._prediction), and the cross-covariance with the thrust states that the filter propagates is what keeps the error
-  from being absorbed by them. |W|_F <= ``w_max`` (a projection, Remark 3).
+  p = 4 + the number of weights), their column of E_k dt h_j phi_bt on row b; a Kalman filter
+  on a model linear in its parameters is recursive least squares, here with the weights'
+  cross-covariance to the state propagated and forgetting by eq. 15's floor on their variances
+  (atskf_kernel._prediction). |W|_F <= ``w_max`` (a projection, Remark 3).
 - Eq. 37 (``modify_reference``): the reference model becomes x_m' = A_m x_m + B_m r + Delta-hat
   while |Delta-hat|_inf exceeds ``threshold`` (Remark 3). Off in configs/afttcs.yaml: with a
   Delta-hat that is right, the modified model is the slower uncertain plant and overshoots
   (README, "Results").
 
-The network's terms, each period, are compiled: afttcs/kernels.rbfnn_regressors; its numpy
-form is tests/reference/controller.py.
+The network's terms, each period, are compiled (afttcs/kernels.rbfnn_terms and rbfnn_columns,
+afttcs/period.weight_terms); its numpy form is tests/reference/controller.py.
 """
 
 from __future__ import annotations

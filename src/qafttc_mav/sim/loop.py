@@ -66,7 +66,7 @@ def fly_stretch(k0, k1, dt, r, noise, plant, plant_consts, ctrl, rec, with_gamma
         if with_gamma_hat:
             rec_gamma_hat[k] = vec(out, LO, O.gamma_hat)
             rec_margin[k] = vec(out, LO, O.thrust_margin)[0]
-        if rec_dhat.shape[1] and with_delta:
+        if with_delta:
             rec_dhat[k] = vec(out, LO, O.dhat)
         if rigid.shape[0] == 0:
             event, value, on_ground = control_period(x, u, gamma, umax, u_applied, P, hc, h,

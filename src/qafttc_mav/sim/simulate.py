@@ -113,7 +113,8 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
                 progress(m / n_steps)
         k = k_next
     truth = model_error_truth(rec.x[:rec.k], rec.u[:rec.k], rec.gamma[:rec.k], d.Ad, d.Bd,
-                              p.hover_input, p.hover_thrust_n, rows, p.dt_s)
+                              p.hover_input, p.hover_thrust_n, rows, p.dt_s) \
+        if d.features.rbfnn else None              # nothing to compare without a network
     return Flight(rec.finish(plant.crashed, crash_t, plant.crash_reason, onsets, detections,
                              truth), plant, ctrl)
 
