@@ -36,6 +36,7 @@ fdd:                              # where the ATSKF knows its input model is wro
   uncertainty: 0.4                # relative uncertainty of the entries delta A scales (scenario 1: 40 %)
   q_thrust_missing: 1.0           # Q^x of every thrust in a period whose applied input is unknown
   ground_height_m: 0.03           # measured height at or below this: in ground contact, gamma-hat not learned
+  spin_max_radps: 1.5             # |yaw rate| above this: spinning (eq. 1 has no gyroscopic terms), gamma-hat not learned
 rbfnn:                            # eq. 37-40; weights learned by the ATSKF (afttcs/rbfnn.py)
   input_index: [5, 7, 9, 11]      # z', phi', theta', psi'
   input_scale: [1.0, 1.0, 1.0, 1.0]
@@ -54,6 +55,21 @@ rbfnn:                            # eq. 37-40; weights learned by the ATSKF (aft
 compensation:                     # eq. 51
   gamma_max: 0.8
   deadband: 0.06
+relaxed_hover:                    # yaw given up after a motor loss (afttcs/relaxed_hover.py; rigid_body plant)
+  enabled: true
+  margin: 0.05                    # hand over when a motor's capacity is below m g / 4 (3.43 N) less 5 % (LOE 0.55)
+  release: 0.15                   # hand back when every capacity is above m g / 4 and 15 %
+  hold_s: 0.04                    # either held this long
+  q_rate: 1.0                     # LQR weights: body rates p, q
+  q_direction: 100.0              # the thrust direction's error (30 lost LOE 0.9 after a 1.2 m step)
+  q_thrust: 0.01                  # the thrust differences F3 - F4, F1 - F2 (N^-2)
+  r_thrust: 1.0                   # their commands (N^-2)
+  position_gain: 0.83             # 1/s, position error -> velocity set-point
+  velocity_gain: 2.7              # 1/s, velocity error -> acceleration
+  integral_gain: 0.5              # 1/s^2, on the height error's integral (a thrust error; body-fixed ones turn with the spin)
+  integral_limit_m: 3.0           # m s (1.5 m/s^2: 15 % of the weight)
+  speed_max_mps: [1.0, 0.5]       # horizontal, vertical
+  tilt_max_deg: 15.0              # 25 lost LOE 0.9 after a 1.2 m step
 envelope:                         # set-points outside are rejected (companion)
   xy_max_m: 5.0
   z_min_m: 0.3

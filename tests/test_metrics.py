@@ -343,7 +343,7 @@ def test_simulate_hover_two_seeds(tmp_path):
         assert set(s) == {"rms_error_m", "crashed", "faults", "false_alarm_max",
                           "false_detections", "max_overshoot_m", "final_error_m",
                           "thrust_margin", "gamma_hat_min", "gamma_hat_max",
-                          "uncertainty_fit_ratio"}
+                          "uncertainty_fit_ratio", "reconfigured_at_s"}
         assert set(s["final_error_m"]) == leaf and s["final_error_m"]["n"] == 2
         assert all(set(v) == leaf for v in s["rms_error_m"].values())
         assert set(s["crashed"]) == {"count", "any", "n"} and s["crashed"]["n"] == 2

@@ -16,7 +16,7 @@ FAULT = {"t_s": 3.0, "motor": 2, "loe": 0.3}
 DURATION = 9.0
 CONTROLLER_KEYS = {"rms_error_m", "crashed", "faults", "false_alarm_max", "false_detections",
                    "max_overshoot_m", "final_error_m", "thrust_margin", "gamma_hat_min",
-                   "gamma_hat_max", "uncertainty_fit_ratio"}
+                   "gamma_hat_max", "uncertainty_fit_ratio", "reconfigured_at_s"}
 FAULT_KEYS = {"t_s", "motor", "loe", "estimate_abs_error", "time_to_within_0p05_s",
               "detection_delay_s", "peak_deviation_m"}
 STATE = ("x", "vx", "y", "vy", "z", "vz", "phi", "phi_rate", "theta", "theta_rate", "psi",

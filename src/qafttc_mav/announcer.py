@@ -14,7 +14,8 @@ NAMED_VALUE_FLOAT, mavlink/frames.fdd_event_value); the GCS's message window get
   never shown, and its clearing is not either).
 
 The common thrust deficit's event (kind "thrust") is already settled (THRUST_SETTLE_S) and is
-texted as it comes. Pure logic: no MAVLink, no clock of its own (the control period's time).
+texted as it comes, as are the hand-over to the relaxed hover and back ("yaw_free",
+"yaw_held": afttcs/controller.YawFree). Pure logic: no MAVLink, no clock of its own (the control period's time).
 """
 
 from __future__ import annotations
@@ -48,8 +49,8 @@ class FddAnnouncer:
     def step(self, t_s: float, loss, events) -> list[Detection]:
         out: list[Detection] = []
         for ev in events:
-            if ev.kind == "thrust":
-                out.append(ev)
+            if ev.kind in ("thrust", "yaw_free", "yaw_held"):
+                out.append(ev)          # already a settled decision: texted as it comes
                 continue
             m = self.motors[ev.motor - 1]
             if ev.kind == "clear":

@@ -70,6 +70,8 @@ class CompanionOptions:
     spin_s: float = 0.002                     # spin this long for the next state before sleeping
     signing_key: str | None = None            # MAVLink 2 signing (signing.py)
     predicted_blocks: int = PREDICTED_BLOCKS   # inputs predicted with each command (frames.py)
+    plant: str = "nonlinear"                  # the vehicle's dynamics: rigid_body flies the
+                                              # hand-over to the relaxed hover (relaxed_hover.py)
 
     @property
     def sysid(self) -> int:
@@ -89,6 +91,7 @@ VEHICLE_ONLY = frozenset({"ODOMETRY", "EXTENDED_SYS_STATE", "ACTUATOR_OUTPUT_STA
 
 # a state beyond these is not a quadrotor's: rejected, never flown on (e.g. 1e38 fields)
 STATE_MAX_POSITION_M, STATE_MAX_SPEED_MPS, STATE_MAX_RATE_RADPS = 1.0e4, 1.0e3, 1.0e3
+FDD_YAW_FREE_BIT = 1 << 4       # NAMED_VALUE_INT FDD: yaw given up (the SITL's router reads it)
 
 
 def _state_in_range(vals) -> bool:
@@ -108,6 +111,7 @@ class Companion:
             raise ValueError(f"predicted_blocks must be in 0..{PREDICTED_BLOCKS}, got "
                              f"{opts.predicted_blocks!r}")
         self.p = vcfg.vehicle
+        self.rotor = vcfg.rotor
         self.ccfg = ccfg
         self.opts = opts
         warm_up(vcfg, ccfg, (opts.controller,))   # kernels ready before the first state arrives
@@ -352,7 +356,9 @@ class Companion:
             return
         t0 = time.perf_counter()
         if self.ctrl is None:
-            self.ctrl = TrackingController(self.p, self.ccfg, self.opts.controller, y, d=self.design)
+            self.ctrl = TrackingController(self.p, self.ccfg, self.opts.controller, y, d=self.design,
+                                           yaw_free=self.opts.plant == "rigid_body",
+                                           rotor=self.rotor)
             self.announcer = FddAnnouncer(self.ccfg.detect_threshold)
             if self.opts.stats_path:
                 self._timing = self.ctrl.time_steps()
@@ -392,7 +398,8 @@ class Companion:
             self.link.queue(self.link.tx.named_value_float_encode(tb, name.encode(), value))
         if info.gamma_hat is not None:             # the texts a person reads (announcer.py)
             for ev in self.announcer.step(t_s, info.gamma_hat, info.events):
-                severity = M.MAV_SEVERITY_NOTICE if ev.kind == "thrust" else M.MAV_SEVERITY_WARNING
+                severity = {"thrust": M.MAV_SEVERITY_NOTICE, "yaw_free": M.MAV_SEVERITY_CRITICAL,
+                            "yaw_held": M.MAV_SEVERITY_NOTICE}.get(ev.kind, M.MAV_SEVERITY_WARNING)
                 self.link.queue(self.link.tx.statustext_encode(severity, fdd_text(ev)[:50].encode()))
         self._publish_fdd()
         # LOE and STATUSTEXT leave with the next answer (one datagram, one wake-up of the SITL),
@@ -414,11 +421,14 @@ class Companion:
         self._publish_fdd()
 
     def _publish_fdd(self) -> None:
-        """NAMED_VALUE_INT FDD: the motors diagnosed faulty (bit i-1: motor i), on change and 1 Hz."""
+        """NAMED_VALUE_INT FDD: the motors diagnosed faulty (bit i-1: motor i) and bit 4 while
+        yaw is given up (the relaxed hover flies), on change and 1 Hz."""
         mask = 0
         if self.ctrl is not None:
             for i, d in enumerate(self.ctrl.detected):
                 mask |= int(bool(d)) << i
+            if self.ctrl.yaw_free is not None and self.ctrl.yaw_free.active:
+                mask |= FDD_YAW_FREE_BIT
         now = time.monotonic()
         if mask != self._fdd_mask or now - self._fdd_sent >= 1.0:
             self._fdd_mask, self._fdd_sent = mask, now

@@ -11,11 +11,13 @@ from typing import NamedTuple
 class FddEvent(NamedTuple):
     """A detection or a clearing of the fault monitor, at the time of its control period, or
     its announcement of a thrust deficit common to every motor (not a fault: motor 0, kind
-    "thrust", ``gamma_hat`` the hover thrust as a fraction of the maximum)."""
+    "thrust", ``gamma_hat`` the hover thrust as a fraction of the maximum), or the hand-over to
+    the relaxed hover after a motor loss (kind "yaw_free": yaw given up, that motor's loss) and
+    back (kind "yaw_held"; afttcs/controller.YawFree)."""
 
     t_s: float
     motor: int                      # 1..4 (0: all motors, kind "thrust")
-    kind: str                       # "detect" (also a detected fault's estimate that moved), "clear", "thrust"
+    kind: str                       # "detect" (also a detected fault's estimate that moved), "clear", "thrust", "yaw_free", "yaw_held"
     gamma_hat: float | None = None  # a detection's loss (relative to the other motors); "thrust": the margin
 
 

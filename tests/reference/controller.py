@@ -249,7 +249,8 @@ class ReferenceController:
                 self.filter.predict(u - self.u0, E, A, Q, f)
             else:
                 self.filter.step(u - self.u0, y, E, A, Q, f,
-                                 learn=y[IZ] > self.cfg.fdd.ground_height_m and u.min() > 0.0)
+                                 learn=y[IZ] > self.cfg.fdd.ground_height_m and u.min() > 0.0
+                                 and abs(y[11]) <= self.cfg.fdd.spin_max_radps)
             if self.rbfnn is not None:
                 self.rbfnn.f_model = self.rbfnn.f_model + self.dt * f_rate
                 w = self.filter.gamma[4:]

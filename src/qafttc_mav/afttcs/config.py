@@ -11,6 +11,7 @@ from .atskf import ATSKFConfig
 from .compensation import CompensationConfig
 from .mrac import AdaptationConfig
 from .rbfnn import RBFNNConfig
+from .relaxed_hover import RelaxedHoverConfig
 
 DEFAULT_CONTROLLER_CONFIG = REPO_CONFIGS / "afttcs.yaml"
 
@@ -53,7 +54,9 @@ class FDDConfig:
     And where the model does not hold at all, the fault filter does not learn: with the measured
     height at or below ``ground_height_m`` the vehicle is in ground contact (the ground holds it;
     eq. 1 has no ground), and gamma-hat keeps its value while its covariance grows (eq. 14-15,
-    as for a lost state); the state filter runs on."""
+    as for a lost state); the state filter runs on. Likewise while the measured yaw rate is
+    above ``spin_max_radps``: eq. 1's rotational rows have no gyroscopic terms, and a vehicle
+    spinning after a motor loss (afttcs/relaxed_hover.py) is far outside them."""
 
     rate_margin: float
     q_thrust_unmodelled: float
@@ -61,8 +64,11 @@ class FDDConfig:
     uncertainty: float
     q_thrust_missing: float
     ground_height_m: float
+    spin_max_radps: float
 
     def validate(self) -> None:
+        if not self.spin_max_radps > 0:
+            raise ValueError("spin_max_radps", "must be > 0")
         if not 0 < self.rate_margin <= 1:
             raise ValueError("rate_margin", "must be within (0, 1]")
         for n in ("q_thrust_unmodelled", "uncertainty", "q_thrust_missing", "ground_height_m"):
@@ -100,6 +106,7 @@ class ControllerConfig:
     rbfnn: RBFNNConfig
     compensation: CompensationConfig
     envelope: EnvelopeConfig
+    relaxed_hover: RelaxedHoverConfig
     reference_rate_limit: tuple[float, float, float, float]  # shaping of r: x, y, z (m/s), psi (rad/s)
     integral_limit: float           # |e1| clamp (anti wind-up), m s
     integral_model_settled: float   # an axis integrates once |y_m - r| is below this (m, rad)

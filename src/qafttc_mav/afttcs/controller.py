@@ -24,7 +24,7 @@ import numpy as np
 
 from ..events import Detection
 from ..model.rigid_body import pack_body
-from ..params import VehicleParams
+from ..params import RotorParams, VehicleParams
 from ..statevec import NA, NP, NY
 from .config import ControllerConfig, load_controller_config
 from .design import CONTROLLER_FEATURES, CONTROLLER_KINDS, Design, Features, design
@@ -32,7 +32,9 @@ from .mrac import gain_bounds
 from .atskf_kernel import N_GAMMA
 from .period import period, plan
 from .rbfnn import rbf_grid, regressor_table
-from .state import ACTIVE, APPLIED, CONSTANTS, K, N_CLIPPED, N_PERIODS, STATE, output_layout
+from .relaxed_hover import RelaxedHover, yaw_balance_limit
+from .state import (ACTIVE, APPLIED, CONSTANTS, HOLD_GAMMA, K, N_CLIPPED, N_PERIODS, RESTART,
+                    STATE, output_layout)
 
 __all__ = ["TrackingController", "StepInfo", "ControllerConfig", "load_controller_config",
            "CONTROLLER_KINDS", "CONTROLLER_FEATURES", "Design", "Features", "design"]
@@ -51,6 +53,7 @@ class StepInfo:
     events: tuple[Detection, ...]  # the fault monitor's detections and clearings
     thrust_margin: float | None = None   # hover thrust over the maximum, as the FDD estimates it
     delta_hat: np.ndarray | None = None  # the RBFNN's model error on its output rows (None: no RBFNN)
+    yaw_free: bool = False               # the relaxed hover flies (yaw given up: YawFree)
 
 
 def _weights(d: Design, cfg: ControllerConfig) -> np.ndarray:
@@ -72,7 +75,7 @@ def _state_buffer(d: Design, cfg: ControllerConfig, y0: np.ndarray):
         "res_cov": (NP, NP), "K_x": (NA, NP), "K_gamma": (p, NP), "xa": NA, "unmodelled": 4,
         "xm": n, "e1": NY, "r_shaped": NY, "ramping": NY, "K1": d.K1.shape,
         "dhat": len(cfg.rbfnn.output_index), "f_model": 4, "detected": 4, "announced": 4,
-        "common": 2, "u_prev": 4, "count": 4}).new()
+        "common": 2, "u_prev": 4, "count": 6}).new()
     buf.view("x_bar")[:NP] = y0
     buf.view("Px")[...] = cfg.atskf.p0_state * np.eye(NA)
     buf.view("Pg")[...] = np.diag([cfg.atskf.p0_gamma] * N_GAMMA + [cfg.rbfnn.p0_weight] * nw)
@@ -102,7 +105,7 @@ def _constants(p: VehicleParams, cfg: ControllerConfig, d: Design, kind: str):
         "modify": d.features.rbfnn and nc.modify_reference,
         "compensation": d.features.compensation, "F0": p.hover_thrust_n,
         "detect": cfg.detect_threshold, "clear": cfg.clear_threshold, "fdd": kind != "mrac",
-        "ground": fc.ground_height_m}
+        "ground": fc.ground_height_m, "spin_max": fc.spin_max_radps}
     values = {
         "Ad": d.Ad, "Bd": d.Bd, "R": np.diag(ac.r_meas), "q0": np.array(ac.q_state),
         "fdd": np.array(fdd), "P": d.P, "BtP": d.B.T @ d.P, "lo": lo, "hi": hi,
@@ -209,11 +212,85 @@ class Predictor:
         return list(rows)
 
 
+class YawFree:
+    """The hand-over to the relaxed hover and back (relaxed_hover.py; docs/design-choices.md,
+    "Losing a motor: yaw given up"), once a period after the compiled period.
+
+    A motor's capacity (the thrust it gives at u_max) as the FDD sees it: (1 - gamma-hat) F-bar,
+    or, while the motor is commanded at u_max, the ATSKF's estimate of its thrust (which follows
+    a loss within a few periods, where gamma-hat takes a second). The hand-over, aloft: a
+    motor's capacity below a quarter of the weight, m g / 4 (1 - ``margin``), for ``hold_s``
+    (event "yaw_free", that motor, its LOE). The relaxed hover then flies with the capacities
+    (their means over the hold) and learns the faulted motor's from the body rates
+    (RelaxedHover.learn_capacity: the FDD's eq. 1 does not hold on a spinning vehicle). The
+    hand-back: every capacity above m g / 4 (1 + ``release``) for ``hold_s`` (event
+    "yaw_held"); the tracking law restarts at the vehicle. The ATSKF's state filter and the
+    fault monitor run throughout, on the inputs the vehicle applied; its fault filter holds its
+    estimate while yaw-free (eq. 1, its model, does not hold there)."""
+
+    def __init__(self, p: VehicleParams, cfg: ControllerConfig, rotor: RotorParams | None):
+        c = cfg.relaxed_hover
+        self.p = p
+        quarter = (1.0 - yaw_balance_limit(p)) * p.thrust_max_n     # m g / 4
+        self.low, self.high = quarter * (1.0 - c.margin), quarter * (1.0 + c.release)
+        self.limit = 1.0 - self.low / p.thrust_max_n       # the same as an LOE
+        self.hold = max(1, int(round(c.hold_s / p.dt_s)))
+        self.ground = cfg.fdd.ground_height_m
+        self.controller = RelaxedHover(p, c, rotor)
+        self.active = False
+        self.held = 0                   # periods the hand-over's (or hand-back's) condition held
+        self.motor = 0                  # the motor whose loss made the hand-over (1..4)
+        self.cap = np.full(4, p.thrust_max_n)
+        self.window = np.zeros(4)       # the capacities' sum over the condition's periods
+
+    @property
+    def watching(self) -> bool:
+        """Flying the relaxed hover, or counting towards the hand-over (Python each period)."""
+        return self.active or self.held > 0
+
+    def capacities(self, gamma: np.ndarray, thrusts: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Each motor's capacity this period (class doc), unfiltered."""
+        cap = (1.0 - np.clip(gamma, 0.0, 1.0)) * self.p.thrust_max_n
+        at_max = u >= self.p.pwm_input_max * (1.0 - 1e-9)
+        return np.where(at_max, np.minimum(cap, np.maximum(thrusts, 0.0)), cap)
+
+    def step(self, y: np.ndarray, r: np.ndarray, gamma: np.ndarray, thrusts: np.ndarray,
+             u_prev: np.ndarray) -> tuple[np.ndarray | None, tuple[Detection, ...]]:
+        """This period's relaxed-hover inputs (None: the tracking law's stand) and events;
+        ``u_prev`` the inputs the vehicle applied over the period that led to this state."""
+        now = self.capacities(gamma, thrusts, u_prev)
+        events: tuple[Detection, ...] = ()
+        if not self.active:
+            worst = int(np.argmin(now))
+            over = now[worst] < self.low and y[4] > self.ground
+            self.held = self.held + 1 if over else 0
+            self.window = self.window + now if over else np.zeros(4)
+            if self.held < self.hold:
+                return None, ()
+            self.active, self.held, self.motor = True, 0, worst + 1
+            self.cap = self.window / self.hold
+            self.window = np.zeros(4)
+            self.controller.start(thrusts, self.cap, worst)
+            loss = 1.0 - self.cap[worst] / self.p.thrust_max_n
+            events = (Detection(self.motor, "yaw_free", float(loss)),)
+        else:
+            self.cap = self.controller.cap
+            self.held = self.held + 1 if self.cap.min() > self.high else 0
+            if self.held >= self.hold:
+                self.active, self.held = False, 0
+                loss = 1.0 - self.cap[self.motor - 1] / self.p.thrust_max_n
+                return None, (Detection(self.motor, "yaw_held", float(loss)),)
+        return self.controller.step(y, r), events
+
+
 class TrackingController:
-    """One controller instance; call :meth:`step` once per control period."""
+    """One controller instance; call :meth:`step` once per control period. ``yaw_free``: it may
+    hand over to the relaxed hover after a motor loss (:class:`YawFree`; controllers with an
+    FDD, on a vehicle whose rotational dynamics are a rigid body's: ``rotor`` its rotors)."""
 
     def __init__(self, p: VehicleParams, cfg: ControllerConfig, kind: str, y0: np.ndarray,
-                 d: Design | None = None):
+                 d: Design | None = None, yaw_free: bool = False,
+                 rotor: RotorParams | None = None):
         self.p, self.cfg, self.kind = p, cfg, kind
         self.d = d if d is not None else design(p, cfg, kind)
         self.features = self.d.features
@@ -228,6 +305,15 @@ class TrackingController:
         self._count = self.state.view("count")
         self._timing: list[float] | None = None
         self._one, self._known_one = np.zeros((1, 4)), np.ones(1)   # the common period's input
+        self.yaw_free = YawFree(p, cfg, rotor) \
+            if yaw_free and cfg.relaxed_hover.enabled and kind != "mrac" else None
+
+    @property
+    def gamma_stop(self) -> float:
+        """The compiled loop stops a stretch when a motor's LOE estimate is above this, or a
+        command at u_max (the hand-over's condition is watched period by period in Python;
+        inf: no hand-over)."""
+        return self.yaw_free.limit if self.yaw_free is not None else float("inf")
 
     @property
     def steps(self) -> int:
@@ -256,7 +342,29 @@ class TrackingController:
                *self.out.args)
         if self._timing is not None:
             self._timing.append(perf_counter() - t0)
-        return self._info(self.monitor.events(self.out))
+        events = self.monitor.events(self.out)
+        if self.yaw_free is None:
+            return self._info(events)
+        yf = self.yaw_free
+        was = yf.active
+        u, more = yf.step(y, r, self.estimator.gamma, self.out.view("x_abs")[12:16], inputs[-1])
+        if u is not None:
+            self.out.view("u")[:] = u
+            self.u_prev[:] = u
+        elif was:                             # handed back: the law restarts at the vehicle
+            self._restart_law(y)
+        # yaw-free, eq. 1 does not hold: the fault filter holds its estimate (the next periods)
+        self._count[HOLD_GAMMA] = 1.0 if yf.active else 0.0
+        return self._info(events + more)
+
+    def _restart_law(self, y: np.ndarray) -> None:
+        """The tracking law from the vehicle as it is (after the relaxed hover): the designed
+        gains, no integral, the shaped reference at the measured outputs, the reference model
+        at the vehicle (the next period, as at a controller's first)."""
+        self.law.K1[...] = self.d.K1
+        self.law.e1[...] = 0.0
+        self.law.r_shaped[:] = (y[0], y[2], y[4], self.estimator.x[10])
+        self._count[RESTART] = 1.0
 
     def _inputs(self, applied) -> tuple[np.ndarray, np.ndarray]:
         """The period kernel's ``inputs`` and ``known`` for :meth:`step`'s ``applied``."""
@@ -285,7 +393,8 @@ class TrackingController:
             return StepInfo(u, None, x_abs, e_norm, False, ())
         return StepInfo(u, o.view("gamma_hat").copy(), x_abs, e_norm,
                         self.law.rbfnn_applied, events, float(o.view("thrust_margin")[0]),
-                        o.view("dhat").copy() if self.features.rbfnn else None)
+                        o.view("dhat").copy() if self.features.rbfnn else None,
+                        self.yaw_free is not None and self.yaw_free.active)
 
     def predicted_inputs(self, u: np.ndarray, r: np.ndarray, n: int) -> list[np.ndarray]:
         """The inputs for the ``n`` periods after this one's, if no state came (Predictor)."""
@@ -295,7 +404,10 @@ class TrackingController:
     def stretch_args(self) -> tuple | None:
         """The period kernel's buffers (state, its table, constants, theirs, output, its table)
         once the first period has initialised the controller, else None."""
-        if not self.steps:
+        yf = self.yaw_free
+        if not self.steps or (yf is not None and (yf.watching or
+                                                  self.estimator.gamma.max() > yf.limit or
+                                                  self.u_prev.max() >= self.p.pwm_input_max)):
             return None
         return self.state.args + self.consts.args + self.out.args
 

@@ -11,7 +11,8 @@ where its input is not known), and makes, in this order:
    estimate's heading, Q^x_k and eq. 1's remainder f_k (kernels.model_terms) and E_k = -B U_k
    (eq. 10) of the input applied in it; an unknown input is taken as the last one known (the
    vehicle holds its last command). The fault filter is corrected only where its model holds:
-   not in ground contact, not with a motor commanded to zero (FDDConfig); its estimate stays
+   not in ground contact, not spinning, not in yaw-free flight (controller.YawFree), not with a
+   motor commanded to zero (FDDConfig); its estimate stays
    in its range (atskf_kernel.project_box);
 3. eq. 28's estimate;
 4. the tracking law (kernels.law: shaping, eq. 30-44, 37-40, 51);
@@ -21,7 +22,8 @@ where its input is not known), and makes, in this order:
    the clear threshold.
 
 The first period of a controller initialises (its state is the filter's initial estimate: no
-ATSKF cycle; the reference model starts at the vehicle). :func:`plan` is the inputs the law
+ATSKF cycle; the reference model starts at the vehicle); a period after a restart of the law
+(controller.py, after the relaxed hover) starts the reference model at the vehicle too. :func:`plan` is the inputs the law
 would command over the next periods if no state came (docs/design-choices.md, "Predicted
 inputs"). No kernel returns an array to Python (numba boxes it through a Python call, in which a
 pending SIGINT/SIGTERM handler raises and numba then crashes the process): each writes into the
@@ -38,7 +40,7 @@ from ..statevec import IPSI, IZ
 from .atskf_kernel import N_GAMMA, atskf_predict, atskf_step
 from .kernels import (common_mode, heading_model, law, limited, model_terms, rbfnn_columns,
                       rbfnn_terms, relative_loss, tracking_error, wrap)
-from .state import CT, K, O, ST, N_PERIODS
+from .state import CT, K, O, ST, HOLD_GAMMA, N_PERIODS, RESTART
 
 
 @njit(cache=True)
@@ -193,6 +195,8 @@ def period(S, LS, C, LC, y_meas, r_cmd, inputs, n_inputs, known, out, LO):
         guess = u_prev.copy()
         c, s = np.cos(xa[IPSI]), np.sin(xa[IPSI])
         aloft = y[IZ] > k[K.ground]                       # not in ground contact (FDDConfig)
+        aloft = aloft and abs(y[IPSI + 1]) <= k[K.spin_max]   # nor spinning,
+        aloft = aloft and count[HOLD_GAMMA] == 0.0            # nor flying yaw-free
         for j in range(n_inputs):
             u = inputs[j] if known[j] != 0.0 else guess
             learn = aloft and u.min() > 0.0               # a motor commanded to zero: no E column
@@ -203,7 +207,9 @@ def period(S, LS, C, LC, y_meas, r_cmd, inputs, n_inputs, known, out, LO):
     gh[:] = vec(S, LS, ST.gamma)[:N_GAMMA]
     # this period's common thrust deficit: eq. 51 compensates it, the monitor reports it
     common = common_mode(gh, vec(S, LS, ST.common)[0], k[K.detect])
-    u, e_norm = law(S, LS, C, LC, xa, r_cmd, gh, common, first)
+    restart = count[RESTART] != 0.0                       # the law restarted (controller.py)
+    count[RESTART] = 0.0
+    u, e_norm = law(S, LS, C, LC, xa, r_cmd, gh, common, first or restart)
     u_prev[:] = u
     # the model error the filter will predict over this period (this estimate, this command);
     # the next period's law adds it to the reference model (eq. 37)

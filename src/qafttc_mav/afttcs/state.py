@@ -12,8 +12,9 @@ Python objects (controller.py) keep views of the same slots. Which object owns w
   rbfnn.py);
 - the fault monitor: detected, announced (per motor), common (the thrust deficit common to all
   motors, and its announcement's counter);
-- the period itself: u_prev (the last command), count (periods flown, projection hits, and the
-  last period's adaptation and RBFNN flags).
+- the period itself: u_prev (the last command), count (periods flown, projection hits, the
+  last period's adaptation and RBFNN flags, a restart of the law asked for (controller.py's
+  hand-back from the relaxed hover) and whether the fault filter is held (yaw-free flight)).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ STATE = Slots("ST", "x_bar gamma Px Pg V res res_cov K_x K_gamma xa unmodelled "
                     "xm e1 r_shaped ramping K1 dhat f_model detected announced common u_prev count")
 ST = STATE.ids
 # count's entries
-N_PERIODS, N_CLIPPED, ACTIVE, APPLIED = range(4)
+N_PERIODS, N_CLIPPED, ACTIVE, APPLIED, RESTART, HOLD_GAMMA = range(6)
 
 CONSTANTS = Slots("CT", "Ad Bd R q0 fdd P BtP lo hi centers cc in_idx in_scale out_idx Amd "
                         "Bmd r_step reg scal")
@@ -34,7 +35,7 @@ CT = CONSTANTS.ids
 # the scalars slot (CT.scal), entry by entry
 K = fields("K", "q_gamma adaptive alpha_min alpha_max u0 rate dead_zone dt n_adapt inv2b2 "
                 "w_max threshold gamma_max deadband u_max limit settle integral rbfnn modify "
-                "compensation F0 detect clear fdd ground")
+                "compensation F0 detect clear fdd ground spin_max")
 
 # the nominal parameters of the FDD's model terms (CT.fdd; kernels.model_terms): eq. 1's body
 # parameters first, as model.rigid_body.BODY lays them out, then the motors and the FDD settings

@@ -9,6 +9,8 @@ Per controller:
   2 s after any fault onset.
 - ``false_detections``: number of FDD "detect" events naming a motor whose true gamma is 0 at the
   event's step.
+- ``reconfigured_at_s``: the time of the first hand-over to yaw-free flight after a motor loss
+  (event "yaw_free": afttcs/relaxed_hover.py), null if none.
 - ``max_overshoot_m`` {x, y, z}: per axis, the largest excursion beyond a reference step's target,
   in the step's direction, from the step until the next step on that axis (or the end). A step is
   a control step where the reference on that axis changes (the initial reference is no step); an
@@ -225,6 +227,12 @@ def false_detections(run: RunLog) -> int | None:
     return count
 
 
+def reconfigured_at(run: RunLog) -> float | None:
+    """The first "yaw_free" event's time (the hand-over to the relaxed hover), None if none."""
+    times = [ev.t_s for ev in run.detections if ev.kind == "yaw_free"]
+    return float(min(times)) if times else None
+
+
 def max_overshoot(run: RunLog) -> dict:
     """Per axis, the largest excursion beyond a reference step's target in the step's direction,
     before the next step on that axis (0.0 if it never passes the target or there is no step)."""
@@ -254,6 +262,7 @@ def controller_metrics(run: RunLog, twin: RunLog | None) -> dict:
         "false_detections": false_detections(run),
         "max_overshoot_m": max_overshoot(run),
         "final_error_m": final_error(run),
+        "reconfigured_at_s": reconfigured_at(run),
         "thrust_margin": thrust_margin(run),
         "gamma_hat_min": gamma_hat_range(run)[0],
         "gamma_hat_max": gamma_hat_range(run)[1],

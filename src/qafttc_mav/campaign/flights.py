@@ -12,8 +12,9 @@ A row holds the case's axes, the controller and, from the flight and its fault-f
 - ``false_detections``, ``false_alarm_max`` (as metrics.json);
 - ``peak_deviation_m`` (largest distance to the twin in the 10 s after onset) and per axis;
 - ``rms_x_m`` .. ``rms_psi_rad``, ``max_overshoot_{x,y,z}_m``, ``final_error_m``,
-  ``thrust_margin``, ``gamma_hat_min``, ``gamma_hat_max`` and ``uncertainty_fit_ratio`` (as
-  metrics.json);
+  ``thrust_margin``, ``gamma_hat_min``, ``gamma_hat_max``, ``uncertainty_fit_ratio`` and
+  ``reconfigured_at_s`` (as metrics.json), ``reconfigured`` (the companion handed over to
+  yaw-free flight);
 - the uncertainty it flew: ``plant``, ``mass_scale``, ``thrust_gain_scale`` (the mean of the
   four motors'), ``inertia_scale`` (Campaign.case_axes);
 - ``error``: the exception's text for a task that raised (its other results null).
@@ -49,7 +50,7 @@ RESULT_COLUMNS = ("crashed", "crash_time_s", "detection_delay_s", "isolated",
                   "peak_deviation_z_m", "rms_x_m", "rms_y_m", "rms_z_m", "rms_psi_rad",
                   "max_overshoot_x_m", "max_overshoot_y_m", "max_overshoot_z_m", "final_error_m",
                   "thrust_margin", "gamma_hat_min", "gamma_hat_max", "uncertainty_fit_ratio",
-                  "flight_s", "error")
+                  "reconfigured", "reconfigured_at_s", "flight_s", "error")
 AXIS_COLUMNS = ("motor", "n_motors", "loe", "onset_s", "delta_a", "seed", "plant", "mass_scale",
                 "thrust_gain_scale", "inertia_scale")
 COLUMNS = ("case_id", "controller") + AXIS_COLUMNS + RESULT_COLUMNS
@@ -99,13 +100,16 @@ def _design(campaign_path: str, controller: str):
     return design(p=vcfg.vehicle, cfg=ccfg, kind=controller)
 
 
-_PAIRS: dict = {}        # controller -> LockstepPair of this worker process (mavlink transport)
+_PAIRS: dict = {}        # (controller, dynamics) -> LockstepPair of this worker process (mavlink)
 
 
-def _pair(controller: str):
-    pair = _PAIRS.get(controller)
+def _pair(controller: str, plant: str = "nonlinear"):
+    """This worker's pair for ``controller`` whose companion flies ``plant``'s dynamics (the
+    rigid body's hand-over to yaw-free flight, or eq. 1's: LockstepPair)."""
+    dynamics = "rigid_body" if plant == "rigid_body" else "nonlinear"
+    pair = _PAIRS.get((controller, dynamics))
     if pair is None:
-        pair = _PAIRS[controller] = LockstepPair(controller)
+        pair = _PAIRS[(controller, dynamics)] = LockstepPair(controller, plant=dynamics)
         # stopped when this worker exits: a process-pool worker runs multiprocessing's
         # finalizers but not atexit; a Ray worker or the main process runs atexit
         util.Finalize(pair, pair.close, exitpriority=10)
@@ -130,9 +134,10 @@ def fly(campaign: Campaign, case: Case | None, controller: str, twin_key, vcfg, 
         sc = campaign.flight(case)
     if transport == "mavlink":
         try:
-            return _pair(controller).fly(sc, case.seed)
+            return _pair(controller, sc.plant).fly(sc, case.seed)
         except Exception:
-            bad = _PAIRS.pop(controller, None)     # a pair that failed is replaced
+            bad = _PAIRS.pop((controller, "rigid_body" if sc.plant == "rigid_body"
+                              else "nonlinear"), None)     # a pair that failed is replaced
             if bad is not None:
                 bad.close()
             raise
@@ -199,6 +204,8 @@ def row_of(case: Case, controller: str, run: RunLog, twin: RunLog | None,
         "thrust_margin": _f(cm["thrust_margin"]), "gamma_hat_min": _f(cm["gamma_hat_min"]),
         "gamma_hat_max": _f(cm["gamma_hat_max"]),
         "uncertainty_fit_ratio": _f(cm["uncertainty_fit_ratio"]),
+        "reconfigured": cm["reconfigured_at_s"] is not None,
+        "reconfigured_at_s": _f(cm["reconfigured_at_s"]),
         "flight_s": float(run.t[-1] + (run.t[1] - run.t[0])) if len(run.t) > 1 else 0.0,
         "error": None,
     }

@@ -5,6 +5,7 @@ from __future__ import annotations
 from ..mavlink.ids import PREDICTED_BLOCKS
 from .options import (LOE_INTERVAL, MAX_IDLE, PREDICTED, SYSID, LazyChoices, address,
                       controller_kinds, instance)
+from .sitl import plant_kind
 
 
 def cmd_companion(args) -> int:
@@ -17,7 +18,7 @@ def cmd_companion(args) -> int:
                             remote=args.remote, max_idle_s=args.max_idle, stats_path=args.stats,
                             counters_path=args.counters, loe_interval_s=args.loe_interval,
                             signing_key=args.signing_key, predicted_blocks=args.predict,
-                            vehicle_sysid=args.vehicle_sysid)
+                            vehicle_sysid=args.vehicle_sysid, plant=args.plant)
     return Companion(vcfg, ccfg, opts).run()
 
 
@@ -46,6 +47,11 @@ def add_parser(sub) -> None:
                    "default %d), which a real-time vehicle flies on while answers are late or "
                    "lost; a lockstep vehicle uses none (scripted lockstep runs pass 0)"
                    % (PREDICTED_BLOCKS, PREDICTED_BLOCKS))
+    c.add_argument("--plant", type=plant_kind, default="nonlinear", metavar="KIND",
+                   help="the vehicle's dynamics, as the SITL's --plant: rigid_body (or a real "
+                   "vehicle) flies the hand-over to yaw-free flight after a motor loss beyond "
+                   "the yaw-balanced envelope; nonlinear and linear (eq. 1, no gyroscopic "
+                   "terms) do not (default nonlinear)")
     c.add_argument("--stats", help="write timing statistics (JSON) here on exit")
     c.add_argument("--counters", metavar="FILE", help="write the link's counters (JSON) here, "
                    "once a second and on exit")

@@ -167,10 +167,16 @@ THRUST_MARGIN_NAME = "THR_MARGIN"   # NAMED_VALUE_FLOAT: hover thrust over the m
 
 def fdd_text(ev, t_s: float | None = None) -> str:
     """"FDD: motor 4 LOE 0.40" (a detection) / "FDD: motor 4 fault cleared" / "FDD: thrust
-    low, hover at 62% of max" (a deficit common to every motor, not a fault), with " t=T" (the
-    control period's time, s) when ``t_s`` is given; ``ev`` an events.Detection or FddEvent.
-    At most 50 characters with the time (one STATUSTEXT)."""
-    if ev.kind == "thrust":
+    low, hover at 62% of max" (a deficit common to every motor, not a fault) / "FDD: motor 1
+    LOE 0.70, yaw given up" (the hand-over to the relaxed hover) / "FDD: motor 1 LOE 0.10, yaw
+    held" (the hand-back), with " t=T" (the control period's time, s) when ``t_s`` is given;
+    ``ev`` an events.Detection or FddEvent. At most 50 characters with the time (one
+    STATUSTEXT)."""
+    if ev.kind == "yaw_free":
+        text = f"FDD: motor {ev.motor} LOE {ev.gamma_hat:.2f}, yaw given up"
+    elif ev.kind == "yaw_held":
+        text = f"FDD: motor {ev.motor} LOE {ev.gamma_hat:.2f}, yaw held"
+    elif ev.kind == "thrust":
         text = f"FDD: thrust low, hover at {min(ev.gamma_hat, 9.99) * 100:.0f}% of max"
     elif ev.kind == "clear":
         text = f"FDD: motor {ev.motor} fault cleared"
@@ -180,9 +186,12 @@ def fdd_text(ev, t_s: float | None = None) -> str:
 
 
 # Every event of the fault monitor goes to the wire as data (the texts are for people:
-# announcer.py): NAMED_VALUE_FLOAT FDD_M1..FDD_M4 (a detection: its loss; a clearing: -1) and
-# FDD_THR (the common thrust deficit: the margin), time_boot_ms the control period's time.
+# announcer.py): NAMED_VALUE_FLOAT FDD_M1..FDD_M4 (a detection: its loss; a clearing: -1),
+# FDD_THR (the common thrust deficit: the margin) and FDD_YAW1..FDD_YAW4 (the hand-over to the
+# relaxed hover for that motor: its loss; the hand-back: -1 - its loss), time_boot_ms the
+# control period's time.
 FDD_EVENT_NAMES = ("FDD_THR", "FDD_M1", "FDD_M2", "FDD_M3", "FDD_M4")
+FDD_YAW_NAMES = ("FDD_YAW1", "FDD_YAW2", "FDD_YAW3", "FDD_YAW4")
 FDD_CLEAR_VALUE = -1.0
 
 
@@ -190,14 +199,24 @@ def fdd_event_value(ev) -> tuple[str, float]:
     """The NAMED_VALUE_FLOAT (name, value) of a monitor event (events.Detection or FddEvent)."""
     if ev.kind == "thrust":
         return FDD_EVENT_NAMES[0], float(ev.gamma_hat)
+    if ev.kind in ("yaw_free", "yaw_held"):
+        loss = float(ev.gamma_hat)
+        return FDD_YAW_NAMES[ev.motor - 1], loss if ev.kind == "yaw_free" else -1.0 - loss
     return FDD_EVENT_NAMES[ev.motor], FDD_CLEAR_VALUE if ev.kind == "clear" else float(ev.gamma_hat)
 
 
 def parse_fdd_value(name: str, value: float, time_boot_ms: int):
     """The events.FddEvent of an FDD_* NAMED_VALUE_FLOAT (:func:`fdd_event_value`), else None."""
-    if name not in FDD_EVENT_NAMES or not math.isfinite(value):
+    if not math.isfinite(value):
         return None
     t = time_boot_ms * 1e-3
+    if name in FDD_YAW_NAMES:
+        motor = FDD_YAW_NAMES.index(name) + 1
+        if 0.0 <= value <= 1.0:
+            return FddEvent(t, motor, "yaw_free", float(value))
+        return FddEvent(t, motor, "yaw_held", -1.0 - float(value)) if -2.0 <= value <= -1.0 else None
+    if name not in FDD_EVENT_NAMES:
+        return None
     if name == FDD_EVENT_NAMES[0]:
         return FddEvent(t, 0, "thrust", float(value))
     motor = FDD_EVENT_NAMES.index(name)

@@ -143,7 +143,7 @@ def _process_argv(scenario: Scenario, scenario_path: Path, controller: str, o: F
     comp = qafttc_command() + [
         "companion", *cfg, *inst, "--controller", controller,
         "--bind", f"127.0.0.1:{ports.companion}", "--remote", f"127.0.0.1:{ports.sitl_offboard}",
-        "--max-idle", "60", "--loe-interval", "0.02"]
+        "--max-idle", "60", "--loe-interval", "0.02", "--plant", scenario.plant]
     if o.controller_config:
         comp += ["--controller-config", o.controller_config]
     if not o.realtime:

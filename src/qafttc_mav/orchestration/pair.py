@@ -41,8 +41,9 @@ log = logging.getLogger(__name__)
 
 class LockstepPair:
     def __init__(self, controller: str, log_dir: Path | None = None,
-                 step_timeout_s: float = 20.0):
+                 step_timeout_s: float = 20.0, plant: str = "nonlinear"):
         self.controller = controller
+        self.plant = plant              # the companion's --plant (its flights' plants: fly)
         self.vcfg = load_vehicle_config()
         self.p = self.vcfg.vehicle
         self.step_timeout_s = step_timeout_s
@@ -56,7 +57,7 @@ class LockstepPair:
         comp = qafttc_command() + ["companion", "--controller", controller,
                         "--bind", f"127.0.0.1:{ports.companion}",
                         "--remote", f"127.0.0.1:{ports.sitl_offboard}", "--max-idle", "120",
-                        "--loe-interval", "0.02", "--predict", "0"]
+                        "--loe-interval", "0.02", "--predict", "0", "--plant", plant]
         self.link = UdpLink("driver", ("127.0.0.1", ports.driver), ("127.0.0.1", ports.sitl_gcs),
                             DRIVER_SYSID, DRIVER_COMPID, learn_peers=False)
         try:
@@ -78,6 +79,9 @@ class LockstepPair:
     def fly(self, scenario: Scenario, seed: int, with_faults: bool = True) -> RunLog:
         """One lockstep flight of ``scenario`` (its faults only if ``with_faults``)."""
         sc = scenario if with_faults else scenario.without_faults()
+        if (scenario.plant == "rigid_body") != (self.plant == "rigid_body"):
+            raise ValueError(f"this pair's companion flies --plant {self.plant}, not "
+                             f"{scenario.plant}: a pair per kind of dynamics (campaign/flights.py)")
         truth = scenario.truth
         if not dataclasses.replace(truth, delta_a=0.0).nominal:
             raise ValueError("a persistent lockstep pair varies only delta_a from flight to "

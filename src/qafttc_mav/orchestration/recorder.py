@@ -9,8 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..events import CrashEvent, FaultEvent, FddEvent
-from ..mavlink.frames import (FDD_EVENT_NAMES, THRUST_MARGIN_NAME, attitude_to_model,
-                              mav_string, parse_fdd_value, parse_vehicle_event)
+from ..mavlink.frames import (FDD_EVENT_NAMES, FDD_YAW_NAMES, THRUST_MARGIN_NAME,
+                              attitude_to_model, mav_string, parse_fdd_value,
+                              parse_vehicle_event)
 from ..mavlink.ids import DRIVER_COMPID, DRIVER_SYSID
 from ..scenario import Scenario
 from ..sim.runlog import RunLog
@@ -60,7 +61,7 @@ class Recorder:
         self.onsets: list[FaultEvent] = []
         self.crash: CrashEvent | None = None
         self.statustexts: list[str] = []
-        # FDD events of the companion (NAMED_VALUE_FLOAT FDD_M1..FDD_M4, FDD_THR)
+        # FDD events of the companion (NAMED_VALUE_FLOAT FDD_M1..FDD_M4, FDD_THR, FDD_YAW1..4)
         self.detections: list[FddEvent] = []
         self.actuator_msgs = 0
         self.last_boot_ms = -1
@@ -93,7 +94,7 @@ class Recorder:
                 k = self._k(msg.time_boot_ms)
                 if k is not None:
                     self.gh[k, int(name[3]) - 1] = msg.value
-            elif name in FDD_EVENT_NAMES:
+            elif name in FDD_EVENT_NAMES or name in FDD_YAW_NAMES:
                 self._add_detection(parse_fdd_value(name, msg.value, msg.time_boot_ms))
             elif name == THRUST_MARGIN_NAME:
                 k = self._k(msg.time_boot_ms)

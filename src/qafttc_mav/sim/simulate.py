@@ -90,7 +90,7 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
                         (plant.x, plant.gamma, plant.u_applied), (*plant_args, plant.crashed),
                         ctrl_args, (rec.t, rec.r, rec.x, rec.u, rec.gamma, rec.gamma_hat,
                                      rec.thrust_margin, rec.delta_hat),
-                        kind != "mrac", d.features.rbfnn, res)
+                        kind != "mrac", d.features.rbfnn, ctrl.gamma_stop, res)
             k_next = int(res[R_K])
             rec.k = k_next
             _add_detections(detections, (k_next - 1) * p.dt_s, ctrl.after_stretch())
@@ -99,7 +99,9 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
         else:
             y = plant.measured(noise[k])
             if ctrl is None:
-                ctrl = TrackingController(p, ccfg, kind, y, d=d)
+                ctrl = TrackingController(p, ccfg, kind, y, d=d,
+                                          yaw_free=scenario.plant == "rigid_body",
+                                          rotor=vcfg.rotor)
             info = ctrl.step(y, r, [plant.u_applied] if k else None)  # the input it applied
             _add_detections(detections, t, info.events)
             rec.add(t, r, plant.x, info.u, plant.gamma, info.gamma_hat, info.thrust_margin,

@@ -9,7 +9,8 @@ order. Exceptions, each for a reason:
   reference, so that a mode owns the reference (see autopilot/navigator.py).
 - **The companion's STATUSTEXT** (FDD detections) is re-sent as the vehicle's own, so that a GCS
   that shows only its autopilot's messages (MAVProxy, QGC's message window) shows them too.
-- **The companion's NAMED_VALUE_INT FDD** (bit i-1: motor i diagnosed faulty) is read for the
+- **The companion's NAMED_VALUE_INT FDD** (bit i-1: motor i diagnosed faulty, bit 4: yaw
+  given up after a motor loss) is read for the
   health bits, and forwarded.
 - Frames from the companion that the vehicle only routes (heartbeat, NAMED_VALUE_FLOAT) are
   CRC-checked and forwarded without decoding (they are most of the traffic).
@@ -145,7 +146,7 @@ class Router:
             v.say(mav_string(msg.text), msg.severity, links=(v.gcs,))
             return
         if from_companion and mtype == "NAMED_VALUE_INT" and mav_string(msg.name) == "FDD":
-            v.fdd_mask = int(msg.value) & 0xF
+            v.fdd_mask = int(msg.value) & 0x1F
             other.queue_raw(raw)
             return
         if mtype == "SETUP_SIGNING":

@@ -25,7 +25,7 @@ class VehicleStatus:
     mode: Mode
     landed: Landed
     crashed: bool
-    fdd_mask: int                  # the companion's diagnosis (bit i-1: motor i)
+    fdd_mask: int                  # the companion's diagnosis (bit i-1: motor i; bit 4: yaw given up)
     failsafe: bool                 # the vehicle's own failsafe flies it
     ned: NedState                  # the true state in NED (telemetry is the truth)
     u_applied: tuple[float, ...]   # the inputs the plant applied in the last period

@@ -7,8 +7,10 @@ MAV_CMD_SET_MESSAGE_INTERVAL; 0 restores the default, -1 stops a stream).
 Health (SYS_STATUS): gyro, accelerometer, magnetometer and GPS are simulated and always healthy;
 the geofence (the navigator refuses targets outside it) is present, enabled and never breached;
 the motor-outputs bit is cleared while the companion's FDD reports a motor fault (its FDD_MASK,
-see companion.py) or the vehicle has crashed; MAV_SYS_STATUS_PREARM_CHECK is healthy when the
-pre-arm checks pass (sitl/README.md lists them).
+see companion.py) or the vehicle has crashed; the yaw-position bit (MAV_SYS_STATUS_SENSOR_YAW_
+POSITION) is cleared while the companion flies with yaw given up after a motor loss (bit 4 of its
+FDD mask); MAV_SYS_STATUS_PREARM_CHECK is healthy when the pre-arm checks pass (sitl/README.md
+lists them).
 """
 
 from __future__ import annotations
@@ -40,7 +42,9 @@ DEFAULT_INTERVALS_S = {
 SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
            M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_GPS |
            M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_SENSOR_BATTERY |
-           M.MAV_SYS_STATUS_GEOFENCE | M.MAV_SYS_STATUS_PREARM_CHECK)
+           M.MAV_SYS_STATUS_GEOFENCE | M.MAV_SYS_STATUS_PREARM_CHECK |
+           M.MAV_SYS_STATUS_SENSOR_YAW_POSITION)
+YAW_FREE_BIT = 1 << 4           # of the companion's FDD mask: yaw given up (companion.py)
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT |
                 M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE |
                 M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT |
@@ -180,6 +184,8 @@ class Streams:
         h = SENSORS
         if st.fdd_mask or st.crashed:
             h &= ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        if st.fdd_mask & YAW_FREE_BIT:
+            h &= ~M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
         if st.prearm_failures:
             h &= ~M.MAV_SYS_STATUS_PREARM_CHECK
         if st.battery_low:
