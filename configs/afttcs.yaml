@@ -59,7 +59,7 @@ relaxed_hover:                    # yaw given up after a motor loss (afttcs/rela
   enabled: true
   margin: 0.05                    # hand over when a motor's capacity is below m g / 4 (3.43 N) less 5 % (LOE 0.55)
   release: 0.15                   # hand back when every capacity is above m g / 4 and 15 %
-  hold_s: 0.04                    # either held this long
+  hold_s: 0.02                    # either held this long
   q_rate: 1.0                     # LQR weights: body rates p, q
   q_direction: 100.0              # the thrust direction's error (30 lost LOE 0.9 after a 1.2 m step)
   q_thrust: 0.01                  # the thrust differences F3 - F4, F1 - F2 (N^-2)

@@ -24,14 +24,14 @@ instead of the full attitude:
   - L k5 q, with d_roll = F3 - F4, d_pitch = F1 - F2;
 - the motors' first-order lag (eq. 5) on d_roll and d_pitch.
 
-A discrete LQR (scipy: ZOH, discrete Riccati equation) on these six states at the measured yaw
-rate r and rotor momentum h (gains cached on a grid) gives the commanded thrust differences; the total
-thrust comes from a cascaded position loop (P on position to a limited velocity, P on velocity
-to an acceleration, an integral on the position error, the tilt limited), projected on the
-body's thrust axis. :func:`allocate` turns (total thrust, d_roll, d_pitch) into four thrusts
-within each motor's capacity, attitude first (the differences clipped to what each pair can
-give, then the total), the pair sums as close to equal as the capacities allow (the least
-spin).
+A discrete LQR (ZOH: model/linear.discretize; scipy's discrete Riccati solver) on these six
+states at the measured yaw rate r and rotor momentum h (gains cached on a grid) gives the
+commanded thrust differences; the total thrust comes from a cascaded position loop (P on
+position to a limited velocity, P on velocity to an acceleration, an integral on the position
+error, the tilt limited), projected on the body's thrust axis. :func:`allocate` turns (total
+thrust, d_roll, d_pitch) into four thrusts within each motor's capacity, attitude first (the
+differences clipped to what each pair can give, then the total), the pair sums as close to equal
+as the capacities allow (the least spin).
 
 The model is the rigid body's: eq. 1's rotational rows (the ``nonlinear`` plant) have no
 gyroscopic coupling and hold near hover only, so the hand-over is flown on ``plant: rigid_body``
@@ -45,8 +45,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
-from scipy.signal import cont2discrete
 
+from ..model.linear import discretize
 from ..params import RotorParams, VehicleParams
 
 SPIN = (-1.0, -1.0, 1.0, 1.0)   # each rotor's spin along body z (eq. 2: 1, 2 clockwise)
@@ -175,7 +175,7 @@ class RelaxedHover:
         if found is None:
             p = self.p
             A, B = attitude_model(p, *key)
-            Ad, Bd, *_ = cont2discrete((A, B, np.eye(6), np.zeros((6, 2))), p.dt_s)
+            Ad, Bd = discretize(A, B, p.dt_s)          # ZOH (scipy.signal's, bit for bit)
             P = solve_discrete_are(Ad, Bd, self.Q, self.R)
             K = np.linalg.solve(self.R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
             found = self._gains[key] = (K, Ad, Bd)
