@@ -5,6 +5,8 @@ so on the GCS link (STATUSTEXT, SYS_STATUS, the FDD_YAW event), and the MAVLink 
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 from pymavlink.dialects.v20 import common as M
 
@@ -36,7 +38,9 @@ def test_a_motor_loss_over_the_wire_hands_over_and_is_announced(tmp_path):
     msgs = read_tlog(tmp_path / "telemetry.tlog")
     texts = [(m.severity, pid_str(m.text)) for m in msgs if m.get_type() == "STATUSTEXT"]
     assert (M.MAV_SEVERITY_CRITICAL, next(x for _, x in texts if "yaw given up" in x)) in texts
-    assert any(x.startswith("FDD: motor 3 LOE 0.7") and "yaw given up" in x for _, x in texts)
+    said = [x for _, x in texts if "yaw given up" in x]
+    m = re.match(r"FDD: motor 3 LOE (0\.\d\d), yaw given up$", said[0])
+    assert m and 0.55 <= float(m.group(1)) <= 1.0, said
     yaw_ok = [bool(m.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_YAW_POSITION)
               for m in msgs if m.get_type() == "SYS_STATUS"]
     assert yaw_ok[0] and not yaw_ok[-1], yaw_ok          # healthy, then yaw given up

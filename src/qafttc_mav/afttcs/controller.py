@@ -17,6 +17,7 @@ period.period; the numpy form of the same equations is tests/reference/.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from time import perf_counter
 
@@ -212,13 +213,19 @@ class Predictor:
         return list(rows)
 
 
+HEALTHY_MIN_N = 1.0     # below this a healthy motor's thrust says nothing of its capacity
+SETTLE_S = 1.0          # no hand-over in a controller's first second (its thrusts converge)
+
+
 class YawFree:
     """The hand-over to the relaxed hover and back (relaxed_hover.py; docs/design-choices.md,
     "Losing a motor: yaw given up"), once a period after the compiled period.
 
     A motor's capacity (the thrust it gives at u_max) as the FDD sees it: (1 - gamma-hat) F-bar,
-    or, while the motor is commanded at u_max, the ATSKF's estimate of its thrust (which follows
-    a loss within a few periods, where gamma-hat takes a second). The hand-over, aloft: a
+    or less, F-bar times the ATSKF's estimate of its thrust over the thrust a healthy motor
+    would give with the inputs applied (eq. 5-6 from the same start: the estimate follows a loss
+    within a few periods, where gamma-hat takes a second; at u_max it is the thrust estimate
+    itself). The hand-over, aloft, once the controller has flown SETTLE_S: a
     motor's capacity below a quarter of the weight, m g / 4 (1 - ``margin``), for ``hold_s``
     (event "yaw_free", that motor, its LOE). The relaxed hover then flies with the capacities
     (their means over the hold) and learns the faulted motor's from the body rates
@@ -242,27 +249,36 @@ class YawFree:
         self.motor = 0                  # the motor whose loss made the hand-over (1..4)
         self.cap = np.full(4, p.thrust_max_n)
         self.window = np.zeros(4)       # the capacities' sum over the condition's periods
-
-    @property
-    def watching(self) -> bool:
-        """Flying the relaxed hover, or counting towards the hand-over (Python each period)."""
-        return self.active or self.held > 0
+        self.healthy: np.ndarray | None = None   # the thrusts healthy motors would give now
+        self.periods = 0
+        self.settle = int(round(SETTLE_S / p.dt_s))
 
     def capacities(self, gamma: np.ndarray, thrusts: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Each motor's capacity this period (class doc), unfiltered."""
-        cap = (1.0 - np.clip(gamma, 0.0, 1.0)) * self.p.thrust_max_n
-        at_max = u >= self.p.pwm_input_max * (1.0 - 1e-9)
-        return np.where(at_max, np.minimum(cap, np.maximum(thrusts, 0.0)), cap)
+        """Each motor's capacity this period (class doc), unfiltered; ``u`` the inputs applied
+        over the period that led to it, which move the healthy motors' model first."""
+        p = self.p
+        if self.healthy is None:
+            self.healthy = np.asarray(thrusts, dtype=float).copy()
+        lag = 1.0 - math.exp(-p.motor_bandwidth_radps * p.dt_s)
+        step = np.clip(lag * (p.thrust_gain_n * np.asarray(u) - self.healthy),
+                       p.thrust_rate_min_nps * p.dt_s, p.thrust_rate_max_nps * p.dt_s)
+        self.healthy = np.clip(self.healthy + step, 0.0, p.thrust_max_n)
+        cap = (1.0 - np.clip(gamma, 0.0, 1.0)) * p.thrust_max_n
+        known = self.healthy > HEALTHY_MIN_N            # a ratio of thrusts, not of noise
+        ratio = np.maximum(thrusts, 0.0) / np.maximum(self.healthy, HEALTHY_MIN_N)
+        return np.where(known, np.minimum(cap, ratio * p.thrust_max_n), cap)
 
     def step(self, y: np.ndarray, r: np.ndarray, gamma: np.ndarray, thrusts: np.ndarray,
              u_prev: np.ndarray) -> tuple[np.ndarray | None, tuple[Detection, ...]]:
         """This period's relaxed-hover inputs (None: the tracking law's stand) and events;
         ``u_prev`` the inputs the vehicle applied over the period that led to this state."""
         now = self.capacities(gamma, thrusts, u_prev)
+        self.periods += 1
         events: tuple[Detection, ...] = ()
         if not self.active:
             worst = int(np.argmin(now))
-            over = now[worst] < self.low and y[4] > self.ground
+            settled = self.periods > self.settle      # the filter's thrusts have converged
+            over = now[worst] < self.low and y[4] > self.ground and settled
             self.held = self.held + 1 if over else 0
             self.window = self.window + now if over else np.zeros(4)
             if self.held < self.hold:
@@ -308,12 +324,6 @@ class TrackingController:
         self.yaw_free = YawFree(p, cfg, rotor) \
             if yaw_free and cfg.relaxed_hover.enabled and kind != "mrac" else None
 
-    @property
-    def gamma_stop(self) -> float:
-        """The compiled loop stops a stretch when a motor's LOE estimate is above this, or a
-        command at u_max (the hand-over's condition is watched period by period in Python;
-        inf: no hand-over)."""
-        return self.yaw_free.limit if self.yaw_free is not None else float("inf")
 
     @property
     def steps(self) -> int:
@@ -397,17 +407,18 @@ class TrackingController:
                         self.yaw_free is not None and self.yaw_free.active)
 
     def predicted_inputs(self, u: np.ndarray, r: np.ndarray, n: int) -> list[np.ndarray]:
-        """The inputs for the ``n`` periods after this one's, if no state came (Predictor)."""
+        """The inputs for the ``n`` periods after this one's, if no state came (Predictor; the
+        tracking law's plan). Flying yaw-free, this period's inputs held: the law's plan is
+        not what flies."""
+        if self.yaw_free is not None and self.yaw_free.active:
+            return [np.array(u, dtype=float) for _ in range(n)]
         return self.predictor.inputs(u, r, n)
 
     # -- the compiled flight loop (sim/loop.py) ---------------------------------------------
     def stretch_args(self) -> tuple | None:
         """The period kernel's buffers (state, its table, constants, theirs, output, its table)
         once the first period has initialised the controller, else None."""
-        yf = self.yaw_free
-        if not self.steps or (yf is not None and (yf.watching or
-                                                  self.estimator.gamma.max() > yf.limit or
-                                                  self.u_prev.max() >= self.p.pwm_input_max)):
+        if not self.steps or self.yaw_free is not None:   # watched period by period (YawFree)
             return None
         return self.state.args + self.consts.args + self.out.args
 

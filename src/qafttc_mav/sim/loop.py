@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 
 from ..afttcs.period import period
-from ..afttcs.state import O, ST
+from ..afttcs.state import O
 from ..layout import vec
 from ..vehicle.kernels import control_period
 from ..vehicle.rigid_plant import rb_control_period
@@ -36,7 +36,7 @@ STRETCH = 500          # periods at most in one call
 
 @njit(cache=True)
 def fly_stretch(k0, k1, dt, r, noise, plant, plant_consts, ctrl, rec, with_gamma_hat, with_delta,
-                gamma_stop, res):
+                res):
     """Periods k0 .. k1-1 at the reference ``r``. ``plant`` is the plant's (x, gamma,
     u_applied), updated in place; ``plant_consts`` (umax, parameters, coupling, h, substeps,
     rigid, crashed) the rest of control_period's arguments, ``rigid`` the rigid-body plant's own
@@ -45,10 +45,7 @@ def fly_stretch(k0, k1, dt, r, noise, plant, plant_consts, ctrl, rec, with_gamma
     (state, its table, constants, theirs, output, its table: period.period's); ``rec`` the
     record's (t, r, x, u, gamma, gamma-hat, thrust margin, Delta-hat) arrays, whose rows k0.. are written. Writes the
     results vector ``res`` (R_*: the next period, the plant's event and value from
-    control_period, on_ground). The stretch also stops after a period in which a motor's LOE
-    estimate (the ATSKF's gamma) is above ``gamma_stop``, or (``gamma_stop`` finite) with a
-    command at u_max: the hand-over to the relaxed hover is watched in Python
-    (afttcs/controller.YawFree)."""
+    control_period, on_ground)."""
     x, gamma, u_applied = plant
     umax, P, hc, h, n_sub, rigid, crashed = plant_consts
     S, LS, C, LC, out, LO = ctrl
@@ -79,9 +76,7 @@ def fly_stretch(k0, k1, dt, r, noise, plant, plant_consts, ctrl, rec, with_gamma
                                                         hc, h, n_sub, crashed)
         res[R_K] = k + 1
         res[R_ON_GROUND] = 1.0 if on_ground else 0.0
-        if event != 0 or vec(out, LO, O.n_events)[0] != 0.0 or \
-                vec(S, LS, ST.gamma)[:4].max() > gamma_stop or \
-                (gamma_stop < np.inf and u.max() >= umax):
+        if event != 0 or vec(out, LO, O.n_events)[0] != 0.0:
             res[R_EVENT] = event
             res[R_VALUE] = value
             break

@@ -90,7 +90,7 @@ def simulate_flight(scenario: Scenario, vcfg: VehicleConfig, ccfg: ControllerCon
                         (plant.x, plant.gamma, plant.u_applied), (*plant_args, plant.crashed),
                         ctrl_args, (rec.t, rec.r, rec.x, rec.u, rec.gamma, rec.gamma_hat,
                                      rec.thrust_margin, rec.delta_hat),
-                        kind != "mrac", d.features.rbfnn, ctrl.gamma_stop, res)
+                        kind != "mrac", d.features.rbfnn, res)
             k_next = int(res[R_K])
             rec.k = k_next
             _add_detections(detections, (k_next - 1) * p.dt_s, ctrl.after_stretch())
