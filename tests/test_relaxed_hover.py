@@ -176,3 +176,21 @@ def test_a_hostile_hand_over_value_is_dropped():
     assert parse_fdd_value("FDD_YAW2", 1.5, 0) is None
     assert parse_fdd_value("FDD_YAW2", -3.0, 0) is None
     assert parse_fdd_value("FDD_YAW2", math.nan, 0) is None
+
+
+def test_when_the_fault_clears_it_brakes_the_spin_and_hands_back(vcfg, ccfg):
+    """LOE 0.7 on motor 1 from 2 s, cleared at 8 s: the learned capacity comes back above the
+    release, the relaxed hover brakes the spin, the tracking law takes over (measured: 1.6 s
+    after the repair) and holds; yaw is flown again."""
+    sc = Scenario(name="back", description="", duration_s=16.0, plant="rigid_body", delta_a=0.0,
+                  initial_position_m=(0.0, 0.0, 1.5),
+                  reference=Reference((0.0, 0.0, 1.5, 0.0), ()),
+                  faults=(Fault(2.0, 1, 0.7), Fault(8.0, 1, 0.0)))
+    run = simulate_run(sc, vcfg, ccfg, "afttcs", seed=0)
+    assert not run.crashed
+    yaw = [(e.kind, e.t_s) for e in run.detections if e.kind.startswith("yaw")]
+    assert [k for k, _ in yaw] == ["yaw_free", "yaw_held"], yaw
+    assert 8.0 < yaw[1][1] < 11.0
+    k = np.searchsorted(run.t, yaw[1][1] + 3.0)
+    assert np.abs(run.x[k:, 11]).max() < 0.6     # no longer spinning: back to psi 0 at 0.5 rad/s
+    assert controller_metrics(run, None)["final_error_m"] < 0.05

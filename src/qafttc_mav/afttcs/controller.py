@@ -215,6 +215,7 @@ class Predictor:
 
 HEALTHY_MIN_N = 1.0     # below this a healthy motor's thrust says nothing of its capacity
 SETTLE_S = 1.0          # no hand-over in a controller's first second (its thrusts converge)
+DESPUN_RADPS = 0.5      # the hand-back once the spin is below this
 
 
 class YawFree:
@@ -230,8 +231,9 @@ class YawFree:
     (event "yaw_free", that motor, its LOE). The relaxed hover then flies with the capacities
     (their means over the hold) and learns the faulted motor's from the body rates
     (RelaxedHover.learn_capacity: the FDD's eq. 1 does not hold on a spinning vehicle). The
-    hand-back: every capacity above m g / 4 (1 + ``release``) for ``hold_s`` (event
-    "yaw_held"); the tracking law restarts at the vehicle. The ATSKF's state filter and the
+    hand-back: once every capacity is above m g / 4 (1 + ``release``) the relaxed hover brakes
+    the spin, and when it is below DESPUN_RADPS for ``hold_s``, event "yaw_held": the
+    tracking law restarts at the vehicle, and a new hand-over waits SETTLE_S again. The ATSKF's state filter and the
     fault monitor run throughout, on the inputs the vehicle applied; its fault filter holds its
     estimate while yaw-free (eq. 1, its model, does not hold there)."""
 
@@ -291,9 +293,14 @@ class YawFree:
             events = (Detection(self.motor, "yaw_free", float(loss)),)
         else:
             self.cap = self.controller.cap
-            self.held = self.held + 1 if self.cap.min() > self.high else 0
+            recovered = self.cap.min() > self.high
+            # the fault has cleared: brake the spin first, hand back once it has stopped
+            self.controller.despin = recovered
+            still = abs(self.controller.spin) < DESPUN_RADPS
+            self.held = self.held + 1 if recovered and still else 0
             if self.held >= self.hold:
                 self.active, self.held = False, 0
+                self.periods, self.healthy = 0, None      # settle again before a hand-over
                 loss = 1.0 - self.cap[self.motor - 1] / self.p.thrust_max_n
                 return None, (Detection(self.motor, "yaw_held", float(loss)),)
         return self.controller.step(y, r), events

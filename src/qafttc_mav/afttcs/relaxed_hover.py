@@ -54,6 +54,7 @@ RATE_GRID = 0.25                 # rad/s: the LQR gains' grid in the yaw rate
 MOMENTUM_GRID = 0.0025           # N m s: and in the rotors' momentum
 GAMMA_CAP = 0.99                 # gamma-hat is read at most this (a motor's capacity stays > 0)
 CAPACITY_TAU_S = 0.3             # the faulted motor's capacity learned with this time constant
+DESPIN_GAIN = 2.0                # 1/s: the spin braked before the hand-back
 
 
 @dataclass(frozen=True)
@@ -130,19 +131,20 @@ def attitude_model(p: VehicleParams, r: float, h: float) -> tuple[np.ndarray, np
     return A, B
 
 
-def allocate(total: float, d_roll: float, d_pitch: float, cap: np.ndarray) -> np.ndarray:
+def allocate(total: float, d_roll: float, d_pitch: float, cap: np.ndarray,
+             yaw: float = 0.0) -> np.ndarray:
     """Four thrusts F_i in [0, cap_i] for the total ``total``, F3 - F4 = ``d_roll`` and F1 - F2
     = ``d_pitch``, attitude first: each difference is clipped to what its pair can give at
     all ([-cap_2, cap_1], [-cap_4, cap_3]), then the total to what the pairs can give with
-    those differences, and the pair sums S_12, S_34 are chosen as close to equal as the
-    capacities allow (the least yaw torque)."""
+    those differences, and the pair sums S_12, S_34 are chosen as close to S_12 - S_34 =
+    ``yaw`` (N: the yaw torque over K_y; 0, the least spin) as the capacities allow."""
     c1, c2, c3, c4 = (float(v) for v in cap)
     dp = min(max(d_pitch, -c2), c1)
     dr = min(max(d_roll, -c4), c3)
     lo12, hi12 = abs(dp), min(2.0 * c1 - dp, 2.0 * c2 + dp)
     lo34, hi34 = abs(dr), min(2.0 * c3 - dr, 2.0 * c4 + dr)
     t = min(max(total, lo12 + lo34), hi12 + hi34)
-    s12 = min(max(0.5 * t, lo12, t - hi34), hi12, t - lo34)
+    s12 = min(max(0.5 * (t + yaw), lo12, t - hi34), hi12, t - lo34)
     s34 = t - s12
     return np.array([(s12 + dp) / 2, (s12 - dp) / 2, (s34 + dr) / 2, (s34 - dr) / 2])
 
@@ -166,6 +168,7 @@ class RelaxedHover:
         self.motor = 0                   # the faulted motor (0-based) whose capacity is learned
         self._predicted: np.ndarray | None = None   # this period's (p, q) as the model predicts
         self._commanded = np.zeros(4)                # the last period's inputs
+        self.despin = False              # brake the spin (the fault has cleared: hand-back)
 
     def gain(self, r: float, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The LQR gain (2 x 6) at the yaw rate ``r`` and the rotors' momentum ``h`` (on the
@@ -195,6 +198,7 @@ class RelaxedHover:
         self.motor = motor
         self.integral[:] = 0.0
         self._predicted = None
+        self.despin = False
 
     def learn_capacity(self, om: np.ndarray) -> None:
         """The faulted motor's capacity from the body rates: the rates the model predicted for
@@ -249,7 +253,10 @@ class RelaxedHover:
         cap = np.maximum(self.cap, (1.0 - GAMMA_CAP) * p.thrust_max_n)
         K, Ad, Bd = self.gain(self.spin, self.momentum())
         d_roll, d_pitch = -K @ X
-        want = allocate(total, d_roll, d_pitch, cap)
+        yaw = 0.0
+        if self.despin:                  # yaw torque against the spin, as much as there is
+            yaw = -DESPIN_GAIN * p.izz_kgm2 * self.spin / p.yaw_moment_coeff_m
+        want = allocate(total, d_roll, d_pitch, cap, yaw)
         u = np.clip(want / cap * p.pwm_input_max, 0.0, p.pwm_input_max)
         # the motors as the model has them (eq. 5-6), for the next period's thrust differences
         target = cap * u / p.pwm_input_max
