@@ -97,8 +97,17 @@ def test_mavsdk_mission_through_a_motor_loss_on_the_rigid_body(tmp_path, vcfg):
         assert worst < 0.5, worst
         assert tel.in_air() and not any("CRASH" in t for t in texts), list(texts)
         action.land()
-        wait_for(lambda: tel.landed_state() == LandedState.ON_GROUND, 20.0, "ON_GROUND")
+        sink = 0.0                      # the descent speed in the last 0.3 m (touch-down)
+        end = time.monotonic() + 20.0
+        while tel.landed_state() != LandedState.ON_GROUND:
+            assert time.monotonic() < end, "not ON_GROUND 20 s after action.land()"
+            pv = tel.position_velocity_ned()
+            if -pv.position.down_m < 0.3:
+                sink = max(sink, pv.velocity.down_m_s)
+            time.sleep(0.02)
+        print("MAVSDK-MOTOR-LOSS touch-down speed", round(sink, 3))
         assert not any("CRASH" in t for t in texts), list(texts)
+        assert sink < 1.0, sink
         action.disarm()
         wait_for(lambda: not tel.armed(), 3.0, "disarmed")
         tel.unsubscribe_status_text(sub)
