@@ -228,6 +228,28 @@ def start_companion(procs: ProcessGroup, remote_port: int, *, controller: str = 
     return Companion(proc, (LOCAL, port), log_path)
 
 
+
+def ground_tool_ports() -> tuple[int, int, int, int]:
+    """Free loopback ports for :func:`start_ground_tool_pair`: (SITL GCS bind, the GCS's port,
+    SITL offboard bind, companion)."""
+    return tuple(sorted({free_udp_port() for _ in range(8)})[:4])
+
+
+def start_ground_tool_pair(procs: ProcessGroup, logs: Path, ports, plant: str | None = None,
+                           host: str = "127.0.0.1") -> None:
+    """A real-time SITL with no scenario (landed, disarmed at home) and its companion on
+    ``ports`` (ground_tool_ports), as a ground tool flies them; ``plant``: both told, as
+    sitl/run-for-gcs.sh does. The GCS listens on ``udpin://host:ports[1]``."""
+    gcs_bind, gcs_remote, off_bind, comp = ports
+    extra = ["--plant", plant] if plant else []
+    procs.start("sitl", [sys.executable, "-m", "qafttc_mav", "sitl", "--speed", "1", *extra,
+                         "--gcs-bind", f"{host}:{gcs_bind}", "--gcs-remote", f"{host}:{gcs_remote}",
+                         "--offboard-bind", f"{host}:{off_bind}",
+                         "--offboard-remote", f"{host}:{comp}"], logs / "sitl.log")
+    procs.start("companion", [sys.executable, "-m", "qafttc_mav", "companion", *extra,
+                              "--bind", f"{host}:{comp}", "--remote", f"{host}:{off_bind}"],
+                logs / "companion.log")
+
 def wait_sitl_heartbeat(client: MavClient, proc, timeout: float = START_TIMEOUT_S):
     """The SITL's first HEARTBEAT (fails at once if the process died)."""
     deadline = time.monotonic() + timeout

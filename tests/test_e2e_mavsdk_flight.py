@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import collections
 import math
-import sys
 import time
 
 import pytest
@@ -28,8 +27,8 @@ from mavsdk.plugins.offboard.offboard import Offboard, PositionNedYaw  # noqa: E
 from mavsdk.plugins.param.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
 
-from e2e_helpers import wait_for  # noqa: E402
-from qafttc_mav.orchestration.supervision import ProcessGroup, free_udp_port  # noqa: E402
+from e2e_helpers import ground_tool_ports, start_ground_tool_pair, wait_for  # noqa: E402
+from qafttc_mav.orchestration.supervision import ProcessGroup  # noqa: E402
 
 HOST = "127.0.0.1"
 EARTH_R = 6378137.0
@@ -65,21 +64,15 @@ class Flight:
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory, vcfg):
-    gcs_bind, gcs_remote, off_bind, comp = sorted({free_udp_port() for _ in range(8)})[:4]
     logs = tmp_path_factory.mktemp("mavsdk_flight")
     procs = ProcessGroup()
     sdk = None
     texts: collections.deque = collections.deque(maxlen=200)
     try:
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        assert sdk.add_any_connection(f"udpin://{HOST}:{gcs_remote}") == ConnectionResult.SUCCESS
-        procs.start("sitl", [sys.executable, "-m", "qafttc_mav", "sitl", "--speed", "1",
-                             "--gcs-bind", f"{HOST}:{gcs_bind}", "--gcs-remote", f"{HOST}:{gcs_remote}",
-                             "--offboard-bind", f"{HOST}:{off_bind}",
-                             "--offboard-remote", f"{HOST}:{comp}"], logs / "sitl.log")
-        procs.start("companion", [sys.executable, "-m", "qafttc_mav", "companion",
-                                  "--bind", f"{HOST}:{comp}", "--remote", f"{HOST}:{off_bind}"],
-                    logs / "companion.log")
+        ports = ground_tool_ports()
+        assert sdk.add_any_connection(f"udpin://{HOST}:{ports[1]}") == ConnectionResult.SUCCESS
+        start_ground_tool_pair(procs, logs, ports, host=HOST)
         system = sdk.first_autopilot(20.0)
         assert system is not None, "MAVSDK found no autopilot within 20 s"
         f = Flight(system, vcfg.home, texts)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import collections
 import math
-import sys
 import time
 
 import pytest
@@ -25,8 +24,8 @@ from mavsdk.plugins.mission.mission import Mission, MissionItem, MissionPlan  # 
 from mavsdk.plugins.param.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry.telemetry import LandedState, Telemetry  # noqa: E402
 
-from e2e_helpers import wait_for  # noqa: E402
-from qafttc_mav.orchestration.supervision import ProcessGroup, free_udp_port  # noqa: E402
+from e2e_helpers import ground_tool_ports, start_ground_tool_pair, wait_for  # noqa: E402
+from qafttc_mav.orchestration.supervision import ProcessGroup  # noqa: E402
 
 HOST = "127.0.0.1"
 EARTH_R = 6378137.0
@@ -34,22 +33,14 @@ pytestmark = pytest.mark.alone          # real time: one at a time, after the pa
 
 
 def test_mavsdk_mission_through_a_motor_loss_on_the_rigid_body(tmp_path, vcfg):
-    gcs_bind, gcs_remote, off_bind, comp = sorted({free_udp_port() for _ in range(8)})[:4]
     procs = ProcessGroup()
     sdk = None
     texts: collections.deque = collections.deque(maxlen=200)
     try:
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        assert sdk.add_any_connection(f"udpin://{HOST}:{gcs_remote}") == ConnectionResult.SUCCESS
-        procs.start("sitl", [sys.executable, "-m", "qafttc_mav", "sitl", "--speed", "1",
-                             "--plant", "rigid_body",
-                             "--gcs-bind", f"{HOST}:{gcs_bind}", "--gcs-remote", f"{HOST}:{gcs_remote}",
-                             "--offboard-bind", f"{HOST}:{off_bind}",
-                             "--offboard-remote", f"{HOST}:{comp}"], tmp_path / "sitl.log")
-        procs.start("companion", [sys.executable, "-m", "qafttc_mav", "companion",
-                                  "--plant", "rigid_body",
-                                  "--bind", f"{HOST}:{comp}", "--remote", f"{HOST}:{off_bind}"],
-                    tmp_path / "companion.log")
+        ports = ground_tool_ports()
+        assert sdk.add_any_connection(f"udpin://{HOST}:{ports[1]}") == ConnectionResult.SUCCESS
+        start_ground_tool_pair(procs, tmp_path, ports, plant="rigid_body", host=HOST)
         system = sdk.first_autopilot(20.0)
         assert system is not None, "MAVSDK found no autopilot within 20 s"
         tel, action, param, mission = (Telemetry(system), Action(system), Param(system),
