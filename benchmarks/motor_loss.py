@@ -15,7 +15,6 @@ detections (metrics.false_detections).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from concurrent.futures import ProcessPoolExecutor
 
