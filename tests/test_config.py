@@ -246,7 +246,7 @@ def test_scenarios_and_campaigns_by_name_or_path_from_any_directory(tmp_path, mo
     with pytest.raises(ConfigError, match=r"no scenario named 'scenario4'.*scenario1, "
                                           r"scenario1_payload, scenario2, scenario3"):
         resolve_scenario_path("scenario4")
-    with pytest.raises(ConfigError, match=r"no campaign named 'smok'.*envelope, smoke"):
+    with pytest.raises(ConfigError, match=r"no campaign named 'smok'.*envelope, envelope_rigid_body, smoke"):
         resolve_campaign_path("smok")
     with pytest.raises(ConfigError, match="cannot read"):
         load_scenario("nowhere/else.yaml")
