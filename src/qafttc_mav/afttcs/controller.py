@@ -368,6 +368,10 @@ class TrackingController:
         if u is not None:
             self.out.view("u")[:] = u
             self.u_prev[:] = u
+            # the faulted motor's loss as the relaxed hover learns it (the fault filter holds
+            # the estimate it had at the hand-over): what the telemetry and the record say
+            m = yf.motor - 1
+            self.out.view("gamma_hat")[m] = 1.0 - yf.cap[m] / self.p.thrust_max_n
         elif was:                             # handed back: the law restarts at the vehicle
             self._restart_law(y)
         # yaw-free, eq. 1 does not hold: the fault filter holds its estimate (the next periods)
