@@ -8,6 +8,7 @@ and raises ``AssertionError`` naming what it waited for; every process is starte
 
 from __future__ import annotations
 
+import contextlib
 import select
 import socket
 import struct
@@ -249,6 +250,27 @@ def start_ground_tool_pair(procs: ProcessGroup, logs: Path, ports, plant: str | 
     procs.start("companion", [sys.executable, "-m", "qafttc_mav", "companion", *extra,
                               "--bind", f"{host}:{comp}", "--remote", f"{host}:{off_bind}"],
                 logs / "companion.log")
+
+
+@contextlib.contextmanager
+def mavsdk_vehicle(logs: Path, plant: str | None = None, host: str = "127.0.0.1"):
+    """MAVSDK-Python as a ground station on :func:`start_ground_tool_pair`'s vehicle: yields
+    (its first autopilot, the ProcessGroup); everything is stopped on the way out."""
+    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+    procs = ProcessGroup()
+    sdk = None
+    try:
+        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        ports = ground_tool_ports()
+        assert sdk.add_any_connection(f"udpin://{host}:{ports[1]}") == ConnectionResult.SUCCESS
+        start_ground_tool_pair(procs, logs, ports, plant, host)
+        system = sdk.first_autopilot(20.0)
+        assert system is not None, "MAVSDK found no autopilot within 20 s"
+        yield system, procs
+    finally:
+        if sdk is not None:
+            sdk.destroy()
+        procs.stop()
 
 def wait_sitl_heartbeat(client: MavClient, proc, timeout: float = START_TIMEOUT_S):
     """The SITL's first HEARTBEAT (fails at once if the process died)."""

@@ -20,15 +20,13 @@ import pytest
 
 pytest.importorskip("mavsdk", minversion="4")
 
-from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk  # noqa: E402
 from mavsdk.plugins.action.action import Action  # noqa: E402
 from mavsdk.plugins.mission.mission import Mission, MissionItem, MissionPlan  # noqa: E402
 from mavsdk.plugins.offboard.offboard import Offboard, PositionNedYaw  # noqa: E402
 from mavsdk.plugins.param.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
 
-from e2e_helpers import ground_tool_ports, start_ground_tool_pair, wait_for  # noqa: E402
-from qafttc_mav.orchestration.supervision import ProcessGroup  # noqa: E402
+from e2e_helpers import mavsdk_vehicle, wait_for  # noqa: E402
 
 HOST = "127.0.0.1"
 EARTH_R = 6378137.0
@@ -64,26 +62,13 @@ class Flight:
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory, vcfg):
-    logs = tmp_path_factory.mktemp("mavsdk_flight")
-    procs = ProcessGroup()
-    sdk = None
     texts: collections.deque = collections.deque(maxlen=200)
-    try:
-        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        ports = ground_tool_ports()
-        assert sdk.add_any_connection(f"udpin://{HOST}:{ports[1]}") == ConnectionResult.SUCCESS
-        start_ground_tool_pair(procs, logs, ports, host=HOST)
-        system = sdk.first_autopilot(20.0)
-        assert system is not None, "MAVSDK found no autopilot within 20 s"
+    with mavsdk_vehicle(tmp_path_factory.mktemp("mavsdk_flight"), host=HOST) as (system, procs):
         f = Flight(system, vcfg.home, texts)
         sub = f.tel.subscribe_status_text(lambda st, _ud: texts.append(st.text))
         yield f
         f.tel.unsubscribe_status_text(sub)
         procs.check()
-    finally:
-        if sdk is not None:
-            sdk.destroy()
-        procs.stop()
 
 
 def test_ready_vehicle_is_healthy_armable_landed_and_disarmed(flight):

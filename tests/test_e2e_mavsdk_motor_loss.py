@@ -18,14 +18,12 @@ import pytest
 
 pytest.importorskip("mavsdk", minversion="4")
 
-from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk  # noqa: E402
 from mavsdk.plugins.action.action import Action  # noqa: E402
 from mavsdk.plugins.mission.mission import Mission, MissionItem, MissionPlan  # noqa: E402
 from mavsdk.plugins.param.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry.telemetry import LandedState, Telemetry  # noqa: E402
 
-from e2e_helpers import ground_tool_ports, start_ground_tool_pair, wait_for  # noqa: E402
-from qafttc_mav.orchestration.supervision import ProcessGroup  # noqa: E402
+from e2e_helpers import mavsdk_vehicle, wait_for  # noqa: E402
 
 HOST = "127.0.0.1"
 EARTH_R = 6378137.0
@@ -33,16 +31,8 @@ pytestmark = pytest.mark.alone          # real time: one at a time, after the pa
 
 
 def test_mavsdk_mission_through_a_motor_loss_on_the_rigid_body(tmp_path, vcfg):
-    procs = ProcessGroup()
-    sdk = None
     texts: collections.deque = collections.deque(maxlen=200)
-    try:
-        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        ports = ground_tool_ports()
-        assert sdk.add_any_connection(f"udpin://{HOST}:{ports[1]}") == ConnectionResult.SUCCESS
-        start_ground_tool_pair(procs, tmp_path, ports, plant="rigid_body", host=HOST)
-        system = sdk.first_autopilot(20.0)
-        assert system is not None, "MAVSDK found no autopilot within 20 s"
+    with mavsdk_vehicle(tmp_path, plant="rigid_body", host=HOST) as (system, procs):
         tel, action, param, mission = (Telemetry(system), Action(system), Param(system),
                                        Mission(system))
         sub = tel.subscribe_status_text(lambda st, _ud: texts.append(st.text))
@@ -103,7 +93,3 @@ def test_mavsdk_mission_through_a_motor_loss_on_the_rigid_body(tmp_path, vcfg):
         wait_for(lambda: not tel.armed(), 3.0, "disarmed")
         tel.unsubscribe_status_text(sub)
         procs.check()
-    finally:
-        if sdk is not None:
-            sdk.destroy()
-        procs.stop()
