@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from qafttc_mav.afttcs.relaxed_hover import (RelaxedHover, allocate, attitude_model,
-                                             body_rates, rotation, yaw_balance_limit)
+                                             yaw_balance_limit)
 from qafttc_mav.analysis.metrics import controller_metrics, reconfigured_at
 from qafttc_mav.events import Detection
 from qafttc_mav.faults import Fault
 from qafttc_mav.mavlink.frames import fdd_event_value, fdd_text, parse_fdd_value
+from qafttc_mav.model.kinematics import euler_rates_to_body, rotation
 from qafttc_mav.scenario import Reference, ReferenceStep, Scenario
 from qafttc_mav.sim.simulate import simulate_run
 from qafttc_mav.vehicle.rigid_plant import NRB, RB, rigid_derivative
@@ -111,9 +112,9 @@ def test_rotation_and_body_rates_are_eq1s_zyx_convention():
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
     assert np.linalg.det(R) == pytest.approx(1.0)
     # pure yaw rate on a level vehicle is body r
-    np.testing.assert_allclose(body_rates(0.0, 0.0, 0.0, 0.0, 3.0), (0.0, 0.0, 3.0))
+    np.testing.assert_allclose(euler_rates_to_body(0.0, 0.0, 0.0, 0.0, 3.0), (0.0, 0.0, 3.0))
     # a roll rate at zero attitude is body p
-    np.testing.assert_allclose(body_rates(0.0, 0.0, 1.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    np.testing.assert_allclose(euler_rates_to_body(0.0, 0.0, 1.0, 0.0, 0.0), (1.0, 0.0, 0.0))
 
 
 def _loss_flight(vcfg, ccfg, plant, motor, loe, onset=2.0, duration=14.0, kind="afttcs",

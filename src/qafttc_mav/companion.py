@@ -427,7 +427,7 @@ class Companion:
         if self.ctrl is not None:
             for i, d in enumerate(self.ctrl.detected):
                 mask |= int(bool(d)) << i
-            if self.ctrl.yaw_free is not None and self.ctrl.yaw_free.active:
+            if self.ctrl.yaw_given_up:
                 mask |= FDD_YAW_FREE_BIT
         now = time.monotonic()
         if mask != self._fdd_mask or now - self._fdd_sent >= 1.0:

@@ -17,7 +17,6 @@ period.period; the numpy form of the same equations is tests/reference/.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from time import perf_counter
 
@@ -33,7 +32,7 @@ from .mrac import gain_bounds
 from .atskf_kernel import N_GAMMA
 from .period import period, plan
 from .rbfnn import rbf_grid, regressor_table
-from .relaxed_hover import RelaxedHover, yaw_balance_limit
+from .relaxed_hover import RelaxedHover, motor_period, yaw_balance_limit
 from .state import (ACTIVE, APPLIED, CONSTANTS, HOLD_GAMMA, K, N_CLIPPED, N_PERIODS, RESTART,
                     STATE, output_layout)
 
@@ -54,7 +53,6 @@ class StepInfo:
     events: tuple[Detection, ...]  # the fault monitor's detections and clearings
     thrust_margin: float | None = None   # hover thrust over the maximum, as the FDD estimates it
     delta_hat: np.ndarray | None = None  # the RBFNN's model error on its output rows (None: no RBFNN)
-    yaw_free: bool = False               # the relaxed hover flies (yaw given up: YawFree)
 
 
 def _weights(d: Design, cfg: ControllerConfig) -> np.ndarray:
@@ -242,7 +240,6 @@ class YawFree:
         self.p = p
         quarter = (1.0 - yaw_balance_limit(p)) * p.thrust_max_n     # m g / 4
         self.low, self.high = quarter * (1.0 - c.margin), quarter * (1.0 + c.release)
-        self.limit = 1.0 - self.low / p.thrust_max_n       # the same as an LOE
         self.hold = max(1, int(round(c.hold_s / p.dt_s)))
         self.ground = cfg.fdd.ground_height_m
         self.controller = RelaxedHover(p, c, rotor)
@@ -261,10 +258,7 @@ class YawFree:
         p = self.p
         if self.healthy is None:
             self.healthy = np.asarray(thrusts, dtype=float).copy()
-        lag = 1.0 - math.exp(-p.motor_bandwidth_radps * p.dt_s)
-        step = np.clip(lag * (p.thrust_gain_n * np.asarray(u) - self.healthy),
-                       p.thrust_rate_min_nps * p.dt_s, p.thrust_rate_max_nps * p.dt_s)
-        self.healthy = np.clip(self.healthy + step, 0.0, p.thrust_max_n)
+        self.healthy = motor_period(p, self.healthy, p.thrust_gain_n * np.asarray(u))
         cap = (1.0 - np.clip(gamma, 0.0, 1.0)) * p.thrust_max_n
         known = self.healthy > HEALTHY_MIN_N            # a ratio of thrusts, not of noise
         ratio = np.maximum(thrusts, 0.0) / np.maximum(self.healthy, HEALTHY_MIN_N)
@@ -331,6 +325,10 @@ class TrackingController:
         self.yaw_free = YawFree(p, cfg, rotor) \
             if yaw_free and cfg.relaxed_hover.enabled and kind != "mrac" else None
 
+    @property
+    def yaw_given_up(self) -> bool:
+        """The relaxed hover flies (YawFree)."""
+        return self.yaw_free is not None and self.yaw_free.active
 
     @property
     def steps(self) -> int:
@@ -414,14 +412,13 @@ class TrackingController:
             return StepInfo(u, None, x_abs, e_norm, False, ())
         return StepInfo(u, o.view("gamma_hat").copy(), x_abs, e_norm,
                         self.law.rbfnn_applied, events, float(o.view("thrust_margin")[0]),
-                        o.view("dhat").copy() if self.features.rbfnn else None,
-                        self.yaw_free is not None and self.yaw_free.active)
+                        o.view("dhat").copy() if self.features.rbfnn else None)
 
     def predicted_inputs(self, u: np.ndarray, r: np.ndarray, n: int) -> list[np.ndarray]:
         """The inputs for the ``n`` periods after this one's, if no state came (Predictor; the
         tracking law's plan). Flying yaw-free, this period's inputs held: the law's plan is
         not what flies."""
-        if self.yaw_free is not None and self.yaw_free.active:
+        if self.yaw_given_up:
             return [np.array(u, dtype=float) for _ in range(n)]
         return self.predictor.inputs(u, r, n)
 

@@ -46,13 +46,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from ..model.kinematics import euler_rates_to_body, rotation
 from ..model.linear import discretize
 from ..params import RotorParams, VehicleParams
 
 SPIN = (-1.0, -1.0, 1.0, 1.0)   # each rotor's spin along body z (eq. 2: 1, 2 clockwise)
 RATE_GRID = 0.25                 # rad/s: the LQR gains' grid in the yaw rate
 MOMENTUM_GRID = 0.0025           # N m s: and in the rotors' momentum
-GAMMA_CAP = 0.99                 # gamma-hat is read at most this (a motor's capacity stays > 0)
+GAMMA_CAP = 0.99                 # a capacity is read as at least (1 - this) F-bar (it stays > 0)
 CAPACITY_TAU_S = 0.3             # the faulted motor's capacity learned with this time constant
 DESPIN_GAIN = 2.0                # 1/s: the spin braked before the hand-back
 
@@ -99,21 +100,6 @@ def yaw_balance_limit(p: VehicleParams) -> float:
     return 1.0 - p.mass_kg * p.gravity_mps2 / (4.0 * p.thrust_max_n)
 
 
-def rotation(phi: float, theta: float, psi: float) -> np.ndarray:
-    """R = Rz(psi) Ry(theta) Rx(phi), body to world (eq. 1's thrust direction is R e3)."""
-    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return np.array([[cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-                     [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-                     [-st, ct * sf, ct * cf]])
-
-
-def body_rates(phi: float, theta: float, dphi: float, dtheta: float, dpsi: float) -> np.ndarray:
-    """(p, q, r) of the ZYX Euler angles' rates."""
-    sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
-    return np.array([dphi - dpsi * st, dtheta * cf + dpsi * sf * ct, dpsi * cf * ct - dtheta * sf])
-
-
 def attitude_model(p: VehicleParams, r: float, h: float) -> tuple[np.ndarray, np.ndarray]:
     """The continuous (A, B) of the six states (p, q, n_x, n_y, d_roll, d_pitch) about the
     spinning equilibrium at yaw rate ``r`` with rotor momentum ``h`` (module doc); inputs the
@@ -129,6 +115,15 @@ def attitude_model(p: VehicleParams, r: float, h: float) -> tuple[np.ndarray, np
     A[4, 4] = A[5, 5] = -w
     B[4, 0] = B[5, 1] = w
     return A, B
+
+
+def motor_period(p: VehicleParams, thrusts: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The thrusts one period on (eq. 5-6 discretised: the first-order lag towards ``target``,
+    N, the thrust-rate limits, [0, F-bar])."""
+    lag = 1.0 - math.exp(-p.motor_bandwidth_radps * p.dt_s)
+    step = np.clip(lag * (target - thrusts), p.thrust_rate_min_nps * p.dt_s,
+                   p.thrust_rate_max_nps * p.dt_s)
+    return np.clip(thrusts + step, 0.0, p.thrust_max_n)
 
 
 def allocate(total: float, d_roll: float, d_pitch: float, cap: np.ndarray,
@@ -222,7 +217,7 @@ class RelaxedHover:
         dt = p.dt_s
         phi, theta, psi = y[6], y[8], y[10]
         R = rotation(phi, theta, psi)
-        om = body_rates(phi, theta, y[7], y[9], y[11])
+        om = np.array(euler_rates_to_body(phi, theta, y[7], y[9], y[11]))
         self.spin = float(om[2])
         pos, vel = y[[0, 2, 4]], y[[1, 3, 5]]
         err = np.asarray(r[:3], dtype=float) - pos
@@ -258,16 +253,13 @@ class RelaxedHover:
             yaw = -DESPIN_GAIN * p.izz_kgm2 * self.spin / p.yaw_moment_coeff_m
         want = allocate(total, d_roll, d_pitch, cap, yaw)
         u = np.clip(want / cap * p.pwm_input_max, 0.0, p.pwm_input_max)
-        # the motors as the model has them (eq. 5-6), for the next period's thrust differences
-        target = cap * u / p.pwm_input_max
-        lag = 1.0 - math.exp(-p.motor_bandwidth_radps * dt)
-        step = np.clip(lag * (target - self.F), p.thrust_rate_min_nps * dt, p.thrust_rate_max_nps * dt)
-        self.F = np.clip(self.F + step, 0.0, p.thrust_max_n)
+        # the motors as the model has them, for the next period's thrust differences
+        self.F = motor_period(p, self.F, cap * u / p.pwm_input_max)
         done = np.array([want[2] - want[3], want[0] - want[1]])
         self._predicted = (Ad @ X + Bd @ done)[:2]
         self._commanded = u
         return u
 
 
-__all__ = ["RelaxedHover", "RelaxedHoverConfig", "allocate", "attitude_model", "body_rates",
-           "rotation", "yaw_balance_limit"]
+__all__ = ["RelaxedHover", "RelaxedHoverConfig", "allocate", "attitude_model", "motor_period",
+           "yaw_balance_limit"]

@@ -19,6 +19,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as _M
 
 from ..events import CrashEvent, FaultEvent, FddEvent
+from ..model.kinematics import body_to_euler_rates, euler_rates_to_body
 from ..statevec import NP
 from .ids import PREDICTED_BLOCKS
 
@@ -56,26 +57,6 @@ def encode_plan(blocks, umax: float) -> tuple[list[float], int]:
 def predicted_count(flags: int) -> int:
     """How many predicted inputs follow the command (see encode_plan)."""
     return (int(flags) >> PREDICTED_SHIFT) & 3
-
-
-def euler_rates_to_body(phi, theta, phid, thetad, psid):
-    """ZYX Euler rates -> body rates (p, q, r) in the same convention."""
-    sphi, cphi = math.sin(phi), math.cos(phi)
-    sth, cth = math.sin(theta), math.cos(theta)
-    p = phid - psid * sth
-    q = thetad * cphi + psid * sphi * cth
-    r = -thetad * sphi + psid * cphi * cth
-    return p, q, r
-
-
-def body_to_euler_rates(phi, theta, p, q, r):
-    """Body rates -> ZYX Euler rates (singular at theta = +/-90 deg, far outside the envelope)."""
-    sphi, cphi = math.sin(phi), math.cos(phi)
-    cth, tth = math.cos(theta), math.tan(theta)
-    phid = p + (q * sphi + r * cphi) * tth
-    thetad = q * cphi - r * sphi
-    psid = (q * sphi + r * cphi) / cth
-    return phid, thetad, psid
 
 
 def euler_to_quaternion(phi, theta, psi):
