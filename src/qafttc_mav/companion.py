@@ -37,9 +37,9 @@ from .params import VehicleConfig
 from .afttcs.heading import wrap_angle
 from .announcer import FddAnnouncer
 from .mavlink.ids import COMPANION_COMPID as COMPID
-from .mavlink.frames import (POS_IGNORE, PREDICTED_BLOCKS, THRUST_MARGIN_NAME, YAW_IGNORE,
-                             encode_plan, fdd_event_value, fdd_text, ned_to_model,
-                             reference_from_ned)
+from .mavlink.frames import (FDD_MASK_YAW_FREE, POS_IGNORE, PREDICTED_BLOCKS,
+                             THRUST_MARGIN_NAME, YAW_IGNORE, encode_plan, fdd_event_value,
+                             fdd_text, ned_to_model, reference_from_ned)
 from .mavlink.link import UdpLink, write_counters, write_stats
 from .mavlink.ports import instance_ports
 from .mavlink.signing import Signer
@@ -91,7 +91,6 @@ VEHICLE_ONLY = frozenset({"ODOMETRY", "EXTENDED_SYS_STATE", "ACTUATOR_OUTPUT_STA
 
 # a state beyond these is not a quadrotor's: rejected, never flown on (e.g. 1e38 fields)
 STATE_MAX_POSITION_M, STATE_MAX_SPEED_MPS, STATE_MAX_RATE_RADPS = 1.0e4, 1.0e3, 1.0e3
-FDD_YAW_FREE_BIT = 1 << 4       # NAMED_VALUE_INT FDD: yaw given up (the SITL's router reads it)
 
 
 def _state_in_range(vals) -> bool:
@@ -428,7 +427,7 @@ class Companion:
             for i, d in enumerate(self.ctrl.detected):
                 mask |= int(bool(d)) << i
             if self.ctrl.yaw_given_up:
-                mask |= FDD_YAW_FREE_BIT
+                mask |= FDD_MASK_YAW_FREE
         now = time.monotonic()
         if mask != self._fdd_mask or now - self._fdd_sent >= 1.0:
             self._fdd_mask, self._fdd_sent = mask, now

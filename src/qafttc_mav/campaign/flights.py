@@ -103,10 +103,15 @@ def _design(campaign_path: str, controller: str):
 _PAIRS: dict = {}        # (controller, dynamics) -> LockstepPair of this worker process (mavlink)
 
 
+def _dynamics(plant: str) -> str:
+    """The companion's --plant for flights on ``plant``: the rigid body's (its hand-over to
+    yaw-free flight) or eq. 1's (LockstepPair)."""
+    return "rigid_body" if plant == "rigid_body" else "nonlinear"
+
+
 def _pair(controller: str, plant: str = "nonlinear"):
-    """This worker's pair for ``controller`` whose companion flies ``plant``'s dynamics (the
-    rigid body's hand-over to yaw-free flight, or eq. 1's: LockstepPair)."""
-    dynamics = "rigid_body" if plant == "rigid_body" else "nonlinear"
+    """This worker's pair for ``controller`` whose companion flies ``plant``'s dynamics."""
+    dynamics = _dynamics(plant)
     pair = _PAIRS.get((controller, dynamics))
     if pair is None:
         pair = _PAIRS[(controller, dynamics)] = LockstepPair(controller, plant=dynamics)
@@ -136,8 +141,7 @@ def fly(campaign: Campaign, case: Case | None, controller: str, twin_key, vcfg, 
         try:
             return _pair(controller, sc.plant).fly(sc, case.seed)
         except Exception:
-            bad = _PAIRS.pop((controller, "rigid_body" if sc.plant == "rigid_body"
-                              else "nonlinear"), None)     # a pair that failed is replaced
+            bad = _PAIRS.pop((controller, _dynamics(sc.plant)), None)   # a failed pair is replaced
             if bad is not None:
                 bad.close()
             raise

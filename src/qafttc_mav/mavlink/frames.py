@@ -144,6 +144,10 @@ def reference_from_ned(x, y, z, yaw):
 # The fault monitor's events: the only place they become text (for people and logs) and frames
 # (the data), and are read back.
 THRUST_MARGIN_NAME = "THR_MARGIN"   # NAMED_VALUE_FLOAT: hover thrust over the maximum (FDD)
+# NAMED_VALUE_INT FDD, the companion's diagnosis: bit i-1 motor i faulty, FDD_MASK_YAW_FREE yaw
+# given up (the relaxed hover flies); FDD_MASK_BITS every bit that means something
+FDD_MASK_YAW_FREE = 1 << 4
+FDD_MASK_BITS = 0xF | FDD_MASK_YAW_FREE
 
 
 def fdd_text(ev, t_s: float | None = None) -> str:

@@ -29,7 +29,7 @@ import time
 from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import decode_custom_mode
-from ..mavlink.frames import POS_IGNORE, YAW_IGNORE, mav_string
+from ..mavlink.frames import FDD_MASK_BITS, POS_IGNORE, YAW_IGNORE, mav_string
 from ..mavlink.ids import AUTOPILOT_COMPID as COMPID, COMPANION_COMPID
 from ..autopilot.navigator import Refused
 from .streams import global_to_ned
@@ -146,7 +146,7 @@ class Router:
             v.say(mav_string(msg.text), msg.severity, links=(v.gcs,))
             return
         if from_companion and mtype == "NAMED_VALUE_INT" and mav_string(msg.name) == "FDD":
-            v.fdd_mask = int(msg.value) & 0x1F
+            v.fdd_mask = int(msg.value) & FDD_MASK_BITS
             other.queue_raw(raw)
             return
         if mtype == "SETUP_SIGNING":

@@ -21,6 +21,7 @@ import time
 from pymavlink.dialects.v20 import common as M
 
 from ..autopilot.modes import px4_custom_mode
+from ..mavlink.frames import FDD_MASK_YAW_FREE
 from ..autopilot.navigator import Landed
 from .status import VehicleStatus
 
@@ -44,7 +45,6 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
            M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_SENSOR_BATTERY |
            M.MAV_SYS_STATUS_GEOFENCE | M.MAV_SYS_STATUS_PREARM_CHECK |
            M.MAV_SYS_STATUS_SENSOR_YAW_POSITION)
-YAW_FREE_BIT = 1 << 4           # of the companion's FDD mask: yaw given up (companion.py)
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT |
                 M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE |
                 M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT |
@@ -184,7 +184,7 @@ class Streams:
         h = SENSORS
         if st.fdd_mask or st.crashed:
             h &= ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        if st.fdd_mask & YAW_FREE_BIT:
+        if st.fdd_mask & FDD_MASK_YAW_FREE:
             h &= ~M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
         if st.prearm_failures:
             h &= ~M.MAV_SYS_STATUS_PREARM_CHECK
