@@ -60,6 +60,8 @@ relaxed_hover:                    # yaw given up after a motor loss (afttcs/rela
   margin: 0.05                    # hand over when a motor's capacity is below m g / 4 (3.43 N) less 5 % (LOE 0.55)
   release: 0.15                   # hand back when every capacity is above m g / 4 and 15 %
   hold_s: 0.02                    # either held this long
+  loss_window_s: 0.16             # a sudden loss (a motor stopping) read from the body rates over 8 periods (afttcs/loss_detector.py)
+  loss_threshold: 25.0            # hand over at once when its statistic passes this (chi-square units)
   q_rate: 1.0                     # LQR weights: body rates p, q
   q_direction: 100.0              # the thrust direction's error (30 lost LOE 0.9 after a 1.2 m step)
   q_thrust: 0.01                  # the thrust differences F3 - F4, F1 - F2 (N^-2)
@@ -70,6 +72,8 @@ relaxed_hover:                    # yaw given up after a motor loss (afttcs/rela
   integral_limit_m: 3.0           # m s (1.5 m/s^2: 15 % of the weight)
   speed_max_mps: [1.0, 0.5]       # horizontal, vertical
   tilt_max_deg: 15.0              # 25 lost LOE 0.9 after a 1.2 m step
+  thrust_reserve: 1.25            # capacities below 1.25 x the weight with the faulted pair balanced (LOE >= 0.85):
+  opposite_tilt_max_deg: 7.0      # the faulted motor's opposite gives more, the spin axis tilted at most 7 deg
 envelope:                         # set-points outside are rejected (companion)
   xy_max_m: 5.0
   z_min_m: 0.3

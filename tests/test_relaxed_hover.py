@@ -107,6 +107,31 @@ def test_the_lqr_stabilises_the_spinning_attitude_and_satisfies_riccati(p, ccfg,
     np.testing.assert_allclose(Ad, Ad2)
 
 
+@pytest.mark.parametrize("motor", [0, 1, 2, 3])
+@pytest.mark.parametrize("r", [-20.0, -3.0, 14.0])
+def test_a_dead_motors_offset_is_an_equilibrium_of_the_spinning_attitude(p, ccfg, vcfg, motor, r):
+    """With a motor dead (two motors carry 1.05 times the weight) its opposite gives Delta > 0
+    more, balanced by the tilted spin axis's gyroscopic torque: A x-bar + B u-bar = 0 in the
+    attitude model, the tilt within opposite_tilt_max_deg; with thrust to spare, no offset."""
+    rh = RelaxedHover(p, ccfg.relaxed_hover, vcfg.rotor)
+    rh.motor = motor
+    h = 0.004 * np.sign(r)
+    cap = np.full(4, p.thrust_max_n)
+    cap[motor] = 0.01 * p.thrust_max_n
+    u_bar, x_bar = rh.offset(cap, r, h)
+    axis = 0 if motor >= 2 else 1                    # d_roll (F3 - F4) or d_pitch (F1 - F2)
+    d = u_bar[axis] if motor % 2 == 1 else -u_bar[axis]
+    assert d > 0.05 and u_bar[1 - axis] == 0.0       # the opposite motor gives more
+    A, B = attitude_model(p, r, h)
+    np.testing.assert_allclose(A @ x_bar + B @ u_bar, 0.0, atol=1e-12)
+    tilt = math.hypot(x_bar[2], x_bar[3])
+    assert tilt <= math.tan(math.radians(ccfg.relaxed_hover.opposite_tilt_max_deg)) + 1e-12
+    half = cap.copy()
+    half[motor] = 0.5 * p.thrust_max_n               # LOE 0.5: 1.5 x the weight balanced
+    assert not np.any(rh.offset(half, r, h)[0])
+    assert not np.any(rh.offset(cap, 0.5, h)[0])     # no spin, no tilted equilibrium
+
+
 def test_rotation_and_body_rates_are_eq1s_zyx_convention():
     R = rotation(0.1, -0.2, 2.5)
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)

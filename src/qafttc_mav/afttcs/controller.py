@@ -17,16 +17,19 @@ period.period; the numpy form of the same equations is tests/reference/.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from time import perf_counter
 
 import numpy as np
 
 from ..events import Detection
+from ..model.kinematics import euler_rates_to_body
 from ..model.rigid_body import pack_body
 from ..params import RotorParams, VehicleParams
 from ..statevec import NA, NP, NY
 from .config import ControllerConfig, load_controller_config
+from .loss_detector import LossDetector
 from .design import CONTROLLER_FEATURES, CONTROLLER_KINDS, Design, Features, design
 from .mrac import gain_bounds
 from .atskf_kernel import N_GAMMA
@@ -226,7 +229,10 @@ class YawFree:
     within a few periods, where gamma-hat takes a second; at u_max it is the thrust estimate
     itself). The hand-over, aloft, once the controller has flown SETTLE_S: a
     motor's capacity below a quarter of the weight, m g / 4 (1 - ``margin``), for ``hold_s``
-    (event "yaw_free", that motor, its LOE). The relaxed hover then flies with the capacities
+    (event "yaw_free", that motor, its LOE); or at once when the loss detector
+    (loss_detector.py) reads a sudden loss beyond the envelope from the body rates (a motor that
+    stops: three periods), the motor's capacity and thrust then its verdict's, the ATSKF's thrust
+    estimate lagging the loss. The relaxed hover then flies with the capacities
     (their means over the hold) and learns the faulted motor's from the body rates
     (RelaxedHover.learn_capacity: the FDD's eq. 1 does not hold on a spinning vehicle). The
     hand-back: once every capacity is above m g / 4 (1 + ``release``) the relaxed hover brakes
@@ -251,6 +257,9 @@ class YawFree:
         self.healthy: np.ndarray | None = None   # the thrusts healthy motors would give now
         self.periods = 0
         self.settle = int(round(SETTLE_S / p.dt_s))
+        rate_sd = (math.sqrt(cfg.atskf.r_meas[7]), math.sqrt(cfg.atskf.r_meas[9]))
+        self.detector = LossDetector(p, rotor, rate_sd, max(1, int(round(c.loss_window_s / p.dt_s))),
+                                     c.loss_threshold, 1.0 - self.low / p.thrust_max_n)
 
     def capacities(self, gamma: np.ndarray, thrusts: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Each motor's capacity this period (class doc), unfiltered; ``u`` the inputs applied
@@ -265,24 +274,37 @@ class YawFree:
         return np.where(known, np.minimum(cap, ratio * p.thrust_max_n), cap)
 
     def step(self, y: np.ndarray, r: np.ndarray, gamma: np.ndarray, thrusts: np.ndarray,
-             u_prev: np.ndarray) -> tuple[np.ndarray | None, tuple[Detection, ...]]:
+             u_prev: np.ndarray, known: bool = True
+             ) -> tuple[np.ndarray | None, tuple[Detection, ...]]:
         """This period's relaxed-hover inputs (None: the tracking law's stand) and events;
-        ``u_prev`` the inputs the vehicle applied over the period that led to this state."""
+        ``u_prev`` the inputs the vehicle applied over the period that led to this state
+        (``known``: exactly one period, its input known)."""
         now = self.capacities(gamma, thrusts, u_prev)
         self.periods += 1
         events: tuple[Detection, ...] = ()
         if not self.active:
+            aloft = y[4] > self.ground
+            om = euler_rates_to_body(y[6], y[8], y[7], y[9], y[11])
+            sudden = self.detector.update(om, u_prev if known and aloft else None, gamma, thrusts)
             worst = int(np.argmin(now))
             settled = self.periods > self.settle      # the filter's thrusts have converged
-            over = now[worst] < self.low and y[4] > self.ground and settled
-            self.held = self.held + 1 if over else 0
-            self.window = self.window + now if over else np.zeros(4)
-            if self.held < self.hold:
-                return None, ()
+            start = np.asarray(thrusts, dtype=float).copy()
+            if sudden is not None and settled:        # a sudden loss: hand over at once
+                worst, loss, thrust = sudden
+                start[worst] = thrust                 # the ATSKF's estimate lags the loss
+                self.cap = now.copy()
+                self.cap[worst] = (1.0 - loss) * self.p.thrust_max_n
+            else:
+                over = now[worst] < self.low and aloft and settled
+                self.held = self.held + 1 if over else 0
+                self.window = self.window + now if over else np.zeros(4)
+                if self.held < self.hold:
+                    return None, ()
+                self.cap = self.window / self.hold
             self.active, self.held, self.motor = True, 0, worst + 1
-            self.cap = self.window / self.hold
             self.window = np.zeros(4)
-            self.controller.start(thrusts, self.cap, worst)
+            self.detector.reset()
+            self.controller.start(start, self.cap, worst)
             loss = 1.0 - self.cap[worst] / self.p.thrust_max_n
             events = (Detection(self.motor, "yaw_free", float(loss)),)
         else:
@@ -297,7 +319,7 @@ class YawFree:
                 self.periods, self.healthy = 0, None      # settle again before a hand-over
                 loss = 1.0 - self.cap[self.motor - 1] / self.p.thrust_max_n
                 return None, (Detection(self.motor, "yaw_held", float(loss)),)
-        return self.controller.step(y, r), events
+        return self.controller.step(y, r, bool(y[4] <= self.ground)), events
 
 
 class TrackingController:
@@ -362,7 +384,8 @@ class TrackingController:
             return self._info(events)
         yf = self.yaw_free
         was = yf.active
-        u, more = yf.step(y, r, self.estimator.gamma, self.out.view("x_abs")[12:16], inputs[-1])
+        u, more = yf.step(y, r, self.estimator.gamma, self.out.view("x_abs")[12:16], inputs[-1],
+                          len(known) == 1 and bool(known[0]))
         if u is not None:
             self.out.view("u")[:] = u
             self.u_prev[:] = u

@@ -66,6 +66,8 @@ class RelaxedHoverConfig:
     margin: float                   # hand over when gamma-hat > yaw_balance_limit - margin
     release: float                  # hand back when every gamma-hat < limit - margin - release
     hold_s: float                   # either condition held this long
+    loss_window_s: float            # a sudden loss read from the body rates over this window
+    loss_threshold: float           # at this statistic (loss_detector.py, chi-square units)
     q_rate: float                   # LQR weights: body rates p, q (1/(rad/s)^2)
     q_direction: float              # the thrust direction's error n_x, n_y
     q_thrust: float                 # the thrust differences (1/N^2)
@@ -76,13 +78,15 @@ class RelaxedHoverConfig:
     integral_limit_m: float         # |integral| <= this (m s)
     speed_max_mps: tuple[float, float]   # horizontal, vertical velocity set-point limits
     tilt_max_deg: float             # the thrust direction's tilt limit
+    thrust_reserve: float           # below this times the weight, the faulted motor's opposite
+    opposite_tilt_max_deg: float    # gives more than it, the spin axis tilted at most this
 
     def validate(self) -> None:
         if not 0.0 <= self.margin < 0.5:
             raise ValueError("margin", "must be within [0, 0.5)")
         if not 0.0 < self.release < 0.5:
             raise ValueError("release", "must be within (0, 0.5)")
-        for name in ("hold_s", "q_rate", "q_direction", "r_thrust", "position_gain",
+        for name in ("hold_s", "loss_window_s", "loss_threshold", "q_rate", "q_direction", "r_thrust", "position_gain",
                      "velocity_gain", "integral_limit_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(name, "must be > 0")
@@ -91,6 +95,10 @@ class RelaxedHoverConfig:
                 raise ValueError(name, "must be >= 0")
         if len(self.speed_max_mps) != 2 or min(self.speed_max_mps) <= 0:
             raise ValueError("speed_max_mps", "must be 2 entries > 0")
+        if not self.thrust_reserve >= 0:
+            raise ValueError("thrust_reserve", "must be >= 0")
+        if not 0 <= self.opposite_tilt_max_deg < 30:
+            raise ValueError("opposite_tilt_max_deg", "must be within [0, 30) deg")
         if not 0 < self.tilt_max_deg < 60:
             raise ValueError("tilt_max_deg", "must be within (0, 60) deg")
 
@@ -142,6 +150,7 @@ def allocate(total: float, d_roll: float, d_pitch: float, cap: np.ndarray,
     s12 = min(max(0.5 * (t + yaw), lo12, t - hi34), hi12, t - lo34)
     s34 = t - s12
     return np.array([(s12 + dp) / 2, (s12 - dp) / 2, (s34 + dr) / 2, (s34 - dr) / 2])
+
 
 
 class RelaxedHover:
@@ -210,9 +219,43 @@ class RelaxedHover:
         self.cap[self.motor] = min(max(self.cap[self.motor] + p.dt_s / CAPACITY_TAU_S * share,
                                        0.0), top)
 
-    def step(self, y: np.ndarray, r: np.ndarray) -> np.ndarray:
+    def offset(self, cap: np.ndarray, r: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """The equilibrium (u-bar: d_roll, d_pitch; x-bar: the six states) the attitude is
+        regulated about. Zero (the module doc's) unless the capacities leave less than
+        ``thrust_reserve`` times the weight with the faulted pair balanced (a stopped motor: two
+        motors carry 1.05 times the weight): then the faulted motor's opposite gives Delta more
+        than it, its pair's difference -/+ Delta, balanced by the gyroscopic torque of a spin
+        axis tilted from the body's z (Mueller and D'Andrea, IJRR 2016: a relaxed hover's
+        angular velocity need not be along the thrust): at p' = q' = 0, L d_roll = L k4 p +
+        q (r (I_z - I_y) + h), L d_pitch = L k5 q - p (r (I_z - I_x) + h), and the thrust
+        direction at rest in the body, n = (p, q) / r. Delta is the thrust short of the reserve,
+        at most what tilts the spin axis ``opposite_tilt_max_deg`` from body z."""
+        p, c = self.p, self.cfg
+        m = self.motor
+        pair = (0, 1) if m < 2 else (2, 3)
+        other = pair[1] if m == pair[0] else pair[0]
+        balanced = 2.0 * cap[m] + sum(cap[i] for i in range(4) if i not in pair)
+        short = c.thrust_reserve * p.mass_kg * p.gravity_mps2 - balanced
+        ix, iy, iz, L = p.ixx_kgm2, p.iyy_kgm2, p.izz_kgm2, p.arm_length_m
+        k4, k5, _ = p.drag_rotational
+        cx, cy = r * (iz - iy) + h, r * (iz - ix) + h        # the gyroscopic couplings
+        tilt = math.tan(math.radians(c.opposite_tilt_max_deg))
+        # |n| = |p| / |r| <= tilt with p = L Delta / |c_y| (d_pitch's row; d_roll's alike)
+        room = tilt * abs(r) * abs(cy if m < 2 else cx) / L
+        delta = min(max(short, 0.0), room, max(cap[other] - cap[m], 0.0))
+        if delta <= 0.0 or abs(r) < 1.0:
+            return np.zeros(2), np.zeros(6)
+        d = -delta if m == pair[0] else delta           # F_m - F_other, or F_other - F_m
+        u_bar = np.array([d, 0.0]) if m >= 2 else np.array([0.0, d])
+        M = np.array([[L * k4, cx], [-cy, L * k5]])
+        pq = np.linalg.solve(M, L * u_bar)
+        return u_bar, np.array([pq[0], pq[1], pq[0] / r, pq[1] / r, u_bar[0], u_bar[1]])
+
+    def step(self, y: np.ndarray, r: np.ndarray, grounded: bool = False) -> np.ndarray:
         """The PWM inputs for the measured x_p ``y`` (12) and the set-point ``r`` (x, y, z; its
-        heading is not flown)."""
+        heading is not flown). ``grounded``: the vehicle stands on the ground; the thrust is
+        asked for straight up (the ground holds the attitude: a tilted thrust direction only
+        turns thrust into a torque against it, and two motors lift just 1.05 times the weight)."""
         p, c = self.p, self.cfg
         dt = p.dt_s
         phi, theta, psi = y[6], y[8], y[10]
@@ -221,6 +264,8 @@ class RelaxedHover:
         self.spin = float(om[2])
         pos, vel = y[[0, 2, 4]], y[[1, 3, 5]]
         err = np.asarray(r[:3], dtype=float) - pos
+        if grounded:
+            err[:2] = 0.0
         v_set = c.position_gain * err
         vh, vz = c.speed_max_mps
         n_h = math.hypot(v_set[0], v_set[1])
@@ -236,6 +281,10 @@ class RelaxedHover:
         acc[2] += c.integral_gain * self.integral[2]     # a thrust error; body-fixed ones turn
         acc += np.array(p.drag_translational_nspm) / p.mass_kg * vel
         acc[2] = max(acc[2] + p.gravity_mps2, 0.2 * p.gravity_mps2)
+        self.learn_capacity(om)
+        cap = np.maximum(self.cap, (1.0 - GAMMA_CAP) * p.thrust_max_n)
+        h = self.momentum()
+        u_bar, x_bar = self.offset(cap, self.spin, h)
         a_h = math.hypot(acc[0], acc[1])
         a_max = acc[2] * math.tan(math.radians(c.tilt_max_deg))
         if a_h > a_max:
@@ -243,11 +292,9 @@ class RelaxedHover:
         n = acc / np.linalg.norm(acc)
         n_b = R.T @ n
         total = p.mass_kg * float(acc @ R[:, 2])
-        self.learn_capacity(om)
         X = np.array([om[0], om[1], n_b[0], n_b[1], self.F[2] - self.F[3], self.F[0] - self.F[1]])
-        cap = np.maximum(self.cap, (1.0 - GAMMA_CAP) * p.thrust_max_n)
-        K, Ad, Bd = self.gain(self.spin, self.momentum())
-        d_roll, d_pitch = -K @ X
+        K, Ad, Bd = self.gain(self.spin, h)
+        d_roll, d_pitch = u_bar - K @ (X - x_bar)
         yaw = 0.0
         if self.despin:                  # yaw torque against the spin, as much as there is
             yaw = -DESPIN_GAIN * p.izz_kgm2 * self.spin / p.yaw_moment_coeff_m
