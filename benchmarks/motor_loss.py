@@ -6,7 +6,9 @@ Per LOE: each motor alone, the onset in hover at 1.5 m (5 s) or 0.5 s into a 1.1
 ground below the hold point) at 30 s, the flight 40 s. Figures: crashes; the hand-over's delay
 after the onset; the worst distance from the hold point from 5 s after the onset (at least 15 s)
 to 30 s; the mean distance over the 2 s before 30 s (the final error); the lowest height after
-the onset; the touch-down speed (the sink rate the period before the ground holds it); false
+the onset; the flights that strike the ground before the landing and their worst strike speed
+(qballx4.yaml's crash_speed_mps is 2 m/s); the touch-down speed (the sink rate the period before
+the ground holds it); false
 detections (metrics.false_detections).
 
     PYTHONPATH=src python benchmarks/motor_loss.py [--loe 0.6,0.7,...] [--seeds N] [--jobs J]
@@ -29,6 +31,7 @@ from qafttc_mav.sim.simulate import simulate_run
 
 HOLD = np.array([1.0, 0.5, 1.5])
 MOVE_S, LAND_S, END_S = 10.0, 30.0, 40.0
+GROUND_M = 1e-3                 # on the ground (a vehicle resting there reads a few micrometres)
 
 
 def scenario(motor: int, loe: float, in_move: bool) -> Scenario:
@@ -57,7 +60,10 @@ def flight(args) -> dict:
     out["worst_from_hold_m"] = float(dist[k0:k1].max())
     out["final_error_m"] = float(dist[k1 - 100:k1].mean())
     out["lowest_m"] = float(x[np.searchsorted(t, onset):k1, 4].min())
-    down = np.flatnonzero(x[k1:, 4] <= 0.0)
+    k = np.searchsorted(t, onset)
+    hit = np.flatnonzero((x[k + 1:k1, 4] <= GROUND_M) & (x[k:k1 - 1, 4] > GROUND_M))   # strikes
+    out["strike_mps"] = float(-x[k + hit, 5].min()) if len(hit) else None
+    down = np.flatnonzero(x[k1:, 4] <= GROUND_M)
     out["touch_down_mps"] = float(-x[k1 + down[0] - 1, 5]) if len(down) else None
     return out
 
@@ -81,17 +87,22 @@ def main() -> None:
     def worst(rs, key, fn=max):
         vals = [r[key] for r in rs if r.get(key) is not None]
         return round(fn(vals), 3) if vals else None
-    print("| LOE | crashes | hand-over after onset (s) | worst from the hold point (m) | "
-          "worst final error (m) | lowest height after onset (m) | worst touch-down (m/s) | "
-          "false detections |")
+    print("| LOE | crashes | hand-over after onset (s) | worst from the hold point, onset in hover / "
+          "in the move (m) | worst final error (m) | lowest height after onset (m) | ground "
+          "strikes before the landing (worst, m/s) | worst touch-down (m/s) | false detections |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for loe in loes:
         rs = [r for r in rows if r["loe"] == loe]
         ok = [r for r in rs if not r["crashed"]]
+        hover = [r for r in ok if not r["in_move"]]
+        move = [r for r in ok if r["in_move"]]
+        struck = [r for r in ok if r.get("strike_mps") is not None]
         print(f"| {loe} | {len(rs) - len(ok)} of {len(rs)} | {worst(rs, 'hand_over_s', min)}-"
-              f"{worst(rs, 'hand_over_s')} | {worst(ok, 'worst_from_hold_m')} | "
+              f"{worst(rs, 'hand_over_s')} | {worst(hover, 'worst_from_hold_m')} / "
+              f"{worst(move, 'worst_from_hold_m')} | "
               f"{worst(ok, 'final_error_m')} | {worst(ok, 'lowest_m', min)} | "
+              f"{len(struck)} ({worst(struck, 'strike_mps')}) | "
               f"{worst(ok, 'touch_down_mps')} | {sum(r['false_detections'] or 0 for r in rs)} |")
-
 
 if __name__ == "__main__":
     main()
