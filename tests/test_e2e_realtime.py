@@ -4,6 +4,7 @@ links")."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import time
@@ -69,6 +70,34 @@ def test_speed_2_runs_twice_as_fast_and_holds_altitude(fast_flight):
     hil = [t for t, m in sample if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
     assert len(hil) / 3.0 > 0.8 * 100
     assert s.proc.poll() is None and c.proc.poll() is None
+
+
+def test_each_state_is_answered_within_its_own_period(tmp_path):
+    """Real time, speed 1: the SITL waits (at most answer_wait_s, 5 ms) for the answer to the
+    state it sent and flies it that period, as a flight computer does; a period late only when
+    the answer is late. On loopback with an idle companion nearly every period is answered in
+    time (a 2-core machine under load may delay some: 80 %)."""
+    procs = ProcessGroup()
+    gcs = MavClient()
+    stats = tmp_path / "sitl-stats.json"
+    try:
+        comp_port = free_udp_port()
+        s = start_sitl(procs, gcs.port, offboard_remote_port=comp_port,
+                       args=("--stats", stats), log_path=tmp_path / "sitl.log")
+        start_companion(procs, s.offboard[1], bind_port=comp_port,
+                        log_path=tmp_path / "companion.log")
+        gcs.remote = s.gcs
+        wait_sitl_heartbeat(gcs, s.proc)
+        gcs.wait(lambda m: m.get_type() == "HIL_ACTUATOR_CONTROLS", 20.0,
+                 "the companion's HIL_ACTUATOR_CONTROLS routed to the GCS link")
+        gcs.drain(4.0)
+    finally:
+        procs.stop()
+        gcs.close()
+    got = json.loads(stats.read_text())
+    ticks, answered = got["ticks"][0], got["answered"][0]
+    assert ticks > 150, got.keys()
+    assert answered / ticks > 0.8, f"{answered} of {ticks} periods flew their own answer"
 
 
 def test_companion_killed_mid_flight_triggers_failsafe(flight):

@@ -84,6 +84,7 @@ class SitlOptions:
     stats_path: str | None = None          # write timing statistics here on exit
     counters_path: str | None = None       # every link's counters (JSON), 1 Hz and on exit
     spin_s: float = 0.002                  # lockstep: spin this long for the answer before sleeping
+    answer_wait_s: float = 0.005           # real time: wait this long for the answer to a state
     signing_key: str | None = None         # MAVLink 2 signing on both links (signing.py)
     allow_unsafe_params: bool = False      # let safety parameters change while flying
 
@@ -98,6 +99,7 @@ class Stats:
     def __init__(self, on: bool):
         self.series = {k: [] for k in STATS} if on else None
         self.missed = 0                        # real time: ticks without the previous answer
+        self.answered = 0                      # real time: ticks flown with their own answer
 
     def add(self, key: str, value: float) -> None:
         if self.series is not None:
@@ -106,6 +108,7 @@ class Stats:
     def write(self, path, held: int) -> None:
         if self.series is not None:
             write_stats(path, {**self.series, "missed": [self.missed], "held": [held],
+                               "answered": [self.answered],
                                "ticks": [len(self.series["tick_late_s"])]})
 
 
@@ -417,12 +420,22 @@ class Sitl:
             next_tick += period
             if now - next_tick > 1.0:        # fell far behind (suspended): do not burst
                 next_tick = now + period
-            u = self._realtime_input(now)
             status = self.status()
             self._send_state(status)
+            self.off.flush()
+            # the answer to this state, if it comes within answer_wait_s, flies this period (a
+            # flight computer's command follows its measurement within its compute time); else
+            # the previous answer's plan does, a period late
+            deadline = now + min(self.opts.answer_wait_s, 0.5 * period)
+            while off.command_step != self.k and not self.stop:
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    break
+                self.router.poll(left, spin_s=min(left, self.opts.spin_s))
+            self.stats.answered += off.command_step == self.k
+            u = self._realtime_input(time.monotonic())
             self._streams(status)
             self.gcs.flush()
-            self.off.flush()
             self._advance(u)
         return 0
 
