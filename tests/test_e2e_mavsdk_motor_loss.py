@@ -1,12 +1,10 @@
-"""End to end: MAVSDK-Python flies the rigid-body vehicle through a motor loss beyond the
-yaw-balanced envelope, as a drone engineer would (issue 17): take off, a mission with a speed,
-motor 3 at LOE 0.75 mid-mission (SIM_MOT3_LOE through MAVSDK's Param plugin), the companion gives
-up yaw and says so, the vehicle keeps flying near where it was and lands on ``action.land()``;
+"""End to end: MAVSDK-Python flies the rigid-body vehicle through a dead motor, as a drone
+engineer would: take off, a mission with a speed, ``failure.inject(SYSTEM_MOTOR, OFF, 3)``
+mid-mission (MAV_CMD_INJECT_FAILURE: motor 3 at LOE 1.0), the companion gives up yaw and says
+so, the vehicle survives (it sinks to the ground and climbs back: docs/design-choices.md,
+"Losing a motor: yaw given up") and flies on near where it was, and lands on ``action.land()``;
 disarm. ``qafttc-mav sitl --plant rigid_body`` and ``qafttc-mav companion --plant rigid_body``
-run as real processes in real time on free loopback ports.
-
-(MAVSDK's Failure plugin's SYSTEM_MOTOR OFF is LOE 1.0: docs/design-choices.md, "Losing a motor:
-yaw given up", says why that is not flown yet.)"""
+run as real processes in real time on free loopback ports."""
 
 from __future__ import annotations
 
@@ -19,8 +17,8 @@ import pytest
 pytest.importorskip("mavsdk", minversion="4")
 
 from mavsdk.plugins.action.action import Action  # noqa: E402
+from mavsdk.plugins.failure.failure import Failure, FailureResult, FailureType, FailureUnit  # noqa: E402
 from mavsdk.plugins.mission.mission import Mission, MissionItem, MissionPlan  # noqa: E402
-from mavsdk.plugins.param.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry.telemetry import LandedState, Telemetry  # noqa: E402
 
 from e2e_helpers import mavsdk_vehicle, wait_for  # noqa: E402
@@ -30,11 +28,11 @@ EARTH_R = 6378137.0
 pytestmark = pytest.mark.alone          # real time: one at a time, after the parallel part
 
 
-def test_mavsdk_mission_through_a_motor_loss_on_the_rigid_body(tmp_path, vcfg):
+def test_mavsdk_mission_through_a_dead_motor_on_the_rigid_body(tmp_path, vcfg):
     texts: collections.deque = collections.deque(maxlen=200)
     with mavsdk_vehicle(tmp_path, plant="rigid_body", host=HOST) as (system, procs):
-        tel, action, param, mission = (Telemetry(system), Action(system), Param(system),
-                                       Mission(system))
+        tel, action, failure, mission = (Telemetry(system), Action(system), Failure(system),
+                                         Mission(system))
         sub = tel.subscribe_status_text(lambda st, _ud: texts.append(st.text))
         home = vcfg.home
 
@@ -62,21 +60,24 @@ def test_mavsdk_mission_through_a_motor_loss_on_the_rigid_body(tmp_path, vcfg):
         mission.start_mission()
         wait_for(lambda: ned().north_m > 1.0, 10.0, "1 m along the first leg")
         at = ned()
-        param.set_param_float("SIM_MOT3_LOE", 0.75)
+        assert failure.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 3) == FailureResult.SUCCESS
         wait_for(lambda: any("yaw given up" in t for t in texts), 3.0,
                  f"the hand-over's text; got {list(texts)[-6:]}")
         assert any(t.startswith("FDD: motor 3") and "yaw given up" in t for t in texts), texts
-        # it keeps flying: within 0.5 m of its height, no crash, the mission goes on or holds
-        worst = 0.0
-        end = time.monotonic() + 8.0
+        # it survives and flies on: back at the mission's height, near where it was
+        lowest, far = 9.9, 0.0
+        end = time.monotonic() + 15.0
         while time.monotonic() < end:
             p = ned()
-            worst = max(worst, abs(p.down_m + 1.5))
+            lowest = min(lowest, -p.down_m)
+            far = max(far, math.hypot(p.north_m - at.north_m, p.east_m - at.east_m))
+            assert not any("CRASH" in t for t in texts), "; ".join(texts)
+            if time.monotonic() > end - 5.0:
+                assert abs(p.down_m + 1.5) < 0.5, f"not back at 1.5 m: {p}"
             time.sleep(0.05)
-        print("MAVSDK-MOTOR-LOSS at", round(at.north_m, 2), round(at.east_m, 2),
-              "worst height error", round(worst, 3), "now", ned())
-        assert worst < 0.5, worst
-        assert tel.in_air() and not any("CRASH" in t for t in texts), list(texts)
+        print("MAVSDK-MOTOR-OFF at", round(at.north_m, 2), round(at.east_m, 2), "lowest",
+              round(lowest, 3), "farthest", round(far, 3), "now", ned())
+        assert tel.in_air() and far < 5.0, far
         action.land()
         sink = 0.0                      # the descent speed in the last 0.3 m (touch-down)
         end = time.monotonic() + 20.0
