@@ -20,7 +20,8 @@ __version__ = "0.1.0"
 # vectors it reads as compile-time constants
 KERNEL_SOURCES = ("layout.py", "statevec.py", "model/rigid_body.py", "vehicle/kernels.py",
                   "vehicle/rigid_plant.py", "afttcs/state.py", "afttcs/kernels.py",
-                  "afttcs/atskf_kernel.py", "afttcs/period.py", "sim/loop.py")
+                  "afttcs/atskf_kernel.py", "afttcs/period.py", "afttcs/loss_detector.py",
+                  "sim/loop.py")
 
 
 def _numba_cache_dir() -> None:
