@@ -288,9 +288,10 @@ class YawFree:
             sudden = self.detector.update(om, u_prev if known and aloft else None, gamma, thrusts)
             worst = int(np.argmin(now))
             settled = self.periods > self.settle      # the filter's thrusts have converged
-            start = np.asarray(thrusts, dtype=float).copy()
+            start = np.asarray(thrusts, dtype=float)
             if sudden is not None and settled:        # a sudden loss: hand over at once
                 worst, loss, thrust = sudden
+                start = start.copy()
                 start[worst] = thrust                 # the ATSKF's estimate lags the loss
                 self.cap = now.copy()
                 self.cap[worst] = (1.0 - loss) * self.p.thrust_max_n

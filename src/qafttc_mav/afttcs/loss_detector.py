@@ -44,12 +44,12 @@ import numpy as np
 from numba import njit
 
 from ..params import RotorParams, VehicleParams
+from .relaxed_hover import SPIN
 
 SUBSTEPS = 4                    # the motor models' integration steps per control period
 GAMMAS = np.linspace(0.0, 1.0, 21)
 SIGN = np.array([-1.0, 1.0, -1.0, 1.0])   # a deficit on motor i moves its axis's rate this way
 AXIS = (1, 1, 0, 0)             # motors 1, 2 turn about q (F1 - F2), 3, 4 about p (F3 - F4)
-SPIN = (-1.0, -1.0, 1.0, 1.0)   # each rotor's spin along body z (relaxed_hover.SPIN)
 
 
 @njit(cache=True)
@@ -64,12 +64,13 @@ def _lag(f, target, lag, lo, hi, top):
 
 
 @njit(cache=True)
-def _advance(B, w0, om, Ku, base, gammas, F, D, inc, P):
+def _advance(B, w0, om, Ku, base, gammas, spin, F, D, inc, P):
     """LossDetector.update's period (the module doc), in place: the baseline thrusts B (4) and
     the change of p, q it predicts from the rates w0 measured at the period's start, the
     residual change against ``om`` into inc's last row, the window moved on by one period, a new
     onset at the period's start and every hypothesis's thrusts F (W, 4, G) and mean deficits
-    D (W, W, 4, G) a period on. P: lag, lo, hi, top, dt, I_x, I_y, I_z, L, k4, k5, J_r, k_T."""
+    D (W, W, 4, G) a period on. ``spin``: each rotor's spin along body z (relaxed_hover.SPIN).
+    P: lag, lo, hi, top, dt, I_x, I_y, I_z, L, k4, k5, J_r, k_T."""
     lag, lo, hi, top, dt = P[0], P[1], P[2], P[3], P[4]
     ix, iy, iz, L, k4, k5, jr, kt = P[5], P[6], P[7], P[8], P[9], P[10], P[11], P[12]
     W, G = F.shape[0], F.shape[2]
@@ -79,7 +80,7 @@ def _advance(B, w0, om, Ku, base, gammas, F, D, inc, P):
     for i in range(4):
         B[i], Bm[i] = _lag(B0[i], base[i] * Ku[i], lag, lo, hi, top)
         if kt > 0.0:
-            h += SPIN[i] * math.sqrt(max(B0[i], 0.0) / kt)
+            h += spin[i] * math.sqrt(max(B0[i], 0.0) / kt)
     h *= jr
     dp = dt / ix * (L * (Bm[2] - Bm[3]) - L * k4 * w0[0] - w0[1] * (w0[2] * (iz - iy) + h))
     dq = dt / iy * (L * (Bm[0] - Bm[1]) - L * k5 * w0[1] + w0[0] * (w0[2] * (iz - ix) + h))
@@ -119,6 +120,7 @@ class LossDetector:
                            p.thrust_rate_max_nps * h, p.thrust_max_n, p.dt_s, p.ixx_kgm2,
                            p.iyy_kgm2, p.izz_kgm2, L, k4, k5, self.jr, self.kt])
         self.gain = np.array([L / p.ixx_kgm2, L / p.iyy_kgm2]) * p.dt_s   # rad/s per N over a period
+        self.spin = np.array(SPIN)
         # the last period's statistic (or, below the threshold, a bound on it: _test)
         self.statistic = 0.0
         self.reset()
@@ -149,7 +151,8 @@ class LossDetector:
         p = self.p
         Ku = p.thrust_gain_n * np.clip(np.asarray(u, dtype=float), 0.0, p.pwm_input_max)
         base = 1.0 - np.clip(np.asarray(gamma, dtype=float), 0.0, 1.0)
-        _advance(self.B, self.om, om, Ku, base, GAMMAS, self.F, self.D, self.inc, self.P)
+        _advance(self.B, self.om, om, Ku, base, GAMMAS, self.spin, self.F, self.D, self.inc,
+                 self.P)
         self.om = om.copy()
         self.n = min(self.n + 1, self.W)
         return self._test()

@@ -86,8 +86,8 @@ class RelaxedHoverConfig:
             raise ValueError("margin", "must be within [0, 0.5)")
         if not 0.0 < self.release < 0.5:
             raise ValueError("release", "must be within (0, 0.5)")
-        for name in ("hold_s", "loss_window_s", "loss_threshold", "q_rate", "q_direction", "r_thrust", "position_gain",
-                     "velocity_gain", "integral_limit_m"):
+        for name in ("hold_s", "loss_window_s", "loss_threshold", "q_rate", "q_direction",
+                     "r_thrust", "position_gain", "velocity_gain", "integral_limit_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(name, "must be > 0")
         for name in ("q_thrust", "integral_gain"):
@@ -150,7 +150,6 @@ def allocate(total: float, d_roll: float, d_pitch: float, cap: np.ndarray,
     s12 = min(max(0.5 * (t + yaw), lo12, t - hi34), hi12, t - lo34)
     s34 = t - s12
     return np.array([(s12 + dp) / 2, (s12 - dp) / 2, (s34 + dr) / 2, (s34 - dr) / 2])
-
 
 
 class RelaxedHover:
