@@ -81,6 +81,9 @@ envelope:                         # set-points outside are rejected (companion)
 # reference shaping (both controllers): a step set-point is followed at most this fast
 reference_rate_limit: [1.0, 1.0, 0.5, 0.5]   # x, y, z (m/s), psi (rad/s)
 integral_limit: 3.0               # |e1| clamp, m s
-integral_model_settled: 0.05      # integrate y_m - y on an axis once the reference model is within 0.05 m (rad) of r
+integral_model_settled: 0.05      # integrate y_m - y once every axis's reference model is within 0.05 m (rad) of r
+# and has been for 2 s: the vehicle's own transient after the model's (scenario 1: height dips 10-14 mm
+# while it brakes a horizontal step) is not an offset; integrated, it held the vehicle 2-5 mm high
+integral_hold_s: 2.0
 detect_threshold: 0.1             # STATUSTEXT "FDD: motor i LOE g" above this
 clear_threshold: 0.05             # and "cleared" below this

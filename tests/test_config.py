@@ -102,6 +102,7 @@ CONTROLLER_CASES = [
     ("rbfnn.width", 0.0, "rbfnn.width"),
     ("rbfnn.centers_per_input", 100, "rbfnn.centers_per_input"),      # 100^4 centres
     ("detect_threshold", 0.01, "detect_threshold"),                   # below clear_threshold
+    ("integral_hold_s", -1.0, "integral_hold_s"),                     # out of range
 ]
 
 

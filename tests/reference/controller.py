@@ -192,6 +192,7 @@ class ReferenceController:
         self.u_prev = None
         self.r_shaped = None
         self._ramping = np.zeros(NY)
+        self._quiet = 0                 # periods every axis's model has been settled
         self.detected = np.zeros(4)
         self.announced = np.zeros(4)
         self.thrust_low = 0
@@ -383,18 +384,22 @@ class ReferenceController:
                    s: float) -> None:
         """Eq. 30 on the output the reference model does not explain: e1' = y_m - y in the
         world frame (``e`` = x_m - x in the heading frame), r - y once the model has settled.
-        Anti-wind-up: nothing integrates in a period with a motor at its limit, an axis only
-        once its shaped reference has stopped and the reference model (``xm``, heading frame)
-        is within ``integral_model_settled`` of it; |e1| is clamped."""
-        if np.any(u <= 0.0) or np.any(u >= self.p.pwm_input_max):
+        Anti-wind-up: nothing integrates in a period with a motor at its limit, nor until every
+        axis's shaped reference has stopped and its reference model (``xm``, heading frame) has
+        been within ``integral_model_settled`` of it for ``integral_hold_s``; |e1| is clamped."""
+        lim, band = self.cfg.integral_limit, self.cfg.integral_model_settled
+        xm_w = rotate(xm, c, s, self.pairs)             # the model relative to the shaped r
+        if any(self._ramping[i] or abs(xm_w[idx]) > band for i, idx in enumerate(self._out)):
+            self._quiet = 0
+            return
+        self._quiet += 1
+        if (np.any(u <= 0.0) or np.any(u >= self.p.pwm_input_max)
+                or self._quiet * self.dt < self.cfg.integral_hold_s - 1e-9):
             return
         ew = rotate(e, c, s, self.pairs)
         err = [ew[IX], ew[IY], ew[IZ], wrap_angle(ew[IPSI])]
-        lim, band = self.cfg.integral_limit, self.cfg.integral_model_settled
-        xm_w = rotate(xm, c, s, self.pairs)             # the model relative to the shaped r
-        for i, idx in enumerate(self._out):
-            if not self._ramping[i] and abs(xm_w[idx]) <= band:
-                self.e1[i] = min(max(self.e1[i] + self.dt * err[i], -lim), lim)
+        for i in range(4):
+            self.e1[i] = min(max(self.e1[i] + self.dt * err[i], -lim), lim)
 
     def _unwrap_heading(self, y: np.ndarray) -> np.ndarray:
         """A measured yaw in (-pi, pi] made continuous with the estimate (the models need psi

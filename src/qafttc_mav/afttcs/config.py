@@ -109,7 +109,8 @@ class ControllerConfig:
     relaxed_hover: RelaxedHoverConfig
     reference_rate_limit: tuple[float, float, float, float]  # shaping of r: x, y, z (m/s), psi (rad/s)
     integral_limit: float           # |e1| clamp (anti wind-up), m s
-    integral_model_settled: float   # an axis integrates once |y_m - r| is below this (m, rad)
+    integral_model_settled: float   # the integral runs once every |y_m - r| is below this (m, rad)
+    integral_hold_s: float          # and has been for this long (s)
     detect_threshold: float         # gamma-hat above this: fault detected (STATUSTEXT)
     clear_threshold: float          # gamma-hat below this: fault cleared
 
@@ -120,6 +121,8 @@ class ControllerConfig:
             raise ValueError("integral_limit", "must be > 0")
         if self.integral_model_settled <= 0:
             raise ValueError("integral_model_settled", "must be > 0")
+        if not 0 <= self.integral_hold_s <= 60:
+            raise ValueError("integral_hold_s", "must be within [0, 60] s")
         if not 0 < self.clear_threshold < self.detect_threshold < 1:
             raise ValueError("detect_threshold", "need 0 < clear_threshold < detect_threshold < 1")
 

@@ -77,7 +77,7 @@ def _state_buffer(d: Design, cfg: ControllerConfig, y0: np.ndarray):
         "res_cov": (NP, NP), "K_x": (NA, NP), "K_gamma": (p, NP), "xa": NA, "unmodelled": 4,
         "xm": n, "e1": NY, "r_shaped": NY, "ramping": NY, "K1": d.K1.shape,
         "dhat": len(cfg.rbfnn.output_index), "f_model": 4, "detected": 4, "announced": 4,
-        "common": 2, "u_prev": 4, "count": 6}).new()
+        "common": 2, "u_prev": 4, "count": 7}).new()
     buf.view("x_bar")[:NP] = y0
     buf.view("Px")[...] = cfg.atskf.p0_state * np.eye(NA)
     buf.view("Pg")[...] = np.diag([cfg.atskf.p0_gamma] * N_GAMMA + [cfg.rbfnn.p0_weight] * nw)
@@ -103,6 +103,7 @@ def _constants(p: VehicleParams, cfg: ControllerConfig, d: Design, kind: str):
         "inv2b2": 1.0 / (2.0 * nc.width ** 2), "w_max": nc.w_max,
         "threshold": nc.threshold, "gamma_max": cc.gamma_max, "deadband": cc.deadband,
         "u_max": p.pwm_input_max, "limit": cfg.integral_limit, "settle": cfg.integral_model_settled,
+        "hold": cfg.integral_hold_s,
         "integral": d.features.integral, "rbfnn": d.features.rbfnn,
         "modify": d.features.rbfnn and nc.modify_reference,
         "compensation": d.features.compensation, "F0": p.hover_thrust_n,

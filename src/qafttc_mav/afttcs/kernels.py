@@ -22,7 +22,7 @@ from ..layout import mat, vec
 from ..model.rigid_body import body_accel
 from ..statevec import IPHI, IPSI, ITH
 from .atskf_kernel import GAMMA_HI, GAMMA_LO
-from .state import CT, K, M, ST, N_CLIPPED, ACTIVE, APPLIED
+from .state import CT, K, M, ST, N_CLIPPED, ACTIVE, APPLIED, QUIET
 
 OUT_INDEX = (0, 2, 4, 10)          # statevec.OUTPUT_INDEX: x, y, z, psi
 
@@ -291,24 +291,29 @@ def tracking_error(xa, e1, r, n, integral):
 
 
 @njit(cache=True)
-def integrate(e, xm_w, e1, ramping, saturated, c, s, k):
+def integrate(e, xm_w, e1, ramping, saturated, c, s, k, count):
     """Eq. 30's integral on the output the reference model does not explain: e1' = y_m - y
     (world frame; ``e`` = x_m - x is in the heading frame at (c, s)), which is r - y once the
     model has settled, so a steady offset of any size is removed, while the designed transient
-    (the model's) adds nothing to it. Anti-wind-up: no axis integrates in a period with a motor
-    at its limit (``saturated``); an axis only once its shaped reference has stopped and the
-    reference model (``xm_w``, world frame, relative to the shaped reference) is within
-    K.settle of it (the designed transient is the model's, not an offset); |e1| is clamped
-    (docs/design-choices.md, "Eq. 30")."""
-    if saturated:
-        return
+    (the model's) adds nothing to it. Anti-wind-up: nothing integrates in a period with a motor
+    at its limit (``saturated``), nor until every axis's shaped reference has stopped and its
+    reference model (``xm_w``, world frame, relative to the shaped reference) has been within
+    K.settle of it for K.hold (``count[QUIET]`` counts those periods): the designed transient
+    is the model's, and the vehicle's own transient after it (a height dip while it brakes a
+    horizontal move) is not an offset; |e1| is clamped (docs/design-choices.md, "Eq. 30")."""
     lim, dt, band = k[K.limit], k[K.dt], k[K.settle]
+    for i in range(4):
+        if ramping[i] or abs(xm_w[OUT_INDEX[i]]) > band:
+            count[QUIET] = 0.0
+            return
+    count[QUIET] += 1.0
+    if saturated or count[QUIET] * dt < k[K.hold] - 1e-9:
+        return
     ew = e.copy()
     rotate_pairs(ew, c, s, False)               # to the world frame
     ew[10] = wrap(ew[10])
     for i in range(4):
-        if not ramping[i] and abs(xm_w[OUT_INDEX[i]]) <= band:
-            e1[i] = min(max(e1[i] + dt * ew[OUT_INDEX[i]], -lim), lim)
+        e1[i] = min(max(e1[i] + dt * ew[OUT_INDEX[i]], -lim), lim)
 
 
 @njit(cache=True)
@@ -357,7 +362,7 @@ def law(S, LS, C, LC, xa, r_cmd, gamma_hat, common, first):
         for i in range(4):
             if u[i] <= 0.0 or u[i] >= k[K.u_max]:
                 saturated = True
-        integrate(e, xm_w, e1, ramping, saturated, c, s, k)
+        integrate(e, xm_w, e1, ramping, saturated, c, s, k, vec(S, LS, ST.count))
     rotate_pairs(xm_next, c, s, integral)
     xm_w[:] = xm_next
     count = vec(S, LS, ST.count)

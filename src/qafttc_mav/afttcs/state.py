@@ -26,7 +26,7 @@ STATE = Slots("ST", "x_bar gamma Px Pg V res res_cov K_x K_gamma xa unmodelled "
                     "xm e1 r_shaped ramping K1 dhat f_model detected announced common u_prev count")
 ST = STATE.ids
 # count's entries
-N_PERIODS, N_CLIPPED, ACTIVE, APPLIED, RESTART, HOLD_GAMMA = range(6)
+N_PERIODS, N_CLIPPED, ACTIVE, APPLIED, RESTART, HOLD_GAMMA, QUIET = range(7)
 
 CONSTANTS = Slots("CT", "Ad Bd R q0 fdd P BtP lo hi centers cc in_idx in_scale out_idx Amd "
                         "Bmd r_step reg scal")
@@ -34,7 +34,7 @@ CT = CONSTANTS.ids
 
 # the scalars slot (CT.scal), entry by entry
 K = fields("K", "q_gamma adaptive alpha_min alpha_max u0 rate dead_zone dt n_adapt inv2b2 "
-                "w_max threshold gamma_max deadband u_max limit settle integral rbfnn modify "
+                "w_max threshold gamma_max deadband u_max limit settle hold integral rbfnn modify "
                 "compensation F0 detect clear fdd ground spin_max")
 
 # the nominal parameters of the FDD's model terms (CT.fdd; kernels.model_terms): eq. 1's body
