@@ -47,8 +47,8 @@ rbfnn:                            # eq. 37-40; weights learned by the ATSKF (aft
   width: 2.0
   p0_weight: 0.1                  # prior variance of a weight (a relative model error of 0.3)
   motor_lag: false                # a second weight on thrust-driven rows (not identifiable)
-  # eq. 37: off. On, scenario 1 (10 seeds) RMS x 0.3368 / y 0.2599 against 0.3425 / 0.2631
-  # off, but overshoot x 0.122 / y 0.107 against 0.063 / 0.056 (mrac 0.067 / 0.061): README
+  # eq. 37: off. On, scenario 1 (10 seeds) RMS x 0.3368 / y 0.2599 against 0.3428 / 0.2634
+  # off, but overshoot x 0.121 / y 0.107 against 0.063 / 0.056 (mrac 0.067 / 0.061): README
   modify_reference: false
   w_max: 5.0
   threshold: 0.02                 # Remark 3, with modify_reference
