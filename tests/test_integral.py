@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from qafttc_mav.afttcs.controller import TrackingController, design, load_controller_config
+from qafttc_mav.afttcs.state import QUIET
 from qafttc_mav.analysis.metrics import controller_metrics
 from qafttc_mav.params import load_vehicle_config
 from qafttc_mav.scenario import load_scenario
@@ -91,3 +92,18 @@ def test_the_integral_waits_until_every_axis_has_settled_for_the_hold(tmp_path, 
     free = _fly_e1(sc, vcfg, dataclasses.replace(ccfg, integral_hold_s=0.0), int(10.0 / dt))
     moving = free[int(5.2 / dt): int((5.0 + hold) / dt)]
     assert not np.all(moving == moving[0])
+
+
+def test_a_law_restarted_after_yaw_free_flight_waits_the_hold_again(configs):
+    """The tracking law restarts at the vehicle after a hand-back (no integral); its integral's
+    hold starts again too, so the vehicle's transient out of the relaxed hover is not taken in."""
+    vcfg, ccfg = configs
+    p = vcfg.vehicle
+    y = VehicleState.hover((0.0, 0.0, 1.5), p.hover_thrust_n).to_array()[:12]
+    ctrl = TrackingController(p, ccfg, "afttcs", y, rotor=vcfg.rotor)
+    for _ in range(int(3.0 / p.dt_s)):                   # 3 s at rest: past the hold
+        ctrl.step(y, np.array([0.0, 0.0, 1.5, 0.0]), None)
+    count = ctrl.state.view("count")
+    assert count[QUIET] * p.dt_s >= ccfg.integral_hold_s
+    ctrl._restart_law(y)
+    assert count[QUIET] == 0.0 and np.all(ctrl.state.view("e1") == 0.0)

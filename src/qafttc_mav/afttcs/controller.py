@@ -36,8 +36,8 @@ from .atskf_kernel import N_GAMMA
 from .period import period, plan
 from .rbfnn import rbf_grid, regressor_table
 from .relaxed_hover import RelaxedHover, motor_period, yaw_balance_limit
-from .state import (ACTIVE, APPLIED, CONSTANTS, HOLD_GAMMA, K, N_CLIPPED, N_PERIODS, RESTART,
-                    STATE, output_layout)
+from .state import (ACTIVE, APPLIED, CONSTANTS, HOLD_GAMMA, K, N_CLIPPED, N_PERIODS, QUIET,
+                    RESTART, STATE, output_layout)
 
 __all__ = ["TrackingController", "StepInfo", "ControllerConfig", "load_controller_config",
            "CONTROLLER_KINDS", "CONTROLLER_FEATURES", "Design", "Features", "design"]
@@ -77,7 +77,7 @@ def _state_buffer(d: Design, cfg: ControllerConfig, y0: np.ndarray):
         "res_cov": (NP, NP), "K_x": (NA, NP), "K_gamma": (p, NP), "xa": NA, "unmodelled": 4,
         "xm": n, "e1": NY, "r_shaped": NY, "ramping": NY, "K1": d.K1.shape,
         "dhat": len(cfg.rbfnn.output_index), "f_model": 4, "detected": 4, "announced": 4,
-        "common": 2, "u_prev": 4, "count": 7}).new()
+        "common": 2, "u_prev": 4, "count": QUIET + 1}).new()
     buf.view("x_bar")[:NP] = y0
     buf.view("Px")[...] = cfg.atskf.p0_state * np.eye(NA)
     buf.view("Pg")[...] = np.diag([cfg.atskf.p0_gamma] * N_GAMMA + [cfg.rbfnn.p0_weight] * nw)
@@ -409,6 +409,7 @@ class TrackingController:
         self.law.e1[...] = 0.0
         self.law.r_shaped[:] = (y[0], y[2], y[4], self.estimator.x[10])
         self._count[RESTART] = 1.0
+        self._count[QUIET] = 0.0                # and the integral's hold starts again
 
     def _inputs(self, applied) -> tuple[np.ndarray, np.ndarray]:
         """The period kernel's ``inputs`` and ``known`` for :meth:`step`'s ``applied``."""
