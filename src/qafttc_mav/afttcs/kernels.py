@@ -357,15 +357,15 @@ def law(S, LS, C, LC, xa, r_cmd, gamma_hat, common, first):
                 term[int(out_idx[b])] = dhat[b]
     limited(u, gamma_hat, common, k)
     xm_next = Amd @ xm + mat(C, LC, CT.Bmd) @ term   # its integral states stay 0 (design.py)
+    count = vec(S, LS, ST.count)
     if integral:
         saturated = False
         for i in range(4):
             if u[i] <= 0.0 or u[i] >= k[K.u_max]:
                 saturated = True
-        integrate(e, xm_w, e1, ramping, saturated, c, s, k, vec(S, LS, ST.count))
+        integrate(e, xm_w, e1, ramping, saturated, c, s, k, count)
     rotate_pairs(xm_next, c, s, integral)
     xm_w[:] = xm_next
-    count = vec(S, LS, ST.count)
     count[N_CLIPPED] += 1.0 if clipped else 0.0
     count[ACTIVE] = 1.0 if active else 0.0
     count[APPLIED] = 1.0 if applied else 0.0
